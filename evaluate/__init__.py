@@ -1,0 +1,1 @@
+"""evaluate: simulation runs, the benchmark, NGSIM validation, plots and reports."""

@@ -1,0 +1,77 @@
+"""Array back-ends that let one implementation of each equation serve scalars and batches.
+
+The single environment steps one vehicle pair with Python floats (a numpy ufunc call on a
+length-1 array costs more than the arithmetic itself); the vector environment steps N pairs
+with numpy arrays.  Both call the same functions in :mod:`merge_env.dynamics`,
+:mod:`merge_env.driver` and :mod:`merge_env.metrics`, which take the back-end as ``xp``.
+
+Transcendental functions of the scalar back-end are numpy's own ufuncs applied to Python
+floats, so that a single env and a vector env produce bit-identical trajectories (``math.acos``
+and ``math.cbrt`` differ from numpy's in the last bit for a fraction of inputs).
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+
+
+def _where(cond, a, b):
+    return a if cond else b
+
+
+def _clip(x, lo, hi):
+    return lo if x < lo else hi if x > hi else x
+
+
+def _take(names, index):
+    return names[index]
+
+
+def _take_array(names, index):
+    return np.asarray(names, dtype=object)[index]
+
+
+def _scalar(fn):
+    return lambda x: float(fn(x))
+
+
+SCALAR = SimpleNamespace(
+    name="scalar",
+    sqrt=math.sqrt,  # correctly rounded in both math and numpy
+    cbrt=_scalar(np.cbrt),
+    cos=_scalar(np.cos),
+    arccos=_scalar(np.arccos),
+    log=_scalar(np.log),
+    where=_where,
+    minimum=min,
+    maximum=max,
+    clip=_clip,
+    abs=abs,
+    isnan=math.isnan,
+    logical_not=lambda a: not a,
+    take=_take,
+    nan=math.nan,
+)
+"""Back-end for one vehicle pair held in Python floats."""
+
+NUMPY = SimpleNamespace(
+    name="numpy",
+    sqrt=np.sqrt,
+    cbrt=np.cbrt,
+    cos=np.cos,
+    arccos=np.arccos,
+    log=np.log,
+    where=np.where,
+    minimum=np.minimum,
+    maximum=np.maximum,
+    clip=np.clip,
+    abs=np.abs,
+    isnan=np.isnan,
+    logical_not=np.logical_not,
+    take=_take_array,
+    nan=np.nan,
+)
+"""Back-end for a batch of vehicle pairs held in float64 numpy arrays."""

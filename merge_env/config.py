@@ -1,0 +1,217 @@
+"""The one validated configuration object of MergeRamp-v0, with its documented defaults."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Union
+
+from merge_env.driver import PRESETS, Driver, DriverDistribution
+
+
+class ConfigError(ValueError):
+    """A configuration value is invalid; the message names the field and the allowed range."""
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Per-step reward ``-(omega1 u1^2 + omega2 (v1 - v_max)^2) / scale - unsafe - collision``.
+
+    Attributes:
+        omega1: weight of the squared acceleration, s^4/m^2 (the MPC's omega1).
+        omega2: weight of the squared speed deficit, s^2/m^2 (the MPC's omega2).
+        v_max: target speed, m/s; ``None`` means the CAV's speed bound.
+        scale: divisor of the two quadratic terms.
+        unsafe_penalty: subtracted at each step with ``d_t < r_safe``.
+        collision_penalty: subtracted once, at the step that collides.
+    """
+
+    omega1: float = 1.0
+    omega2: float = 10.0
+    v_max: float | None = None
+    scale: float = 100.0
+    unsafe_penalty: float = 1.0
+    collision_penalty: float = 100.0
+
+
+DriverSpec = Union[str, Mapping[str, float], Driver, None]
+
+
+@dataclass(frozen=True)
+class MergeRampConfig:
+    """Everything that defines a MergeRamp-v0 scenario (DESIGN.md section 2; SI units).
+
+    Pass any field to ``gymnasium.make("MergeRamp-v0", field=value)``; nested ``driver_distribution``
+    and ``reward`` also accept dicts of their own fields.
+
+    Attributes:
+        dt: time step, s.
+        conflict_point: ``z_c = L_c``, the conflict point on both roads, m.
+        exit_distance: the episode ends when the CAV reaches ``z_c + exit_distance``, m.
+        max_episode_steps: time limit, steps (truncation).
+        cav_accel: CAV acceleration bounds, m/s^2; also the action space.
+        cav_speed: CAV speed bounds, m/s.
+        hdv_accel: HDV acceleration bounds, m/s^2.
+        hdv_min_speed: HDV speed lower bound, m/s (it has no upper bound).
+        init_z1, init_v1, init_z2, init_v2: uniform ranges of the initial CAV/HDV position (m) and
+            speed (m/s).
+        driver: the HDV's driver: ``None`` samples one from ``driver_distribution`` each episode,
+            a preset name (``aggressive``, ``neutral``, ``conservative``) or a ``Driver``/dict of
+            weights fixes it.
+        driver_distribution: the style distribution sampled when ``driver`` is ``None``.
+        eps: regulariser in the driver's log feature, m^2.
+        r_safe: an episode is unsafe when the conflict distance falls below this, m.
+        r_collision: a collision (terminal) when it falls below this, m.
+        reward: the reward's weights.
+    """
+
+    dt: float = 0.2
+    conflict_point: float = 70.0
+    exit_distance: float = 30.0
+    max_episode_steps: int = 200
+    cav_accel: tuple[float, float] = (-3.0, 2.0)
+    cav_speed: tuple[float, float] = (0.0, 14.0)
+    hdv_accel: tuple[float, float] = (-5.0, 3.0)
+    hdv_min_speed: float = 0.0
+    init_z1: tuple[float, float] = (0.0, 5.0)
+    init_v1: tuple[float, float] = (8.0, 14.0)
+    init_z2: tuple[float, float] = (0.0, 20.0)
+    init_v2: tuple[float, float] = (5.0, 14.0)
+    driver: DriverSpec = None
+    driver_distribution: DriverDistribution = field(default_factory=DriverDistribution)
+    eps: float = 1e-3
+    r_safe: float = 10.0
+    r_collision: float = 5.0
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+    def __post_init__(self) -> None:
+        _coerce_nested(self, "driver_distribution", DriverDistribution)
+        _coerce_nested(self, "reward", RewardConfig)
+        _validate(self)
+
+    @property
+    def z_end(self) -> float:
+        """Position at which the CAV's episode ends, m."""
+        return self.conflict_point + self.exit_distance
+
+    @property
+    def fixed_driver(self) -> Driver | None:
+        """The driver fixed by ``driver``, or ``None`` when it is sampled."""
+        if self.driver is None or isinstance(self.driver, Driver):
+            return self.driver
+        if isinstance(self.driver, str):
+            return PRESETS[self.driver]
+        return Driver.from_dict(self.driver)
+
+    @property
+    def reward_v_max(self) -> float:
+        """The reward's target speed, m/s."""
+        return self.cav_speed[1] if self.reward.v_max is None else self.reward.v_max
+
+
+def make_config(config: MergeRampConfig | Mapping[str, Any] | None = None, **overrides: Any) -> MergeRampConfig:
+    """A validated config from an existing one or a dict, with keyword overrides applied."""
+    if config is None:
+        config = MergeRampConfig()
+    elif isinstance(config, Mapping):
+        config = _construct(MergeRampConfig, dict(config))
+    elif not isinstance(config, MergeRampConfig):
+        raise ConfigError(f"config must be a MergeRampConfig or a dict, got {type(config).__name__}")
+    if not overrides:
+        return config
+    return _construct(MergeRampConfig, {**_shallow_fields(config), **overrides})
+
+
+def default_config() -> MergeRampConfig:
+    """The paper's scenario (DESIGN.md section 2)."""
+    return MergeRampConfig()
+
+
+def _shallow_fields(obj) -> dict[str, Any]:
+    return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+
+
+def _construct(cls, values: dict[str, Any]):
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ConfigError(f"unknown {cls.__name__} field(s) {unknown}; valid fields are {sorted(names)}")
+    return cls(**values)
+
+
+def _coerce_nested(obj, name: str, cls) -> None:
+    value = getattr(obj, name)
+    if isinstance(value, Mapping):
+        object.__setattr__(obj, name, _construct(cls, dict(value)))
+    elif not isinstance(value, cls):
+        raise ConfigError(f"{name} must be a {cls.__name__} or a dict, got {type(value).__name__}")
+
+
+def _number(name: str, value, lo=-math.inf, hi=math.inf, lo_open=False) -> float:
+    ok_type = isinstance(value, (int, float)) and not isinstance(value, bool)
+    ok = ok_type and math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
+    if not ok:
+        bracket = "(" if lo_open else "["
+        raise ConfigError(f"{name} must be a finite number in {bracket}{lo}, {hi}], got {value!r}")
+    return float(value)
+
+
+def _interval(name: str, value, lo=-math.inf, hi=math.inf) -> tuple[float, float]:
+    if not (isinstance(value, (tuple, list)) and len(value) == 2):
+        raise ConfigError(f"{name} must be a (low, high) pair, got {value!r}")
+    a = _number(f"{name}[0]", value[0], lo, hi)
+    b = _number(f"{name}[1]", value[1], lo, hi)
+    if a > b:
+        raise ConfigError(f"{name} must have low <= high, got {value!r}")
+    return a, b
+
+
+def _set_interval(obj, name: str, lo=-math.inf, hi=math.inf) -> tuple[float, float]:
+    pair = _interval(name, getattr(obj, name), lo, hi)
+    object.__setattr__(obj, name, pair)
+    return pair
+
+
+def _validate(c: MergeRampConfig) -> None:
+    _number("dt", c.dt, 0.0, 10.0, lo_open=True)
+    _number("conflict_point", c.conflict_point, 0.0, lo_open=True)
+    _number("exit_distance", c.exit_distance, 0.0, lo_open=True)
+    if not (isinstance(c.max_episode_steps, int) and c.max_episode_steps >= 1):
+        raise ConfigError(f"max_episode_steps must be an integer >= 1, got {c.max_episode_steps!r}")
+    u1 = _set_interval(c, "cav_accel")
+    v1 = _set_interval(c, "cav_speed", 0.0)
+    u2 = _set_interval(c, "hdv_accel")
+    if not (u1[0] < 0.0 < u1[1] and u2[0] < 0.0 < u2[1]):
+        raise ConfigError(f"cav_accel and hdv_accel must contain 0 strictly inside, got {u1} and {u2}")
+    _number("hdv_min_speed", c.hdv_min_speed, 0.0)
+    _set_interval(c, "init_z1", 0.0, c.conflict_point)
+    _set_interval(c, "init_z2", 0.0, c.conflict_point)
+    _set_interval(c, "init_v1", v1[0], v1[1])
+    _set_interval(c, "init_v2", c.hdv_min_speed)
+    _validate_driver(c)
+    _number("eps", c.eps, 0.0, lo_open=True)
+    _number("r_collision", c.r_collision, 0.0)
+    _number("r_safe", c.r_safe, c.r_collision)
+    r = c.reward
+    for name in ("omega1", "omega2", "unsafe_penalty", "collision_penalty"):
+        _number(f"reward.{name}", getattr(r, name), 0.0)
+    _number("reward.scale", r.scale, 0.0, lo_open=True)
+    if r.v_max is not None:
+        _number("reward.v_max", r.v_max, 0.0)
+
+
+def _validate_driver(c: MergeRampConfig) -> None:
+    d = c.driver_distribution
+    for name in ("log10_w1", "log10_w2"):
+        object.__setattr__(d, name, _interval(f"driver_distribution.{name}", getattr(d, name), -12.0, 12.0))
+    object.__setattr__(d, "v_ref", _interval("driver_distribution.v_ref", d.v_ref, 0.0))
+    _number("driver_distribution.w3", d.w3, 0.0, lo_open=True)
+    if isinstance(c.driver, str) and c.driver not in PRESETS:
+        raise ConfigError(f"driver must be None, a dict of weights or one of {sorted(PRESETS)}, got {c.driver!r}")
+    if c.driver is not None and not isinstance(c.driver, (str, Mapping, Driver)):
+        raise ConfigError(f"driver must be None, a preset name or a dict of weights, got {c.driver!r}")
+    try:
+        c.fixed_driver
+    except ValueError as err:
+        raise ConfigError(f"driver: {err}") from None

@@ -1,0 +1,191 @@
+"""The IRL human driver: a feature-based cost minimised in closed form each step.
+
+The driver picks its acceleration ``u`` as the minimiser of ``w1 phi1 + w2 phi2 + w3 phi3`` over
+a one-step horizon, assuming the other vehicle keeps its current speed (DESIGN.md section 2.1)::
+
+    phi1(u) = u^2
+    phi2(u) = (v + dt u - v_ref)^2
+    phi3(u) = -log((z_o + dt v_o - z_c)^2 + (z + dt v + dt^2 u / 2 - z_c)^2 + eps)
+
+where ``(z, v)`` is the driver's own state and ``(z_o, v_o)`` the other vehicle's.  The same model
+drives the ramp HDV in the environment and, with roles swapped and CAV bounds, the exploratory
+CAV of the dataset generator.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Mapping
+
+import numpy as np
+
+from merge_env.backend import NUMPY
+from merge_env.cubic import extreme_real_roots
+from merge_env.dynamics import feasible_interval
+
+
+@dataclass(frozen=True)
+class Driver:
+    """One driver's style.
+
+    Attributes:
+        w1: weight of the acceleration feature, (s^2/m)^2 scale, > 0.
+        w2: weight of the speed-tracking feature, > 0.
+        w3: weight of the conflict-distance (log) feature; the model is normalised by w3 = 1e3.
+        v_ref: desired speed, m/s, >= 0.
+    """
+
+    w1: float
+    w2: float
+    v_ref: float
+    w3: float = 1e3
+
+    def __post_init__(self) -> None:
+        for name in ("w1", "w2", "w3", "v_ref"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        for name in ("w1", "w2", "w3"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"driver weight {name} must be finite and > 0, got {value!r}")
+        if not (math.isfinite(self.v_ref) and self.v_ref >= 0.0):
+            raise ValueError(f"driver v_ref must be finite and >= 0 m/s, got {self.v_ref!r}")
+
+    def to_dict(self) -> dict[str, float]:
+        """The driver as ``{"w1", "w2", "w3", "v_ref"}``, the form of ``reset(options=...)``."""
+        return {k: float(v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, float]) -> "Driver":
+        """Build from a mapping with keys ``w1``, ``w2``, ``v_ref`` and optionally ``w3``."""
+        unknown = set(values) - {"w1", "w2", "w3", "v_ref"}
+        missing = {"w1", "w2", "v_ref"} - set(values)
+        if unknown or missing:
+            raise ValueError(
+                f"driver must have keys w1, w2, v_ref (and optionally w3); "
+                f"missing {sorted(missing)}, unknown {sorted(unknown)}"
+            )
+        return cls(**{k: float(v) for k, v in values.items()})
+
+
+PRESETS: dict[str, Driver] = {
+    # Indifferent to effort, wants to go fast, and keeps its speed against the log term.
+    "aggressive": Driver(w1=0.01, w2=100.0, v_ref=16.0),
+    "neutral": Driver(w1=1.0, w2=1.0, v_ref=13.0),
+    # Low desired speed and moderate tracking: the conflict-distance term makes it yield.
+    "conservative": Driver(w1=0.1, w2=3.0, v_ref=10.0),
+}
+"""Named driver styles; see ``tests/test_driver.py`` for the behaviour each one shows."""
+
+
+def preset(name: str) -> Driver:
+    """The named preset driver (``aggressive``, ``neutral`` or ``conservative``)."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown driver preset {name!r}; choose one of {sorted(PRESETS)}") from None
+
+
+@dataclass(frozen=True)
+class DriverDistribution:
+    """The style distribution: ``log10 w1 ~ U(range)``, ``log10 w2 ~ U(range)``, ``v_ref ~ U(range)``.
+
+    Attributes:
+        log10_w1: (low, high) of ``log10 w1``.
+        log10_w2: (low, high) of ``log10 w2``.
+        v_ref: (low, high) of the desired speed, m/s.
+        w3: the fixed conflict weight.
+    """
+
+    log10_w1: tuple[float, float] = (-2.0, 2.0)
+    log10_w2: tuple[float, float] = (-2.0, 2.0)
+    v_ref: tuple[float, float] = (10.0, 16.0)
+    w3: float = 1e3
+
+    @property
+    def lows(self) -> tuple[float, float, float]:
+        return (self.log10_w1[0], self.log10_w2[0], self.v_ref[0])
+
+    @property
+    def highs(self) -> tuple[float, float, float]:
+        return (self.log10_w1[1], self.log10_w2[1], self.v_ref[1])
+
+    def from_unit_draws(self, draws: np.ndarray) -> Driver:
+        """The driver for three values already drawn from ``U(lows, highs)``."""
+        return Driver(w1=10.0 ** draws[0], w2=10.0 ** draws[1], v_ref=float(draws[2]), w3=self.w3)
+
+    def sample(self, rng: np.random.Generator) -> Driver:
+        """Draw one driver with ``rng``."""
+        return self.from_unit_draws(rng.uniform(self.lows, self.highs))
+
+
+@dataclass(frozen=True)
+class DriverModel:
+    """The feature model and its exact minimiser for one kind of vehicle.
+
+    Attributes:
+        dt: time step, s.
+        z_c: conflict point on both roads, m.
+        eps: regulariser inside the log, m^2.
+        u_min, u_max: acceleration bounds of the driven vehicle, m/s^2.
+        v_min, v_max: speed bounds of the driven vehicle, m/s (``v_max`` may be ``inf``).
+    """
+
+    dt: float = 0.2
+    z_c: float = 70.0
+    eps: float = 1e-3
+    u_min: float = -5.0
+    u_max: float = 3.0
+    v_min: float = 0.0
+    v_max: float = math.inf
+
+    def features(self, u, z, v, z_other, v_other, v_ref, xp=NUMPY):
+        """``(phi1, phi2, phi3)`` of acceleration ``u`` (m/s^2) in the given state."""
+        dt = self.dt
+        gap_other = z_other + dt * v_other - self.z_c
+        gap_own = z + dt * v + 0.5 * dt * dt * u - self.z_c
+        phi1 = u * u
+        dv = v + dt * u - v_ref
+        phi2 = dv * dv
+        phi3 = -xp.log(gap_other * gap_other + gap_own * gap_own + self.eps)
+        return phi1, phi2, phi3
+
+    def cost(self, u, z, v, z_other, v_other, w1, w2, w3, v_ref, xp=NUMPY):
+        """``w1 phi1 + w2 phi2 + w3 phi3`` of acceleration ``u``."""
+        phi1, phi2, phi3 = self.features(u, z, v, z_other, v_other, v_ref, xp)
+        return w1 * phi1 + w2 * phi2 + w3 * phi3
+
+    def feasible_interval(self, v, xp=NUMPY):
+        """``(lo, hi)``: the accelerations within bounds that keep the speed within bounds."""
+        return feasible_interval(v, self.u_min, self.u_max, self.v_min, self.v_max, self.dt, xp)
+
+    def action(self, z, v, z_other, v_other, w1, w2, w3, v_ref, xp=NUMPY):
+        """The exact minimiser of the driver's cost over the feasible interval.
+
+        Arguments are floats (with ``xp=SCALAR``) or broadcastable float64 arrays (``xp=NUMPY``).
+        """
+        dt = self.dt
+        c = 0.5 * dt * dt
+        gap_other = z_other + dt * v_other - self.z_c
+        a = gap_other * gap_other + self.eps
+        b = z + dt * v - self.z_c
+        # dJ/du = 2 (alpha u + beta) - 2 w3 c (b + c u) / (a + (b + c u)^2); times the denominator
+        # this is a cubic with leading coefficient alpha c^2 > 0.
+        alpha = w1 + w2 * dt * dt
+        beta = w2 * dt * (v - v_ref)
+        ab = a + b * b
+        r_small, r_large = extreme_real_roots(
+            alpha * c * c,
+            (2.0 * alpha * b + beta * c) * c,
+            alpha * ab + 2.0 * beta * b * c - w3 * c * c,
+            beta * ab - w3 * c * b,
+            xp,
+        )
+        # dJ/du has the sign of the cubic, so the cost's local minima are its smallest and largest
+        # real roots; clipped to the feasible interval, they also cover both ends of it.
+        lo, hi = self.feasible_interval(v, xp)
+        u_small = xp.clip(r_small, lo, hi)
+        u_large = xp.clip(r_large, lo, hi)
+        j_small = self.cost(u_small, z, v, z_other, v_other, w1, w2, w3, v_ref, xp)
+        j_large = self.cost(u_large, z, v, z_other, v_other, w1, w2, w3, v_ref, xp)
+        return xp.where(j_large < j_small, u_large, u_small)

@@ -1,0 +1,163 @@
+"""MergeRamp-v0: a CAV on the main road and an IRL-driven HDV on the on-ramp."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from merge_env.backend import SCALAR
+from merge_env.config import MergeRampConfig, make_config
+from merge_env.metrics import episode_metrics
+from merge_env.scenario import Scenario
+
+
+def observation_space(config: MergeRampConfig) -> spaces.Box:
+    """Box of ``y_t = (z1, v1, u1_prev, z2, v2, u2_prev)``; the HDV has no upper speed bound."""
+    c = config
+    low = np.array([0.0, c.cav_speed[0], c.cav_accel[0], 0.0, c.hdv_min_speed, c.hdv_accel[0]])
+    high = np.array([
+        c.z_end + c.dt * c.cav_speed[1],
+        c.cav_speed[1],
+        c.cav_accel[1],
+        np.inf,
+        np.inf,
+        c.hdv_accel[1],
+    ])
+    return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+
+
+def action_space(config: MergeRampConfig) -> spaces.Box:
+    """Box of the CAV's acceleration, m/s^2."""
+    lo, hi = config.cav_accel
+    return spaces.Box(np.float32(lo), np.float32(hi), shape=(1,), dtype=np.float32)
+
+
+def scalar_action(action) -> float:
+    """The CAV's commanded acceleration from a shape-(1,) array or a scalar.
+
+    Raises:
+        ValueError: for any other shape, or a NaN or infinite value.
+    """
+    if type(action) is np.ndarray and action.shape == (1,):
+        u = float(action[0])
+    else:
+        arr = np.asarray(action, dtype=np.float64)
+        if arr.shape not in ((1,), ()):
+            raise ValueError(f"action must have shape (1,) (the CAV's acceleration), got shape {arr.shape}")
+        u = float(arr.reshape(()))
+    if not math.isfinite(u):
+        raise ValueError(f"action must be finite, got {u}")
+    return u
+
+
+class MergeRampEnv(gym.Env):
+    """The on-ramp merging scenario of DESIGN.md section 2.
+
+    Observation: ``y_t = (z1, v1, u1_prev, z2, v2, u2_prev)``, float32 (m, m/s, m/s^2); the same six
+    numbers at float64 are ``info["state"]``.  Action: the CAV's acceleration in
+    ``config.cav_accel`` (m/s^2); a finite action outside it is clipped and
+    ``info["action_clipped"]`` says so; the applied acceleration is further limited to keep the
+    speed in ``config.cav_speed`` (``info["speed_limited"]``).
+
+    The episode terminates when the CAV reaches ``z_end`` or on a collision, and is truncated
+    after ``config.max_episode_steps`` (or the ``max_episode_steps`` given to ``gymnasium.make``); the final step's ``info`` holds the episode metrics of
+    :func:`merge_env.metrics.episode_metrics`.
+
+    Args:
+        render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+        config: a :class:`~merge_env.config.MergeRampConfig` or a dict of its fields.
+        **overrides: fields of the config, applied on top of ``config``.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 5}
+
+    def __init__(self, render_mode: str | None = None, config: MergeRampConfig | dict | None = None, **overrides: Any):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.config = make_config(config, **overrides)
+        self.scenario = Scenario(self.config)
+        self.render_mode = render_mode
+        self.observation_space = observation_space(self.config)
+        self.action_space = action_space(self.config)
+        self._u_lo, self._u_hi = self.config.cav_accel
+        self._state: tuple | None = None
+        self._done = False
+        self._renderer = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode; ``options`` may fix ``"state": (z1, v1, z2, v2)`` and ``"driver"``."""
+        super().reset(seed=seed)
+        (z1, v1, z2, v2), driver = self.scenario.initial_conditions(self.np_random, options)
+        self.driver = driver
+        self._driver_args = (driver.w1, driver.w2, driver.w3, driver.v_ref)
+        self._driver_info = driver.to_dict()
+        self._state = (z1, v1, 0.0, z2, v2, 0.0)
+        self._stats = self.scenario.initial_stats(z1, z2, SCALAR)
+        self._done = False
+        # gymnasium.make(..., max_episode_steps=K) wraps a TimeLimit and records K in the spec;
+        # follow it so that the final info of a truncated episode carries the metrics.
+        spec_limit = self.spec.max_episode_steps if self.spec is not None else None
+        self._time_limit = spec_limit or self.config.max_episode_steps
+        if self.render_mode == "human":
+            self.render()
+        return np.array(self._state, dtype=np.float32), {"state": np.array(self._state), "driver": dict(self._driver_info)}
+
+    def step(self, action):
+        """Apply the CAV's acceleration for one step of ``config.dt`` seconds."""
+        if self._state is None or self._done:
+            raise RuntimeError("call reset() before step(): the episode has not started or has ended")
+        u = scalar_action(action)
+        u_box = self._u_lo if u < self._u_lo else self._u_hi if u > self._u_hi else u
+        out = self.scenario.step(self._state, self._stats, u_box, self._driver_args, SCALAR)
+        self._state, self._stats = out.state, out.stats
+        terms = out.reward_terms
+        terminated = out.collision or out.reached_end
+        truncated = not terminated and self._stats.steps >= self._time_limit
+        self._done = terminated or truncated
+        info = {
+            "state": np.array(self._state),
+            "driver": dict(self._driver_info),
+            "reward_terms": terms,
+            "action_clipped": u_box != u,
+            "speed_limited": out.speed_limited,
+        }
+        if self._done:
+            info.update(self.episode_metrics())
+        if self.render_mode == "human":
+            self.render()
+        reward = terms["control"] + terms["speed"] + terms["unsafe"] + terms["collision"]
+        return np.array(self._state, dtype=np.float32), reward, terminated, truncated, info
+
+    def episode_metrics(self) -> dict[str, Any]:
+        """The metrics of the episode so far (those of the final ``info`` once it has ended)."""
+        if self._state is None:
+            raise RuntimeError("call reset() first: no episode has started")
+        return episode_metrics(self._stats, self.config.r_safe, self.config.r_collision, SCALAR)
+
+    @property
+    def state(self) -> np.ndarray:
+        """The current ``y_t`` at float64."""
+        return np.array(self._state)
+
+    def render(self):
+        """A top-down frame (``rgb_array``: an ``(H, W, 3)`` uint8 array) or a window (``human``)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array' or 'human'")
+            return None
+        if self._state is None:
+            raise RuntimeError("call reset() before render()")
+        from merge_env.rendering import Renderer
+
+        if self._renderer is None:
+            self._renderer = Renderer(self.config, human=self.render_mode == "human")
+        frame = self._renderer.draw(self._state, self._stats.steps * self.config.dt)
+        return frame if self.render_mode == "rgb_array" else None
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,134 @@
+"""The scenario's step: dynamics, the HDV's driver, metrics and reward composed once.
+
+:class:`Scenario` holds no episode state; both :class:`~merge_env.env.MergeRampEnv` (floats) and
+:class:`~merge_env.vector_env.MergeRampVectorEnv` (arrays) keep their own and call it, so the two
+produce the same trajectories bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, NamedTuple
+
+import numpy as np
+
+from merge_env.backend import NUMPY
+from merge_env.config import MergeRampConfig
+from merge_env.driver import Driver, DriverModel
+from merge_env.dynamics import bounded_step
+from merge_env.metrics import EpisodeStats, conflict_distance, initial_stats, update_stats
+from merge_env.reward import reward_terms
+
+STATE_FIELDS = ("z1", "v1", "u1_prev", "z2", "v2", "u2_prev")
+"""The observation ``y_t``: CAV position, speed, previous acceleration, then the HDV's."""
+
+RESET_OPTIONS = ("state", "driver")
+
+
+class StepOutcome(NamedTuple):
+    """What one step of the scenario produced (floats, or arrays over a batch)."""
+
+    state: tuple
+    stats: EpisodeStats
+    reward_terms: dict
+    collision: Any
+    reached_end: Any
+    speed_limited: Any
+
+
+class Scenario:
+    """The equations of MergeRamp-v0 for a given config (DESIGN.md section 2)."""
+
+    def __init__(self, config: MergeRampConfig):
+        self.config = config
+        self.hdv = DriverModel(
+            dt=config.dt,
+            z_c=config.conflict_point,
+            eps=config.eps,
+            u_min=config.hdv_accel[0],
+            u_max=config.hdv_accel[1],
+            v_min=config.hdv_min_speed,
+        )
+        c = config
+        d = c.driver_distribution
+        self._lows = np.array([c.init_z1[0], c.init_v1[0], c.init_z2[0], c.init_v2[0], *d.lows])
+        self._highs = np.array([c.init_z1[1], c.init_v1[1], c.init_z2[1], c.init_v2[1], *d.highs])
+
+    def initial_conditions(
+        self, rng: np.random.Generator, options: Mapping[str, Any] | None = None
+    ) -> tuple[tuple[float, float, float, float], Driver]:
+        """``((z1, v1, z2, v2), driver)`` for a new episode.
+
+        Seven uniforms are always drawn, whatever ``options`` fixes, so that a seed names the
+        same episodes with or without a replayed state or driver.
+        """
+        draws = rng.uniform(self._lows, self._highs)
+        options = dict(options or {})
+        unknown = set(options) - set(RESET_OPTIONS)
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; valid are {list(RESET_OPTIONS)}")
+        if options.get("state") is not None:
+            state = self.validate_state(options["state"])
+        else:
+            state = tuple(float(x) for x in draws[:4])
+        if options.get("driver") is not None:
+            driver = _as_driver(options["driver"])
+        else:
+            driver = self.config.fixed_driver or self.config.driver_distribution.from_unit_draws(draws[4:])
+        return state, driver
+
+    def validate_state(self, state) -> tuple[float, float, float, float]:
+        """Check a user-given ``(z1, v1, z2, v2)``; raise ``ValueError`` naming what is wrong."""
+        arr = np.asarray(state, dtype=np.float64)
+        if arr.shape != (4,):
+            raise ValueError(f"options['state'] must be (z1, v1, z2, v2), shape (4,), got shape {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"options['state'] must be finite, got {arr.tolist()}")
+        z1, v1, z2, v2 = (float(x) for x in arr)
+        c = self.config
+        if not 0.0 <= z1 < c.z_end:
+            raise ValueError(f"options['state'] z1 must be in [0, {c.z_end}) m, got {z1}")
+        if z2 < 0.0:
+            raise ValueError(f"options['state'] z2 must be >= 0 m, got {z2}")
+        if not c.cav_speed[0] <= v1 <= c.cav_speed[1]:
+            raise ValueError(f"options['state'] v1 must be in {list(c.cav_speed)} m/s, got {v1}")
+        if v2 < c.hdv_min_speed:
+            raise ValueError(f"options['state'] v2 must be >= {c.hdv_min_speed} m/s, got {v2}")
+        return z1, v1, z2, v2
+
+    def initial_stats(self, z1, z2, xp=NUMPY) -> EpisodeStats:
+        """Statistics of an episode starting at positions ``z1``, ``z2``."""
+        return initial_stats(z1, z2, self.config.conflict_point, xp)
+
+    def step(self, state: tuple, stats: EpisodeStats, u1, driver: tuple, xp=NUMPY) -> StepOutcome:
+        """Advance one step with the CAV's (already box-clipped) acceleration ``u1``, m/s^2.
+
+        ``state`` is ``(z1, v1, u1_prev, z2, v2, u2_prev)`` and ``driver`` ``(w1, w2, w3, v_ref)``.
+        The HDV chooses its acceleration from the same state, simultaneously with the CAV.
+        """
+        c = self.config
+        z1, v1, u1_prev, z2, v2, _ = state
+        u2 = self.hdv.action(z2, v2, z1, v1, *driver, xp=xp)
+        z1n, v1n, u1a = bounded_step(z1, v1, u1, *c.cav_accel, *c.cav_speed, c.dt, xp)
+        z2n, v2n, u2a = bounded_step(z2, v2, u2, *c.hdv_accel, c.hdv_min_speed, math.inf, c.dt, xp)
+        distance = conflict_distance(z1n, z2n, c.conflict_point, xp)
+        stats = update_stats(
+            stats, (z1, v1, u1a, z2, v2, u2a), (z1n, z2n), distance, u1_prev,
+            c.conflict_point, c.z_end, c.dt, xp,
+        )
+        return StepOutcome(
+            state=(z1n, v1n, u1a, z2n, v2n, u2a),
+            stats=stats,
+            reward_terms=reward_terms(u1a, v1n, distance, c),
+            collision=distance < c.r_collision,
+            reached_end=z1n >= c.z_end,
+            speed_limited=u1a != u1,
+        )
+
+
+def _as_driver(value) -> Driver:
+    if isinstance(value, Driver):
+        return value
+    if isinstance(value, Mapping):
+        return Driver.from_dict(value)
+    raise ValueError(f"options['driver'] must be a dict with w1, w2, w3, v_ref, got {value!r}")

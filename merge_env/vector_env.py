@@ -1,0 +1,199 @@
+"""A natively batched MergeRamp-v0: N episodes stepped together with numpy arrays."""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from merge_env.backend import NUMPY
+from merge_env.config import MergeRampConfig, make_config
+from merge_env.env import action_space, observation_space
+from merge_env.metrics import EpisodeStats, episode_metrics
+from merge_env.scenario import Scenario
+
+
+class MergeRampVectorEnv(VectorEnv):
+    """``num_envs`` MergeRamp-v0 episodes in numpy arrays, with no Python loop over episodes per step.
+
+    Sub-env ``i`` seeded with ``seed + i`` (or ``seed[i]``) follows exactly the trajectory of a
+    single :class:`~merge_env.env.MergeRampEnv` reset with that seed and the same options,
+    including across automatic resets, which draw from each sub-env's own generator.
+
+    Args:
+        num_envs: number of parallel episodes.
+        config: a :class:`~merge_env.config.MergeRampConfig` or a dict of its fields.
+        autoreset_mode: gymnasium's ``AutoresetMode`` (or its value): ``NEXT_STEP`` (default, as
+            gymnasium's own vector envs), ``SAME_STEP`` (the final observation goes to
+            ``info["final_obs"]``), or ``DISABLED`` (reset finished envs with
+            ``reset(options={"reset_mask": mask})``).
+        render_mode: accepted for ``make_vec`` compatibility; only ``None`` is supported.
+        **overrides: fields of the config.
+
+    Step ``info`` holds ``state`` (N, 6) float64, ``driver`` and ``reward_terms`` (dicts of
+    (N,) arrays), ``action_clipped`` and ``speed_limited`` (N,) bools, and the episode metrics of
+    the envs that finished in this step, each with its gymnasium ``_name`` mask.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        config: MergeRampConfig | dict | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ):
+        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if render_mode is not None:
+            raise ValueError("MergeRampVectorEnv does not render; render a single MergeRampEnv instead")
+        self.num_envs = int(num_envs)
+        self.config = make_config(config, **overrides)
+        self.scenario = Scenario(self.config)
+        self.autoreset_mode = AutoresetMode(autoreset_mode)
+        self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": []}
+        self.render_mode = None
+        self.single_observation_space = observation_space(self.config)
+        self.single_action_space = action_space(self.config)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        n = self.num_envs
+        self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
+        self._state = np.zeros((6, n))
+        self._driver = np.ones((4, n))
+        self._stats = EpisodeStats(*np.zeros((len(EpisodeStats._fields), n)))
+        self._needs_reset = np.ones(n, dtype=bool)
+        self._started = False
+
+    # ----------------------------------------------------------------------------------- reset
+    def reset(self, *, seed: int | Sequence[int] | None = None, options: dict | None = None):
+        """Reset all sub-envs, or those in ``options["reset_mask"]``.
+
+        ``options`` may also hold ``"state"`` (shape (4,) or (N, 4)) and ``"driver"`` (a dict of
+        scalars or (N,) arrays), applied to every reset sub-env.
+        """
+        options = dict(options or {})
+        mask = np.asarray(options.pop("reset_mask", np.ones(self.num_envs, bool)), dtype=bool)
+        if mask.shape != (self.num_envs,):
+            raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {mask.shape}")
+        seeds = self._seeds(seed)
+        for i in np.flatnonzero(mask):
+            if seeds[i] is not None or not self._started:
+                self._rngs[i] = seeding.np_random(seeds[i])[0]
+        self._started = True
+        self._reset_envs(mask, options)
+        return self._observation(), self._reset_info()
+
+    def _seeds(self, seed) -> list:
+        if seed is None:
+            return [None] * self.num_envs
+        if isinstance(seed, (int, np.integer)):
+            return [int(seed) + i for i in range(self.num_envs)]
+        seeds = list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"seed must be an int or a sequence of {self.num_envs} seeds, got {len(seeds)}")
+        return seeds
+
+    def _reset_envs(self, mask: np.ndarray, options: dict) -> None:
+        for i in np.flatnonzero(mask):
+            (z1, v1, z2, v2), d = self.scenario.initial_conditions(self._rngs[i], _options_for(options, i, self.num_envs))
+            self._state[:, i] = (z1, v1, 0.0, z2, v2, 0.0)
+            self._driver[:, i] = (d.w1, d.w2, d.w3, d.v_ref)
+        fresh = self.scenario.initial_stats(self._state[0], self._state[3], NUMPY)
+        self._stats = EpisodeStats(*(np.where(mask, f, s) for f, s in zip(fresh, self._stats)))
+        self._needs_reset &= ~mask
+
+    # ------------------------------------------------------------------------------------ step
+    def step(self, actions):
+        """Step every sub-env with its CAV acceleration (shape (N, 1) or (N,), m/s^2)."""
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        u = _batched_action(actions, self.num_envs)
+        lo, hi = self.config.cav_accel
+        u_box = np.clip(u, lo, hi)
+        resetting = self._needs_reset.copy()
+        if resetting.any() and self.autoreset_mode is AutoresetMode.DISABLED:
+            raise RuntimeError(
+                f"sub-envs {np.flatnonzero(resetting).tolist()} have ended; with autoreset DISABLED, "
+                "reset them with reset(options={'reset_mask': mask})"
+            )
+        out = self.scenario.step(tuple(self._state), self._stats, u_box, tuple(self._driver), NUMPY)
+        live = ~resetting
+        self._state = np.where(live, np.stack(out.state), self._state)
+        self._stats = EpisodeStats(*(np.where(live, a, b) for a, b in zip(out.stats, self._stats)))
+        terminated = (out.collision | out.reached_end) & live
+        truncated = ~terminated & live & (self._stats.steps >= self.config.max_episode_steps)
+        done = terminated | truncated
+        terms = {k: np.where(live, v, 0.0) for k, v in out.reward_terms.items()}
+        reward = terms["control"] + terms["speed"] + terms["unsafe"] + terms["collision"]
+        info = {
+            "state": self._state.T.copy(),
+            "driver": self._driver_info(),
+            "reward_terms": terms,
+            "action_clipped": (u_box != u) & live,
+            "speed_limited": out.speed_limited & live,
+        }
+        if done.any():
+            info.update(self._metrics_info(done))
+        obs = self._observation()
+        if self.autoreset_mode is AutoresetMode.NEXT_STEP:
+            if resetting.any():
+                self._reset_envs(resetting, {})
+                obs = self._observation()
+                info["state"] = self._state.T.copy()
+                info["driver"] = self._driver_info()
+            self._needs_reset = done
+        elif self.autoreset_mode is AutoresetMode.SAME_STEP:
+            if done.any():
+                info["final_obs"], info["_final_obs"] = obs, done
+                self._reset_envs(done, {})
+                obs = self._observation()
+                info["state"] = self._state.T.copy()
+                info["driver"] = self._driver_info()
+        else:
+            self._needs_reset = done
+        return obs, reward, terminated, truncated, info
+
+    # ------------------------------------------------------------------------------ helpers
+    def _observation(self) -> np.ndarray:
+        return self._state.T.astype(np.float32)
+
+    def _driver_info(self) -> dict[str, np.ndarray]:
+        return {k: self._driver[i].copy() for i, k in enumerate(("w1", "w2", "w3", "v_ref"))}
+
+    def _reset_info(self) -> dict[str, Any]:
+        return {"state": self._state.T.copy(), "driver": self._driver_info()}
+
+    def _metrics_info(self, done: np.ndarray) -> dict[str, np.ndarray]:
+        metrics = episode_metrics(self._stats, self.config.r_safe, self.config.r_collision, NUMPY)
+        info: dict[str, np.ndarray] = {}
+        for name, value in metrics.items():
+            info[name] = np.asarray(value)
+            info["_" + name] = done
+        return info
+
+
+def _batched_action(actions, n: int) -> np.ndarray:
+    arr = np.asarray(actions, dtype=np.float64)
+    if arr.shape not in ((n, 1), (n,)):
+        raise ValueError(f"actions must have shape ({n}, 1) or ({n},), got shape {arr.shape}")
+    arr = arr.reshape(n)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"actions must be finite; sub-envs {np.flatnonzero(~np.isfinite(arr)).tolist()} are not")
+    return arr
+
+
+def _options_for(options: dict, i: int, n: int) -> dict:
+    """The reset options of sub-env ``i`` from batched or shared values."""
+    out = {}
+    if options.get("state") is not None:
+        state = np.asarray(options["state"], dtype=np.float64)
+        out["state"] = state[i] if state.shape == (n, 4) else state
+    if options.get("driver") is not None:
+        out["driver"] = {k: (np.asarray(v).reshape(-1)[i] if np.ndim(v) else v) for k, v in options["driver"].items()}
+    for key in set(options) - {"state", "driver"}:
+        out[key] = options[key]  # unknown keys are rejected by Scenario.initial_conditions
+    return out

@@ -1,0 +1,1 @@
+"""train: dataset generation, IRL weight estimation, AIS model training and SB3 training."""
