@@ -105,6 +105,11 @@ class MergeRampConfig:
         return Driver.from_dict(self.driver)
 
     @property
+    def hdv_start_speed_max(self) -> float:
+        """Highest HDV speed a replayed initial state may have, m/s (twice the CAV's bound)."""
+        return max(self.init_v2[1], 2.0 * self.cav_speed[1])
+
+    @property
     def reward_v_max(self) -> float:
         """The reward's target speed, m/s."""
         return self.cav_speed[1] if self.reward.v_max is None else self.reward.v_max

@@ -16,18 +16,18 @@ from merge_env.scenario import Scenario
 
 
 def observation_space(config: MergeRampConfig) -> spaces.Box:
-    """Box of ``y_t = (z1, v1, u1_prev, z2, v2, u2_prev)``; the HDV has no upper speed bound."""
+    """Box of ``y_t = (z1, v1, u1_prev, z2, v2, u2_prev)``.
+
+    The HDV has no speed bound of its own; its bounds here are what it can reach within the time
+    limit from any valid start (see :meth:`Scenario.validate_state`).
+    """
     c = config
-    low = np.array([0.0, c.cav_speed[0], c.cav_accel[0], 0.0, c.hdv_min_speed, c.hdv_accel[0]])
-    high = np.array([
-        c.z_end + c.dt * c.cav_speed[1],
-        c.cav_speed[1],
-        c.cav_accel[1],
-        np.inf,
-        np.inf,
-        c.hdv_accel[1],
-    ])
-    return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+    horizon = c.dt * c.max_episode_steps
+    v2_high = c.hdv_start_speed_max + c.hdv_accel[1] * horizon
+    z2_high = c.z_end + c.hdv_start_speed_max * horizon + 0.5 * c.hdv_accel[1] * horizon * horizon
+    low = [0.0, c.cav_speed[0], c.cav_accel[0], 0.0, c.hdv_min_speed, c.hdv_accel[0]]
+    high = [c.z_end + c.dt * c.cav_speed[1], c.cav_speed[1], c.cav_accel[1], z2_high, v2_high, c.hdv_accel[1]]
+    return spaces.Box(np.array(low, np.float32), np.array(high, np.float32), dtype=np.float32)
 
 
 def action_space(config: MergeRampConfig) -> spaces.Box:
@@ -64,7 +64,9 @@ class MergeRampEnv(gym.Env):
     speed in ``config.cav_speed`` (``info["speed_limited"]``).
 
     The episode terminates when the CAV reaches ``z_end`` or on a collision, and is truncated
-    after ``config.max_episode_steps`` (or the ``max_episode_steps`` given to ``gymnasium.make``); the final step's ``info`` holds the episode metrics of
+    after ``config.max_episode_steps`` (200, also registered as the spec's ``max_episode_steps``).
+    Gymnasium's ``make(..., max_episode_steps=K)`` only adds an outer ``TimeLimit`` the env cannot
+    see; to change the limit pass ``config={"max_episode_steps": K}`` as well.  The final step's ``info`` holds the episode metrics of
     :func:`merge_env.metrics.episode_metrics`.
 
     Args:
@@ -98,10 +100,6 @@ class MergeRampEnv(gym.Env):
         self._state = (z1, v1, 0.0, z2, v2, 0.0)
         self._stats = self.scenario.initial_stats(z1, z2, SCALAR)
         self._done = False
-        # gymnasium.make(..., max_episode_steps=K) wraps a TimeLimit and records K in the spec;
-        # follow it so that the final info of a truncated episode carries the metrics.
-        spec_limit = self.spec.max_episode_steps if self.spec is not None else None
-        self._time_limit = spec_limit or self.config.max_episode_steps
         if self.render_mode == "human":
             self.render()
         return np.array(self._state, dtype=np.float32), {"state": np.array(self._state), "driver": dict(self._driver_info)}
@@ -116,7 +114,7 @@ class MergeRampEnv(gym.Env):
         self._state, self._stats = out.state, out.stats
         terms = out.reward_terms
         terminated = out.collision or out.reached_end
-        truncated = not terminated and self._stats.steps >= self._time_limit
+        truncated = not terminated and self._stats.steps >= self.config.max_episode_steps
         self._done = terminated or truncated
         info = {
             "state": np.array(self._state),

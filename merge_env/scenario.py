@@ -88,12 +88,14 @@ class Scenario:
         c = self.config
         if not 0.0 <= z1 < c.z_end:
             raise ValueError(f"options['state'] z1 must be in [0, {c.z_end}) m, got {z1}")
-        if z2 < 0.0:
-            raise ValueError(f"options['state'] z2 must be >= 0 m, got {z2}")
+        if not 0.0 <= z2 < c.z_end:
+            raise ValueError(f"options['state'] z2 must be in [0, {c.z_end}) m, got {z2}")
         if not c.cav_speed[0] <= v1 <= c.cav_speed[1]:
             raise ValueError(f"options['state'] v1 must be in {list(c.cav_speed)} m/s, got {v1}")
-        if v2 < c.hdv_min_speed:
-            raise ValueError(f"options['state'] v2 must be >= {c.hdv_min_speed} m/s, got {v2}")
+        if not c.hdv_min_speed <= v2 <= c.hdv_start_speed_max:
+            raise ValueError(
+                f"options['state'] v2 must be in [{c.hdv_min_speed}, {c.hdv_start_speed_max}] m/s, got {v2}"
+            )
         return z1, v1, z2, v2
 
     def initial_stats(self, z1, z2, xp=NUMPY) -> EpisodeStats:
