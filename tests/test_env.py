@@ -15,11 +15,12 @@ from merge_env import ConfigError, MergeRampConfig, MergeRampEnv
 
 # The one warning both checkers give, by design: the action is the CAV's acceleration in m/s^2,
 # Box(-3, 2) as the paper specifies, not a normalised [-1, 1] box (RL users add RescaleAction).
-EXPECTED = "symmetric and normalized"
+# Headless, gymnasium's checker also tries render_mode="human", which warns that no window shows.
+EXPECTED = ("symmetric and normalized", "needs an interactive matplotlib backend")
 
 
 def unexpected(caught):
-    return [str(w.message) for w in caught if EXPECTED not in str(w.message)]
+    return [str(w.message) for w in caught if not any(e in str(w.message) for e in EXPECTED)]
 
 
 def test_gymnasium_env_checker_passes():

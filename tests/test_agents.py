@@ -1,0 +1,50 @@
+"""Baseline agents follow stable-baselines3's predict protocol."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from agents import available_agents, load_agent
+
+
+def test_registry_names_and_errors():
+    assert {"idm", "constant-speed"} <= set(available_agents())
+    with pytest.raises(ValueError, match="unknown agent"):
+        load_agent("teleport")
+
+
+@pytest.mark.parametrize("name", ["idm", "constant-speed"])
+def test_predict_single_and_batch(name):
+    env = gym.make("MergeRamp-v0")
+    agent = load_agent(name, env=env)
+    obs, _ = env.reset(seed=0)
+    action, state = agent.predict(obs)
+    assert action.shape == (1,) and env.action_space.contains(action) and state is None
+    batch, _ = agent.predict(np.stack([obs, obs, obs]), episode_start=np.ones(3, bool))
+    assert batch.shape == (3, 1) and np.all(batch == action)
+    with pytest.raises(ValueError, match="shape"):
+        agent.predict(np.zeros(5))
+
+
+def test_evaluate_policy_runs_single_and_vectorised():
+    from stable_baselines3.common.monitor import Monitor
+
+    env = Monitor(gym.make("MergeRamp-v0"))
+    mean, std = evaluate_policy(load_agent("idm", env=env), env, n_eval_episodes=3)
+    assert np.isfinite(mean)
+    from stable_baselines3.common.env_util import make_vec_env
+
+    venv = make_vec_env("MergeRamp-v0", n_envs=2, seed=0)
+    mean, _ = evaluate_policy(load_agent("idm", config=env.unwrapped.config), venv, n_eval_episodes=4)
+    assert np.isfinite(mean)
+
+
+def test_idm_slows_behind_a_virtual_leader_and_is_free_otherwise():
+    agent = load_agent("idm")
+    leader_close = np.array([30.0, 12.0, 0.0, 35.0, 8.0, 0.0])
+    no_leader = np.array([30.0, 12.0, 0.0, 20.0, 8.0, 0.0])
+    a_close, _ = agent.predict(leader_close)
+    a_free, _ = agent.predict(no_leader)
+    assert a_close[0] == -3.0  # clipped hard braking
+    assert a_free[0] > 0.0
