@@ -5,6 +5,13 @@ length-1 array costs more than the arithmetic itself); the vector environment st
 with numpy arrays.  Both call the same functions in :mod:`merge_env.dynamics`,
 :mod:`merge_env.driver` and :mod:`merge_env.metrics`, which take the back-end as ``xp``.
 
+``update_where(cond, old, fn, *args)`` is ``where(cond, fn(*args), old)`` for tuples of values,
+evaluating ``fn`` only where ``cond`` holds: the numpy back-end passes it the subset of the
+arguments, which pays for rare cases (three real roots, a vehicle crossing a point this step).
+
+``on_pair(fn, a, b)`` is ``(fn(a), fn(b))``; the numpy back-end makes it one call on the stacked
+pair, which halves the number of array operations.
+
 Transcendental functions of the scalar back-end are numpy's own ufuncs applied to Python
 floats, so that a single env and a vector env produce bit-identical trajectories (``math.acos``
 and ``math.cbrt`` differ from numpy's in the last bit for a fraction of inputs).
@@ -34,6 +41,34 @@ def _take_array(names, index):
     return np.asarray(names, dtype=object)[index]
 
 
+def _clip_array(x, lo, hi):
+    return np.minimum(np.maximum(x, lo), hi)  # np.clip's Python wrapper costs more than this
+
+
+def _on_pair(fn, a, b):
+    return fn(a), fn(b)
+
+
+def _on_pair_array(fn, a, b):
+    out = fn(np.stack([a, b]))
+    return out[0], out[1]
+
+
+def _update_where(cond, old, fn, *args):
+    return fn(*args) if cond else old
+
+
+def _update_where_array(cond, old, fn, *args):
+    idx = np.flatnonzero(cond)
+    if len(idx) == 0:
+        return old
+    new = fn(*(a[idx] if np.ndim(a) else a for a in args))
+    out = tuple(np.array(o, dtype=np.float64) for o in old)
+    for o, n in zip(out, new):
+        o[idx] = n
+    return out
+
+
 def _scalar(fn):
     return lambda x: float(fn(x))
 
@@ -52,6 +87,8 @@ SCALAR = SimpleNamespace(
     abs=abs,
     isnan=math.isnan,
     logical_not=lambda a: not a,
+    update_where=_update_where,
+    on_pair=_on_pair,
     take=_take,
     nan=math.nan,
 )
@@ -67,10 +104,12 @@ NUMPY = SimpleNamespace(
     where=np.where,
     minimum=np.minimum,
     maximum=np.maximum,
-    clip=np.clip,
+    clip=_clip_array,
     abs=np.abs,
     isnan=np.isnan,
     logical_not=np.logical_not,
+    update_where=_update_where_array,
+    on_pair=_on_pair_array,
     take=_take_array,
     nan=np.nan,
 )

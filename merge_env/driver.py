@@ -171,14 +171,15 @@ class DriverModel:
         b = z + dt * v - self.z_c
         # dJ/du = 2 (alpha u + beta) - 2 w3 c (b + c u) / (a + (b + c u)^2); times the denominator
         # this is a cubic with leading coefficient alpha c^2 > 0.
-        alpha = w1 + w2 * dt * dt
+        alpha = w1 + w2 * (dt * dt)
         beta = w2 * dt * (v - v_ref)
         ab = a + b * b
+        w3c = w3 * c
         r_small, r_large = extreme_real_roots(
-            alpha * c * c,
+            alpha * (c * c),
             (2.0 * alpha * b + beta * c) * c,
-            alpha * ab + 2.0 * beta * b * c - w3 * c * c,
-            beta * ab - w3 * c * b,
+            alpha * ab + (2.0 * c) * beta * b - w3c * c,
+            beta * ab - w3c * b,
             xp,
         )
         # dJ/du has the sign of the cubic, so the cost's local minima are its smallest and largest
@@ -186,6 +187,7 @@ class DriverModel:
         lo, hi = self.feasible_interval(v, xp)
         u_small = xp.clip(r_small, lo, hi)
         u_large = xp.clip(r_large, lo, hi)
-        j_small = self.cost(u_small, z, v, z_other, v_other, w1, w2, w3, v_ref, xp)
-        j_large = self.cost(u_large, z, v, z_other, v_other, w1, w2, w3, v_ref, xp)
+        j_small, j_large = xp.on_pair(
+            lambda u: self.cost(u, z, v, z_other, v_other, w1, w2, w3, v_ref, xp), u_small, u_large
+        )
         return xp.where(j_large < j_small, u_large, u_small)

@@ -11,6 +11,7 @@ from gymnasium import spaces
 
 from merge_env.backend import SCALAR
 from merge_env.config import MergeRampConfig, make_config
+from merge_env.driver import Driver
 from merge_env.metrics import episode_metrics
 from merge_env.scenario import Scenario
 
@@ -93,10 +94,11 @@ class MergeRampEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode; ``options`` may fix ``"state": (z1, v1, z2, v2)`` and ``"driver"``."""
         super().reset(seed=seed)
-        (z1, v1, z2, v2), driver = self.scenario.initial_conditions(self.np_random, options)
-        self.driver = driver
-        self._driver_args = (driver.w1, driver.w2, driver.w3, driver.v_ref)
-        self._driver_info = driver.to_dict()
+        state, driver = self.scenario.initial_conditions(self.scenario.draw([self.np_random]), options)
+        z1, v1, z2, v2 = (float(x) for x in state[:, 0])
+        self._driver_args = tuple(float(x) for x in driver[:, 0])
+        self.driver = Driver(*self._driver_args[:2], v_ref=self._driver_args[3], w3=self._driver_args[2])
+        self._driver_info = self.driver.to_dict()
         self._state = (z1, v1, 0.0, z2, v2, 0.0)
         self._stats = self.scenario.initial_stats(z1, z2, SCALAR)
         self._done = False

@@ -34,6 +34,10 @@ def crossing_time(z, v, u, target, dt, xp=NUMPY):
     return xp.where(denom > 0.0, 2.0 * s / xp.where(denom > 0.0, denom, 1.0), dt)
 
 
+def _time_reached(t0, z, v, u, target, dt, xp):
+    return (t0 + crossing_time(z, v, u, target, dt, xp),)
+
+
 class EpisodeStats(NamedTuple):
     """Running statistics of an episode; every field is a float or an array of them."""
 
@@ -70,7 +74,7 @@ def update_stats(stats: EpisodeStats, prev, nxt, distance, u1_prev, z_c, z_end, 
 
     def first_reach(t_prev, z, v, u, zn, target):
         now = (z < target) & (zn >= target) & xp.isnan(t_prev)
-        return xp.where(now, t0 + crossing_time(z, v, u, target, dt, xp), t_prev)
+        return xp.update_where(now, (t_prev,), _time_reached, t0, z, v, u, target, dt, xp)[0]
 
     return EpisodeStats(
         steps=stats.steps + 1.0,

@@ -8,7 +8,7 @@ produce the same trajectories bit for bit.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, NamedTuple
+from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -52,29 +52,48 @@ class Scenario:
         c = config
         d = c.driver_distribution
         self._lows = np.array([c.init_z1[0], c.init_v1[0], c.init_z2[0], c.init_v2[0], *d.lows])
-        self._highs = np.array([c.init_z1[1], c.init_v1[1], c.init_z2[1], c.init_v2[1], *d.highs])
+        highs = np.array([c.init_z1[1], c.init_v1[1], c.init_z2[1], c.init_v2[1], *d.highs])
+        self._spans = highs - self._lows
 
-    def initial_conditions(
-        self, rng: np.random.Generator, options: Mapping[str, Any] | None = None
-    ) -> tuple[tuple[float, float, float, float], Driver]:
-        """``((z1, v1, z2, v2), driver)`` for a new episode.
+    def draw(self, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        """The seven uniforms that define a new episode, one row per generator: (n, 7).
 
-        Seven uniforms are always drawn, whatever ``options`` fixes, so that a seed names the
-        same episodes with or without a replayed state or driver.
+        Columns: initial ``z1, v1, z2, v2``, then ``log10 w1, log10 w2, v_ref``.  They are always
+        drawn, whatever reset options fix, so that a seed names the same episodes with or
+        without a replayed state or driver.  (The same values as ``rng.uniform(lows, highs)``,
+        without its per-call argument checks.)
         """
-        draws = rng.uniform(self._lows, self._highs)
-        options = dict(options or {})
-        unknown = set(options) - set(RESET_OPTIONS)
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; valid are {list(RESET_OPTIONS)}")
-        if options.get("state") is not None:
-            state = self.validate_state(options["state"])
+        unit = np.stack([rng.random(len(self._lows)) for rng in rngs])
+        return self._lows + self._spans * unit
+
+    def initial_conditions(self, draws: np.ndarray, options: Mapping[str, Any] | None = None):
+        """Initial ``(z1, v1, z2, v2)`` and driver ``(w1, w2, w3, v_ref)`` for a batch of episodes.
+
+        Args:
+            draws: (n, 7) rows of :meth:`draw`.
+            options: reset options applied to every row: ``"state"`` and/or ``"driver"``.
+
+        Returns:
+            ``(state, driver)``, float64 arrays of shape (4, n) each.  Single and vector envs both
+            come through here, so their episodes agree to the last bit.
+        """
+        n = len(draws)
+        state = draws[:, :4].T.copy()
+        fixed = self.config.fixed_driver
+        if fixed is not None:
+            driver = np.tile([[fixed.w1], [fixed.w2], [fixed.w3], [fixed.v_ref]], (1, n))
         else:
-            state = tuple(float(x) for x in draws[:4])
-        if options.get("driver") is not None:
-            driver = _as_driver(options["driver"])
-        else:
-            driver = self.config.fixed_driver or self.config.driver_distribution.from_unit_draws(draws[4:])
+            w3 = np.full(n, self.config.driver_distribution.w3)
+            driver = np.stack([10.0 ** draws[:, 4], 10.0 ** draws[:, 5], w3, draws[:, 6]])
+        if options:
+            unknown = set(options) - set(RESET_OPTIONS)
+            if unknown:
+                raise ValueError(f"unknown reset option(s) {sorted(unknown)}; valid are {list(RESET_OPTIONS)}")
+            if options.get("state") is not None:
+                state[:] = np.array(self.validate_state(options["state"]))[:, None]
+            if options.get("driver") is not None:
+                d = _as_driver(options["driver"])
+                driver[:] = np.array([d.w1, d.w2, d.w3, d.v_ref])[:, None]
         return state, driver
 
     def validate_state(self, state) -> tuple[float, float, float, float]:

@@ -64,7 +64,7 @@ class MergeRampVectorEnv(VectorEnv):
         self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
         self._state = np.zeros((6, n))
         self._driver = np.ones((4, n))
-        self._stats = EpisodeStats(*np.zeros((len(EpisodeStats._fields), n)))
+        self._stats = EpisodeStats(*np.zeros((len(EpisodeStats._fields), n)))  # rows are views
         self._needs_reset = np.ones(n, dtype=bool)
         self._started = False
 
@@ -98,13 +98,26 @@ class MergeRampVectorEnv(VectorEnv):
         return seeds
 
     def _reset_envs(self, mask: np.ndarray, options: dict) -> None:
-        for i in np.flatnonzero(mask):
-            (z1, v1, z2, v2), d = self.scenario.initial_conditions(self._rngs[i], _options_for(options, i, self.num_envs))
-            self._state[:, i] = (z1, v1, 0.0, z2, v2, 0.0)
-            self._driver[:, i] = (d.w1, d.w2, d.w3, d.v_ref)
-        fresh = self.scenario.initial_stats(self._state[0], self._state[3], NUMPY)
-        self._stats = EpisodeStats(*(np.where(mask, f, s) for f, s in zip(fresh, self._stats)))
-        self._needs_reset &= ~mask
+        idx = np.flatnonzero(mask)
+        if len(idx) == 0:
+            return
+        draws = self.scenario.draw([self._rngs[i] for i in idx])
+        if _is_batched(options, self.num_envs):
+            pairs = [self.scenario.initial_conditions(draws[k : k + 1], _options_for(options, i)) for k, i in enumerate(idx)]
+            state = np.concatenate([p[0] for p in pairs], axis=1)
+            driver = np.concatenate([p[1] for p in pairs], axis=1)
+        else:
+            state, driver = self.scenario.initial_conditions(draws, options)
+        z1, v1, z2, v2 = state
+        zeros = np.zeros(len(idx))
+        self._state[:, idx] = np.stack([z1, v1, zeros, z2, v2, zeros])
+        self._driver[:, idx] = driver
+        fresh = self.scenario.initial_stats(z1, z2, NUMPY)
+        for field, value in zip(self._stats, fresh):
+            field[idx] = value
+        self._needs_reset[idx] = False
+        # Drivers change only here; step infos share this snapshot instead of copying each step.
+        self._driver_view = {k: self._driver[i].copy() for i, k in enumerate(("w1", "w2", "w3", "v_ref"))}
 
     # ------------------------------------------------------------------------------------ step
     def step(self, actions):
@@ -113,65 +126,60 @@ class MergeRampVectorEnv(VectorEnv):
             raise RuntimeError("call reset() before step()")
         u = _batched_action(actions, self.num_envs)
         lo, hi = self.config.cav_accel
-        u_box = np.clip(u, lo, hi)
-        resetting = self._needs_reset.copy()
-        if resetting.any() and self.autoreset_mode is AutoresetMode.DISABLED:
+        u_box = NUMPY.clip(u, lo, hi)
+        resetting = self._needs_reset
+        if self.autoreset_mode is AutoresetMode.DISABLED and resetting.any():
             raise RuntimeError(
                 f"sub-envs {np.flatnonzero(resetting).tolist()} have ended; with autoreset DISABLED, "
                 "reset them with reset(options={'reset_mask': mask})"
             )
         out = self.scenario.step(tuple(self._state), self._stats, u_box, tuple(self._driver), NUMPY)
         live = ~resetting
-        self._state = np.where(live, np.stack(out.state), self._state)
-        self._stats = EpisodeStats(*(np.where(live, a, b) for a, b in zip(out.stats, self._stats)))
+        # Sub-envs due for a NEXT_STEP reset were stepped along with the rest (cheaper than
+        # masking every array); _reset_envs overwrites them below.
+        self._state = np.stack(out.state)
+        self._stats = EpisodeStats(*out.stats)
         terminated = (out.collision | out.reached_end) & live
         truncated = ~terminated & live & (self._stats.steps >= self.config.max_episode_steps)
         done = terminated | truncated
-        terms = {k: np.where(live, v, 0.0) for k, v in out.reward_terms.items()}
+        terms = {k: v * live for k, v in out.reward_terms.items()}
         reward = terms["control"] + terms["speed"] + terms["unsafe"] + terms["collision"]
         info = {
-            "state": self._state.T.copy(),
-            "driver": self._driver_info(),
             "reward_terms": terms,
             "action_clipped": (u_box != u) & live,
             "speed_limited": out.speed_limited & live,
         }
         if done.any():
             info.update(self._metrics_info(done))
-        obs = self._observation()
         if self.autoreset_mode is AutoresetMode.NEXT_STEP:
-            if resetting.any():
-                self._reset_envs(resetting, {})
-                obs = self._observation()
-                info["state"] = self._state.T.copy()
-                info["driver"] = self._driver_info()
+            self._reset_envs(resetting, {})
             self._needs_reset = done
-        elif self.autoreset_mode is AutoresetMode.SAME_STEP:
-            if done.any():
-                info["final_obs"], info["_final_obs"] = obs, done
-                self._reset_envs(done, {})
-                obs = self._observation()
-                info["state"] = self._state.T.copy()
-                info["driver"] = self._driver_info()
-        else:
+        elif self.autoreset_mode is AutoresetMode.SAME_STEP and done.any():
+            info["final_obs"], info["_final_obs"] = self._observation(), done
+            self._reset_envs(done, {})
+        elif self.autoreset_mode is AutoresetMode.DISABLED:
             self._needs_reset = done
-        return obs, reward, terminated, truncated, info
+        info["state"] = self._state.T.copy()
+        info["driver"] = self._driver_view
+        return self._observation(), reward, terminated, truncated, info
 
     # ------------------------------------------------------------------------------ helpers
     def _observation(self) -> np.ndarray:
         return self._state.T.astype(np.float32)
 
-    def _driver_info(self) -> dict[str, np.ndarray]:
-        return {k: self._driver[i].copy() for i, k in enumerate(("w1", "w2", "w3", "v_ref"))}
-
     def _reset_info(self) -> dict[str, Any]:
-        return {"state": self._state.T.copy(), "driver": self._driver_info()}
+        return {"state": self._state.T.copy(), "driver": self._driver_view}
 
     def _metrics_info(self, done: np.ndarray) -> dict[str, np.ndarray]:
-        metrics = episode_metrics(self._stats, self.config.r_safe, self.config.r_collision, NUMPY)
+        """Metrics of the sub-envs in ``done``, as (N,) arrays with their gymnasium ``_name`` masks."""
+        idx = np.flatnonzero(done)
+        finished = EpisodeStats(*(field[idx] for field in self._stats))
+        metrics = episode_metrics(finished, self.config.r_safe, self.config.r_collision, NUMPY)
         info: dict[str, np.ndarray] = {}
         for name, value in metrics.items():
-            info[name] = np.asarray(value)
+            full = np.zeros(self.num_envs, dtype=value.dtype)
+            full[idx] = value
+            info[name] = full
             info["_" + name] = done
         return info
 
@@ -186,14 +194,20 @@ def _batched_action(actions, n: int) -> np.ndarray:
     return arr
 
 
-def _options_for(options: dict, i: int, n: int) -> dict:
+def _is_batched(options: dict, n: int) -> bool:
+    """Whether ``options`` give per-sub-env values (a (N, 4) state or (N,) driver arrays)."""
+    state = options.get("state")
+    driver = options.get("driver")
+    return (state is not None and np.ndim(state) == 2) or (
+        isinstance(driver, dict) and any(np.ndim(v) > 0 for v in driver.values())
+    )
+
+
+def _options_for(options: dict, i: int) -> dict:
     """The reset options of sub-env ``i`` from batched or shared values."""
-    out = {}
-    if options.get("state") is not None:
-        state = np.asarray(options["state"], dtype=np.float64)
-        out["state"] = state[i] if state.shape == (n, 4) else state
-    if options.get("driver") is not None:
+    out = dict(options)  # unknown keys are rejected by Scenario.initial_conditions
+    if options.get("state") is not None and np.ndim(options["state"]) == 2:
+        out["state"] = np.asarray(options["state"], dtype=np.float64)[i]
+    if isinstance(options.get("driver"), dict):
         out["driver"] = {k: (np.asarray(v).reshape(-1)[i] if np.ndim(v) else v) for k, v in options["driver"].items()}
-    for key in set(options) - {"state", "driver"}:
-        out[key] = options[key]  # unknown keys are rejected by Scenario.initial_conditions
     return out

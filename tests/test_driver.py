@@ -165,3 +165,23 @@ def test_distribution_samples_within_ranges():
     assert lw1.min() >= -2 and lw1.max() <= 2 and lw1.min() < -1.5 and lw1.max() > 1.5
     assert vr.min() >= 10 and vr.max() <= 16
     assert all(d.w3 == 1e3 for d in drivers)
+
+
+def test_extreme_real_roots_against_numpy_roots():
+    from merge_env.cubic import extreme_real_roots
+
+    rng = np.random.default_rng(4)
+    # Cubics from chosen real roots (three real) and from random coefficients (often one).
+    r = np.sort(rng.uniform(-50, 50, (500, 3)), axis=1)
+    a3 = rng.uniform(1e-4, 2.0, 500)
+    three = (a3, -a3 * r.sum(1), a3 * (r[:, 0] * r[:, 1] + r[:, 0] * r[:, 2] + r[:, 1] * r[:, 2]), -a3 * r.prod(1))
+    lo, hi = extreme_real_roots(*three)
+    np.testing.assert_allclose(lo, r[:, 0], atol=1e-7)
+    np.testing.assert_allclose(hi, r[:, 2], atol=1e-7)
+    coeffs = rng.normal(0, 1, (500, 4))
+    coeffs[:, 0] = np.abs(coeffs[:, 0]) + 0.1
+    lo, hi = extreme_real_roots(*coeffs.T)
+    for k in range(500):
+        roots = np.roots(coeffs[k])
+        real = roots[np.abs(roots.imag) < 1e-9].real
+        assert lo[k] == pytest.approx(real.min(), abs=1e-8) and hi[k] == pytest.approx(real.max(), abs=1e-8)

@@ -1,0 +1,82 @@
+"""Env steps per second: MergeRamp-v0 and its vector env against Pendulum-v1, in one process.
+
+    python benchmarks/env_speed.py [--steps 50000] [--num-envs 1024] [--repeats 5]
+
+Each env is timed with random actions (resetting when an episode ends), through
+``gymnasium.make`` with its default wrappers.  Timings interleave the envs over ``--repeats``
+rounds and keep each one's best round, so that load on a shared machine hits all alike.
+Targets: single env >= 0.4x Pendulum-v1; vector env (aggregate) >= 25x Pendulum-v1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import merge_env  # noqa: F401
+
+SINGLE_TARGET, VECTOR_TARGET = 0.4, 25.0
+
+
+def single_env_rate(env_id: str, steps: int, **kwargs) -> float:
+    env = gym.make(env_id, **kwargs)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(1000)]
+    start = time.perf_counter()
+    for k in range(steps):
+        _, _, terminated, truncated, _ = env.step(actions[k % 1000])
+        if terminated or truncated:
+            env.reset()
+    rate = steps / (time.perf_counter() - start)
+    env.close()
+    return rate
+
+
+def vector_env_rate(num_envs: int, steps: int) -> float:
+    venv = gym.make_vec("MergeRamp-v0", num_envs=num_envs)
+    venv.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-3.0, 2.0, (16, num_envs, 1)).astype(np.float32)
+    start = time.perf_counter()
+    for k in range(steps):
+        venv.step(actions[k % 16])
+    return steps * num_envs / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=50_000, help="single-env steps per round")
+    parser.add_argument("--num-envs", type=int, default=1024, help="vector env size")
+    parser.add_argument("--repeats", type=int, default=5, help="rounds; the best of each is kept")
+    args = parser.parse_args()
+    vector_steps = max(args.steps // args.num_envs * 4, 50)
+    jobs = {
+        "Pendulum-v1": lambda: single_env_rate("Pendulum-v1", args.steps),
+        "MergeRamp-v0": lambda: single_env_rate("MergeRamp-v0", args.steps),
+        f"MergeRamp-v0 vector N={args.num_envs}": lambda: vector_env_rate(args.num_envs, vector_steps),
+    }
+    if importlib.util.find_spec("highway_env") is not None:
+        import highway_env  # noqa: F401
+
+        jobs["highway-env merge-v0"] = lambda: single_env_rate("merge-v0", 300)
+    best = {name: 0.0 for name in jobs}
+    for _ in range(args.repeats):
+        for name, job in jobs.items():
+            best[name] = max(best[name], job())
+    ref = best["Pendulum-v1"]
+    print(f"{'env':34s} {'steps/s':>12s} {'x Pendulum-v1':>14s}")
+    for name, rate in best.items():
+        print(f"{name:34s} {rate:12,.0f} {rate / ref:14.2f}")
+    single = best["MergeRamp-v0"] / ref
+    vector = best[f"MergeRamp-v0 vector N={args.num_envs}"] / ref
+    print(f"single env {single:.2f}x (target >= {SINGLE_TARGET}x): {'met' if single >= SINGLE_TARGET else 'NOT met'}")
+    print(f"vector env {vector:.1f}x (target >= {VECTOR_TARGET}x): {'met' if vector >= VECTOR_TARGET else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()
