@@ -43,5 +43,27 @@ def _idm(env=None, config=None, **params) -> Agent:
     return IDMAgent(config_of(env, config), IDMParams(**params))
 
 
+def _mpc(predictor: str, default_j_max: int):
+    def factory(env=None, config=None, rho: float = 1.0, solver: str = "ipopt", j_max: int = default_j_max, **mpc):
+        from agents.impc import IterativeMPCAgent
+        from agents.mpc_problem import MPCConfig
+        from agents.predictors import ConstantVelocityPredictor, OraclePredictor
+        from agents.solvers import make_solver
+
+        scenario = config_of(env, config)
+        mpc_cfg = MPCConfig.from_env(scenario, rho=rho, **mpc)
+        if predictor == "oracle":
+            if env is None:
+                raise ValueError("mpc-oracle needs the env it looks into: load_agent('mpc-oracle', env=env)")
+            make = lambda: OraclePredictor(env)  # noqa: E731
+        else:
+            make = lambda: ConstantVelocityPredictor(mpc_cfg.horizon, mpc_cfg.dt)  # noqa: E731
+        return IterativeMPCAgent(scenario, make, mpc_cfg, make_solver(solver, mpc_cfg), j_max=j_max)
+
+    return factory
+
+
 register_agent("constant-speed", _constant_speed)
 register_agent("idm", _idm)
+register_agent("mpc-cv", _mpc("cv", default_j_max=1))
+register_agent("mpc-oracle", _mpc("oracle", default_j_max=3))

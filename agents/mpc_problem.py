@@ -1,0 +1,144 @@
+"""The MPC problem of the paper's eq. 6-7: one definition for every solver, test and benchmark.
+
+For a horizon of ``H`` steps from the CAV's state ``(z0, v0)`` and a prediction ``(z2_hat, v2_hat)``
+of the HDV at steps ``1..H``::
+
+    minimise  sum_k  w1 u_k^2 + w2 (v_{k+1} - v_max)^2
+                     - w3 log((z_{k+1} - z_c + rho v_{k+1})^2 + (z2_hat_{k+1} - z_c + rho v2_hat_{k+1})^2 + eps)
+    subject to the double integrator, u_k in [u_min, u_max], v_{k+1} in [v_min, v_max].
+
+The objective is written once, over an array namespace whose ``log`` is numpy's or CasADi's, so
+that the same expression is evaluated by numpy and differentiated by CasADi.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from merge_env.config import MergeRampConfig
+from merge_env.dynamics import integrate
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Parameters of the MPC (DESIGN.md section 3; SI units).
+
+    Attributes:
+        horizon: H, steps of ``dt``.
+        dt: step, s.
+        omega1, omega2, omega3: weights of the acceleration, speed and conflict terms.
+        rho: look-ahead of the conflict term, s (the paper uses 0.6, 0.8, 1.0).
+        eps: regulariser in the log, m^2.
+        z_c: conflict point, m.
+        u_min, u_max: CAV acceleration bounds, m/s^2.
+        v_min, v_max: CAV speed bounds, m/s; ``v_max`` is also the speed the cost tracks.
+    """
+
+    horizon: int = 10
+    dt: float = 0.2
+    omega1: float = 1.0
+    omega2: float = 10.0
+    omega3: float = 1e3
+    rho: float = 1.0
+    eps: float = 1e-3
+    z_c: float = 70.0
+    u_min: float = -3.0
+    u_max: float = 2.0
+    v_min: float = 0.0
+    v_max: float = 14.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.horizon, int) and self.horizon >= 1):
+            raise ValueError(f"MPCConfig.horizon must be an integer >= 1, got {self.horizon!r}")
+        for name in ("dt", "omega3", "eps"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"MPCConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("omega1", "omega2", "rho"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"MPCConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        if not (self.u_min < 0 < self.u_max and 0 <= self.v_min < self.v_max):
+            raise ValueError(f"MPCConfig bounds are inconsistent: u in [{self.u_min}, {self.u_max}], v in [{self.v_min}, {self.v_max}]")
+
+    @classmethod
+    def from_env(cls, env_config: MergeRampConfig, **overrides) -> "MPCConfig":
+        """The MPC for a scenario: its step, conflict point and CAV bounds, plus ``overrides``."""
+        base = dict(
+            dt=env_config.dt,
+            z_c=env_config.conflict_point,
+            u_min=env_config.cav_accel[0],
+            u_max=env_config.cav_accel[1],
+            v_min=env_config.cav_speed[0],
+            v_max=env_config.cav_speed[1],
+        )
+        return cls(**{**base, **overrides})
+
+
+class MPCInstance(NamedTuple):
+    """The data of one MPC solve: CAV state (m, m/s) and HDV prediction (H,) at steps 1..H."""
+
+    z0: float
+    v0: float
+    z2_hat: np.ndarray
+    v2_hat: np.ndarray
+
+    def as_parameters(self) -> np.ndarray:
+        """``[z0, v0, z2_hat..., v2_hat...]``, the parameter vector of the compiled solvers."""
+        return np.concatenate([[self.z0, self.v0], self.z2_hat, self.v2_hat])
+
+
+def cav_rollout(z0, v0, u, dt: float):
+    """CAV positions and speeds at steps ``1..H`` of plan ``u`` (a list or array of H actions)."""
+    zs, vs = [], []
+    z, v = z0, v0
+    for uk in u:
+        z, v = integrate(z, v, uk, dt)
+        zs.append(z)
+        vs.append(v)
+    return zs, vs
+
+
+def objective_terms(u, z0, v0, z2_hat, v2_hat, cfg: MPCConfig, log=np.log):
+    """The stage costs ``l_k`` of plan ``u``; ``log`` is ``np.log`` or ``casadi.log``."""
+    zs, vs = cav_rollout(z0, v0, u, cfg.dt)
+    terms = []
+    for k in range(cfg.horizon):
+        own = zs[k] - cfg.z_c + cfg.rho * vs[k]
+        other = z2_hat[k] - cfg.z_c + cfg.rho * v2_hat[k]
+        dv = vs[k] - cfg.v_max
+        terms.append(
+            cfg.omega1 * u[k] * u[k] + cfg.omega2 * dv * dv - cfg.omega3 * log(own * own + other * other + cfg.eps)
+        )
+    return terms
+
+
+def objective(u, instance: MPCInstance, cfg: MPCConfig) -> float:
+    """The MPC objective of plan ``u`` (H,) in numpy."""
+    return float(sum(objective_terms(np.asarray(u, float), instance.z0, instance.v0, instance.z2_hat, instance.v2_hat, cfg)))
+
+
+def speeds(u, v0: float, dt: float) -> np.ndarray:
+    """CAV speeds at steps ``1..H`` of plan ``u``."""
+    return v0 + dt * np.cumsum(u)
+
+
+def bound_violation(u, v0: float, cfg: MPCConfig) -> float:
+    """Largest violation of the acceleration and speed bounds by plan ``u`` (0 when feasible)."""
+    u = np.asarray(u, float)
+    v = speeds(u, v0, cfg.dt)
+    return float(max(0.0, np.max(cfg.u_min - u), np.max(u - cfg.u_max), np.max(cfg.v_min - v), np.max(v - cfg.v_max)))
+
+
+def braking_plan(v0: float, cfg: MPCConfig) -> np.ndarray:
+    """Hard braking within the bounds: ``u_min`` until the CAV would stop, then what holds it at rest.
+
+    This is the documented fallback of every solver when no start converges.
+    """
+    u = np.empty(cfg.horizon)
+    v = v0
+    for k in range(cfg.horizon):
+        u[k] = min(cfg.u_max, max(cfg.u_min, (cfg.v_min - v) / cfg.dt))
+        v = v + cfg.dt * u[k]
+    return u

@@ -1,0 +1,149 @@
+"""MPC solvers behind one interface: ``solve(instance, guesses) -> Solution``.
+
+- ``ipopt``: CasADi ``nlpsol`` with IPOPT, compiled once per :class:`MPCConfig` with the state and
+  the HDV prediction as parameters: the reference.
+- ``sqp``: CasADi ``sqpmethod`` with qpOASES on the same problem, falling back to IPOPT for a
+  start where it reports failure.
+
+Every solver tries each initial guess (multi-start: passing before and after the HDV are separate
+local optima) and keeps the best plan that is feasible to 1e-8.  When none is, it returns
+:func:`~agents.mpc_problem.braking_plan` with ``fallback=True``; it never raises on a failed solve.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+
+from agents.mpc_problem import MPCConfig, MPCInstance, bound_violation, braking_plan, objective, objective_terms
+
+FEASIBILITY_TOL = 1e-8
+
+
+@dataclass
+class Solution:
+    """Result of one solve.
+
+    Attributes:
+        u: the plan (H,), m/s^2.
+        objective: its MPC objective.
+        success: whether some start converged to a feasible plan.
+        fallback: whether ``u`` is the braking fallback.
+        starts: how many starts converged.
+    """
+
+    u: np.ndarray
+    objective: float
+    success: bool
+    fallback: bool
+    starts: int = 0
+
+
+def default_guesses(cfg: MPCConfig, previous: np.ndarray | None = None) -> list[np.ndarray]:
+    """Initial guesses: the previous plan shifted by one step, hard braking, full acceleration."""
+    h = cfg.horizon
+    guesses = [] if previous is None else [np.append(previous[1:], previous[-1])]
+    return guesses + [np.full(h, cfg.u_min), np.full(h, cfg.u_max)]
+
+
+class CasadiSolver:
+    """An ``nlpsol`` built once for a config, solved from several starts."""
+
+    name = "casadi"
+
+    def __init__(self, cfg: MPCConfig, plugin: str, options: dict):
+        self.cfg = cfg
+        h = cfg.horizon
+        u = ca.SX.sym("u", h)
+        p = ca.SX.sym("p", 2 + 2 * h)
+        z0, v0, z2_hat, v2_hat = p[0], p[1], p[2 : 2 + h], p[2 + h :]
+        f = ca.sum1(ca.vertcat(*objective_terms([u[k] for k in range(h)], z0, v0, z2_hat, v2_hat, cfg, log=ca.log)))
+        g = v0 + cfg.dt * ca.cumsum(u)
+        self._solver = ca.nlpsol(self.name, plugin, {"x": u, "p": p, "f": f, "g": g}, options)
+        self._bounds = dict(lbx=np.full(h, cfg.u_min), ubx=np.full(h, cfg.u_max), lbg=np.full(h, cfg.v_min), ubg=np.full(h, cfg.v_max))
+
+    def solve_from(self, instance: MPCInstance, guess: np.ndarray) -> np.ndarray | None:
+        """The plan IPOPT/SQP converges to from ``guess``, or ``None`` if it failed or is infeasible."""
+        try:
+            out = self._solver(x0=np.clip(guess, self.cfg.u_min, self.cfg.u_max), p=instance.as_parameters(), **self._bounds)
+        except RuntimeError:
+            return None
+        u = np.clip(np.asarray(out["x"]).reshape(-1), self.cfg.u_min, self.cfg.u_max)
+        ok = self._solver.stats()["success"] and np.all(np.isfinite(u))
+        return u if ok and bound_violation(u, instance.v0, self.cfg) <= FEASIBILITY_TOL else None
+
+    def solve(self, instance: MPCInstance, guesses: Sequence[np.ndarray]) -> Solution:
+        """Best feasible plan over ``guesses``; the braking fallback if there is none."""
+        return best_of(self.cfg, instance, [self.solve_from(instance, g) for g in guesses])
+
+
+def best_of(cfg: MPCConfig, instance: MPCInstance, plans: Sequence[np.ndarray | None]) -> Solution:
+    """The lowest-objective plan among the converged ones (``None`` marks a failed start)."""
+    found = [(objective(u, instance, cfg), u) for u in plans if u is not None]
+    if not found:
+        u = braking_plan(instance.v0, cfg)
+        return Solution(u, objective(u, instance, cfg), success=False, fallback=True)
+    j, u = min(found, key=lambda item: item[0])
+    return Solution(u, j, success=True, fallback=False, starts=len(found))
+
+
+class IpoptSolver(CasadiSolver):
+    """The reference: IPOPT through CasADi, exact Hessian, tight tolerances."""
+
+    name = "ipopt"
+
+    def __init__(self, cfg: MPCConfig):
+        super().__init__(cfg, "ipopt", {
+            "print_time": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.tol": 1e-10,
+            "ipopt.max_iter": 300,
+            "ipopt.bound_relax_factor": 0.0,  # keep iterates inside the bounds exactly
+        })
+
+
+class SqpSolver(CasadiSolver):
+    """CasADi's ``sqpmethod`` with qpOASES (Hessian regularised where the problem is not convex),
+    falling back to IPOPT for a start where it fails."""
+
+    name = "sqp"
+
+    def __init__(self, cfg: MPCConfig):
+        super().__init__(cfg, "sqpmethod", {
+            "qpsol": "qpoases",
+            "qpsol_options": {"printLevel": "none", "error_on_fail": False},
+            "convexify_strategy": "regularize",
+            "max_iter": 100,
+            "tol_pr": 1e-10,
+            "tol_du": 1e-10,
+            "print_header": False,
+            "print_iteration": False,
+            "print_status": False,
+            "print_time": False,
+            "error_on_fail": False,
+        })
+        self._ipopt: IpoptSolver | None = None
+        self.ipopt_fallbacks = 0
+
+    def solve_from(self, instance: MPCInstance, guess: np.ndarray) -> np.ndarray | None:
+        u = super().solve_from(instance, guess)
+        if u is None:
+            self.ipopt_fallbacks += 1
+            self._ipopt = self._ipopt or IpoptSolver(self.cfg)
+            u = self._ipopt.solve_from(instance, guess)
+        return u
+
+
+SOLVERS = {"ipopt": IpoptSolver, "sqp": SqpSolver}
+
+
+def make_solver(name: str, cfg: MPCConfig) -> CasadiSolver:
+    """The solver called ``name`` (``ipopt`` or ``sqp``) for ``cfg``."""
+    try:
+        return SOLVERS[name](cfg)
+    except KeyError:
+        raise ValueError(f"unknown MPC solver {name!r}; choose one of {sorted(SOLVERS)}") from None
