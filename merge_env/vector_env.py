@@ -102,7 +102,7 @@ class MergeRampVectorEnv(VectorEnv):
         if len(idx) == 0:
             return
         draws = self.scenario.draw([self._rngs[i] for i in idx])
-        if _is_batched(options, self.num_envs):
+        if _is_batched(options):
             pairs = [self.scenario.initial_conditions(draws[k : k + 1], _options_for(options, i)) for k, i in enumerate(idx)]
             state = np.concatenate([p[0] for p in pairs], axis=1)
             driver = np.concatenate([p[1] for p in pairs], axis=1)
@@ -127,7 +127,7 @@ class MergeRampVectorEnv(VectorEnv):
         u = _batched_action(actions, self.num_envs)
         lo, hi = self.config.cav_accel
         u_box = NUMPY.clip(u, lo, hi)
-        resetting = self._needs_reset
+        resetting = self._needs_reset.copy()
         if self.autoreset_mode is AutoresetMode.DISABLED and resetting.any():
             raise RuntimeError(
                 f"sub-envs {np.flatnonzero(resetting).tolist()} have ended; with autoreset DISABLED, "
@@ -194,7 +194,7 @@ def _batched_action(actions, n: int) -> np.ndarray:
     return arr
 
 
-def _is_batched(options: dict, n: int) -> bool:
+def _is_batched(options: dict) -> bool:
     """Whether ``options`` give per-sub-env values (a (N, 4) state or (N,) driver arrays)."""
     state = options.get("state")
     driver = options.get("driver")
