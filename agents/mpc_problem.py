@@ -142,3 +142,22 @@ def braking_plan(v0: float, cfg: MPCConfig) -> np.ndarray:
         u[k] = min(cfg.u_max, max(cfg.u_min, (cfg.v_min - v) / cfg.dt))
         v = v + cfg.dt * u[k]
     return u
+
+
+def random_instances(n: int, cfg: MPCConfig, seed: int = 0) -> list[MPCInstance]:
+    """Random MPC instances against a constant-velocity HDV, for tests and benchmarks.
+
+    Half of them time both vehicles to reach ``z_c`` within 0.5-2.5 s, where passing before and
+    after the HDV are competing local optima.
+    """
+    rng = np.random.default_rng(seed)
+    k = np.arange(1, cfg.horizon + 1)
+    out = []
+    for i in range(n):
+        v0, v2 = rng.uniform(cfg.v_min, cfg.v_max), rng.uniform(0.0, 16.0)
+        if i % 2:
+            z0, z2 = cfg.z_c - v0 * rng.uniform(0.5, 2.5), cfg.z_c - v2 * rng.uniform(0.5, 2.5)
+        else:
+            z0, z2 = rng.uniform(0.0, cfg.z_c + 10.0), rng.uniform(0.0, cfg.z_c + 10.0)
+        out.append(MPCInstance(z0, v0, z2 + cfg.dt * k * v2, np.full(cfg.horizon, v2)))
+    return out

@@ -11,20 +11,15 @@ Targets of the MPC issue: sqp <= 0.2 ms median a solve; decision time <= 1 ms me
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 import time
 
 import gymnasium as gym
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
-from test_mpc import instances  # noqa: E402  (the same instance generator as the tests)
-
-import merge_env  # noqa: E402,F401
-from agents import load_agent  # noqa: E402
-from agents.mpc_problem import MPCConfig  # noqa: E402
-from agents.solvers import make_solver  # noqa: E402
+import merge_env  # noqa: F401
+from agents import load_agent
+from agents.mpc_problem import MPCConfig, random_instances
+from agents.solvers import make_solver
 
 
 def timed(fn) -> float:
@@ -40,7 +35,7 @@ def main() -> None:
     cfg = MPCConfig()
     solvers = {name: make_solver(name, cfg) for name in ("ipopt", "sqp")}
     times = {f"{name} {mode}": [] for name in solvers for mode in ("cold", "warm")}
-    for inst in instances(args.instances, seed=1):
+    for inst in random_instances(args.instances, cfg, seed=1):
         opt = solvers["ipopt"].solve_from(inst, np.zeros(cfg.horizon))
         warm = np.zeros(cfg.horizon) if opt is None else np.append(opt[1:], opt[-1])
         for name, solver in solvers.items():

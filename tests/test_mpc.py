@@ -8,30 +8,15 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 from agents import load_agent
-from agents.mpc_problem import MPCConfig, MPCInstance, bound_violation, braking_plan, objective
+from agents.mpc_problem import MPCConfig, bound_violation, braking_plan, objective, random_instances
 from agents.solvers import CasadiSolver, default_guesses, make_solver
 
 CFG = MPCConfig()
 
 
-def instances(n, seed=0):
-    """Random CAV/HDV states, half of them timed to meet near the conflict point."""
-    rng = np.random.default_rng(seed)
-    k = np.arange(1, CFG.horizon + 1)
-    out = []
-    for i in range(n):
-        v0, v2 = rng.uniform(0, 14), rng.uniform(0, 16)
-        if i % 2:  # both due at z_c within 0.5-2.5 s: the two local optima compete
-            z0, z2 = 70 - v0 * rng.uniform(0.5, 2.5), 70 - v2 * rng.uniform(0.5, 2.5)
-        else:
-            z0, z2 = rng.uniform(0, 80), rng.uniform(0, 80)
-        out.append(MPCInstance(z0, v0, z2 + CFG.dt * k * v2, np.full(CFG.horizon, v2)))
-    return out
-
-
 def test_sqp_matches_ipopt_on_300_instances():
     ipopt, sqp = make_solver("ipopt", CFG), make_solver("sqp", CFG)
-    for inst in instances(300):
+    for inst in random_instances(300, CFG):
         guesses = default_guesses(CFG) + [np.zeros(CFG.horizon)]
         ref, fast = ipopt.solve(inst, guesses), sqp.solve(inst, guesses)
         assert ref.success and fast.success
