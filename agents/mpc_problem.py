@@ -19,7 +19,8 @@ from typing import NamedTuple
 import numpy as np
 
 from merge_env.config import MergeRampConfig
-from merge_env.dynamics import integrate
+from merge_env.backend import SCALAR
+from merge_env.dynamics import feasible_interval, integrate
 
 
 @dataclass(frozen=True)
@@ -121,7 +122,7 @@ def objective(u, instance: MPCInstance, cfg: MPCConfig) -> float:
 
 def speeds(u, v0: float, dt: float) -> np.ndarray:
     """CAV speeds at steps ``1..H`` of plan ``u``."""
-    return v0 + dt * np.cumsum(u)
+    return np.array(cav_rollout(0.0, v0, u, dt)[1])
 
 
 def bound_violation(u, v0: float, cfg: MPCConfig) -> float:
@@ -137,10 +138,10 @@ def braking_plan(v0: float, cfg: MPCConfig) -> np.ndarray:
     This is the documented fallback of every solver when no start converges.
     """
     u = np.empty(cfg.horizon)
-    v = v0
+    z, v = 0.0, v0
     for k in range(cfg.horizon):
-        u[k] = min(cfg.u_max, max(cfg.u_min, (cfg.v_min - v) / cfg.dt))
-        v = v + cfg.dt * u[k]
+        u[k] = feasible_interval(v, cfg.u_min, cfg.u_max, cfg.v_min, cfg.v_max, cfg.dt, SCALAR)[0]
+        z, v = integrate(z, v, u[k], cfg.dt)
     return u
 
 

@@ -18,7 +18,15 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 
-from agents.mpc_problem import MPCConfig, MPCInstance, bound_violation, braking_plan, objective, objective_terms
+from agents.mpc_problem import (
+    MPCConfig,
+    MPCInstance,
+    bound_violation,
+    braking_plan,
+    cav_rollout,
+    objective,
+    objective_terms,
+)
 
 FEASIBILITY_TOL = 1e-8
 
@@ -60,8 +68,9 @@ class CasadiSolver:
         u = ca.SX.sym("u", h)
         p = ca.SX.sym("p", 2 + 2 * h)
         z0, v0, z2_hat, v2_hat = p[0], p[1], p[2 : 2 + h], p[2 + h :]
-        f = ca.sum1(ca.vertcat(*objective_terms([u[k] for k in range(h)], z0, v0, z2_hat, v2_hat, cfg, log=ca.log)))
-        g = v0 + cfg.dt * ca.cumsum(u)
+        plan = [u[k] for k in range(h)]
+        f = ca.sum1(ca.vertcat(*objective_terms(plan, z0, v0, z2_hat, v2_hat, cfg, log=ca.log)))
+        g = ca.vertcat(*cav_rollout(z0, v0, plan, cfg.dt)[1])  # speeds at steps 1..H
         self._solver = ca.nlpsol(self.name, plugin, {"x": u, "p": p, "f": f, "g": g}, options)
         self._bounds = dict(lbx=np.full(h, cfg.u_min), ubx=np.full(h, cfg.u_max), lbg=np.full(h, cfg.v_min), ubg=np.full(h, cfg.v_max))
 
