@@ -14,6 +14,7 @@ from merge_env.config import MergeRampConfig, make_config
 from merge_env.driver import Driver
 from merge_env.metrics import episode_metrics
 from merge_env.scenario import Scenario
+from merge_env.reward import total_reward
 
 
 def observation_space(config: MergeRampConfig) -> spaces.Box:
@@ -129,7 +130,7 @@ class MergeRampEnv(gym.Env):
             info.update(self.episode_metrics())
         if self.render_mode == "human":
             self.render()
-        reward = terms["control"] + terms["speed"] + terms["unsafe"] + terms["collision"]
+        reward = total_reward(terms)
         return np.array(self._state, dtype=np.float32), reward, terminated, truncated, info
 
     def episode_metrics(self) -> dict[str, Any]:

@@ -21,3 +21,8 @@ def reward_terms(u1, v1_next, distance, config: MergeRampConfig) -> dict:
         "unsafe": -r.unsafe_penalty * (distance < config.r_safe),
         "collision": -r.collision_penalty * (distance < config.r_collision),
     }
+
+
+def total_reward(terms: dict):
+    """The reward: the sum of its terms (floats or arrays)."""
+    return terms["control"] + terms["speed"] + terms["unsafe"] + terms["collision"]

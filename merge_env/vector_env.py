@@ -14,6 +14,7 @@ from merge_env.config import MergeRampConfig, make_config
 from merge_env.env import action_space, observation_space
 from merge_env.metrics import EpisodeStats, episode_metrics
 from merge_env.scenario import Scenario
+from merge_env.reward import total_reward
 
 
 class MergeRampVectorEnv(VectorEnv):
@@ -143,7 +144,7 @@ class MergeRampVectorEnv(VectorEnv):
         truncated = ~terminated & live & (self._stats.steps >= self.config.max_episode_steps)
         done = terminated | truncated
         terms = {k: v * live for k, v in out.reward_terms.items()}
-        reward = terms["control"] + terms["speed"] + terms["unsafe"] + terms["collision"]
+        reward = total_reward(terms)
         info = {
             "reward_terms": terms,
             "action_clipped": (u_box != u) & live,
