@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Callable
-
 import numpy as np
 
 from agents.base import Agent
-from agents.mpc_problem import MPCConfig, MPCInstance
+from agents.mpc_problem import MPCConfig
 from agents.predictors import Predictor
-from agents.solvers import CasadiSolver, default_guesses
 from merge_env.config import MergeRampConfig
 
 
@@ -17,61 +14,60 @@ class IterativeMPCAgent(Agent):
     """At each step: with ``u^(0) = 0``, repeat ``j_max`` times: predict the HDV against
     ``u^(j-1)``, solve the MPC for ``u^(j)``; apply the first action of ``u^(j_max)``.
 
-    Each solve starts from the previous step's plan shifted, hard braking, full acceleration and
-    ``u^(j-1)``.  A failed solve applies the braking fallback; :attr:`last_info` reports it per call
-    and :attr:`fallbacks` counts them.
+    Each solve starts from the previous step's plan shifted (zeros at an episode's start), hard
+    braking, full acceleration and ``u^(j-1)``; a batch of observations is one ``solve_batch``
+    call per iteration, so the ``batched`` solver handles a whole vector env at once.  A failed
+    solve applies the braking fallback; :attr:`last_info` reports it per call and
+    :attr:`fallbacks` counts them.
 
     Args:
         config: the scenario.
-        make_predictor: builds one predictor per episode slot of a batch.
+        predictor: the model of the HDV, serving every episode of a batch.
         mpc: the MPC parameters.
-        solver: a solver built for ``mpc``.
+        solver: a solver built for ``mpc`` (see :func:`agents.solvers.make_solver`).
         j_max: iterations of predict-then-solve per step (>= 1).
+        batch_solver: the solver for batches of more than one observation (default ``solver``).
     """
 
-    def __init__(self, config: MergeRampConfig, make_predictor: Callable[[], Predictor], mpc: MPCConfig,
-                 solver: CasadiSolver, j_max: int = 1):
+    def __init__(self, config: MergeRampConfig, predictor: Predictor, mpc: MPCConfig, solver,
+                 j_max: int = 1, batch_solver=None):
         super().__init__(config)
         if not (isinstance(j_max, int) and j_max >= 1):
             raise ValueError(f"j_max must be an integer >= 1, got {j_max!r}")
-        self.mpc, self.solver, self.j_max = mpc, solver, j_max
-        self._make_predictor = make_predictor
-        self._predictors: list[Predictor] = []
-        self._plans: list[np.ndarray | None] = []
+        self.mpc, self.predictor, self.solver, self.j_max = mpc, predictor, solver, j_max
+        self.batch_solver = solver if batch_solver is None else batch_solver
+        self._previous = np.zeros((0, mpc.horizon))  # each slot's last plan (zeros: none yet)
         self.fallbacks = 0
         self.solves = 0
         self.last_info: dict = {}
 
     def act(self, observations: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
-        n = len(observations)
-        if len(self._predictors) != n:
-            self._predictors = [self._make_predictor() for _ in range(n)]
-            self._plans = [None] * n
+        n, h = len(observations), self.mpc.horizon
+        if len(self._previous) != n:
+            self._previous = np.zeros((n, h))
             episode_start = np.ones(n, bool)
-        actions, failed, objectives = np.empty(n), np.zeros(n, bool), np.empty(n)
-        for i, obs in enumerate(observations):
-            predictor = self._predictors[i]
-            if episode_start[i]:
-                predictor.reset(obs)
-                self._plans[i] = None
-            predictor.update(obs)
-            plan = np.zeros(self.mpc.horizon)
-            for _ in range(self.j_max):
-                z2_hat, v2_hat = predictor.predict(obs, plan)
-                guesses = default_guesses(self.mpc, self._plans[i]) + [plan]
-                solution = self.solver.solve(MPCInstance(float(obs[0]), float(obs[1]), z2_hat, v2_hat), guesses)
-                plan = solution.u
-                self.solves += 1
-                failed[i] |= solution.fallback
-            self._plans[i] = plan
-            actions[i], objectives[i] = plan[0], solution.objective
+        self._previous[episode_start] = 0.0
+        self.predictor.reset(observations, episode_start)
+        self.predictor.update(observations)
+        solver = self.solver if n == 1 else self.batch_solver
+        z0, v0 = observations[:, 0], observations[:, 1]
+        shifted = np.concatenate([self._previous[:, 1:], self._previous[:, -1:]], axis=1)
+        fixed = [shifted, np.full((n, h), self.mpc.u_min), np.full((n, h), self.mpc.u_max)]
+        plans, failed = np.zeros((n, h)), np.zeros(n, bool)
+        for _ in range(self.j_max):
+            z2_hat, v2_hat = self.predictor.predict(observations, plans)
+            solution = solver.solve_batch(z0, v0, z2_hat, v2_hat, np.stack(fixed + [plans], axis=1))
+            plans = solution.u
+            failed |= solution.fallback
+            self.solves += n
+        self._previous = plans
         self.fallbacks += int(failed.sum())
-        self.last_info = {"solver_failed": failed, "objective": objectives, "fallbacks_total": self.fallbacks}
-        return actions
+        self.last_info = {"solver_failed": failed, "objective": solution.objective, "fallbacks_total": self.fallbacks}
+        return plans[:, 0].copy()
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
         """SB3's protocol; without ``episode_start``, a call continues the episodes already seen."""
-        if episode_start is None and self._predictors:
+        if episode_start is None and len(self._previous):
             n = 1 if np.ndim(observation) == 1 else len(observation)
-            episode_start = np.zeros(n, bool) if n == len(self._predictors) else None
+            episode_start = np.zeros(n, bool) if n == len(self._previous) else None
         return super().predict(observation, state, episode_start, deterministic)

@@ -19,7 +19,6 @@ from typing import NamedTuple
 import numpy as np
 
 from merge_env.config import MergeRampConfig
-from merge_env.backend import SCALAR
 from merge_env.dynamics import feasible_interval, integrate
 
 
@@ -101,18 +100,37 @@ def cav_rollout(z0, v0, u, dt: float):
     return zs, vs
 
 
+def conflict_offset(z, v, cfg: MPCConfig):
+    """``z - z_c + rho v``: how far ahead of the conflict point a vehicle will be ``rho`` s later, m."""
+    return z - cfg.z_c + cfg.rho * v
+
+
+def stage_cost(u, v, own, other, cfg: MPCConfig, log=np.log):
+    """``l_k`` from the CAV's action ``u_k``, its speed ``v_{k+1}`` and both conflict offsets at ``k+1``."""
+    dv = v - cfg.v_max
+    return cfg.omega1 * u * u + cfg.omega2 * dv * dv - cfg.omega3 * log(own * own + other * other + cfg.eps)
+
+
+def stage_cost_derivatives(u, v, own, other, cfg: MPCConfig):
+    """First and second partial derivatives of :func:`stage_cost` in ``(u, v, own)``.
+
+    Returns:
+        ``(d_u, d_v, d_own, dd_own)``; the second derivatives in ``u`` and ``v`` are the
+        constants ``2 omega1`` and ``2 omega2`` and the mixed ones are zero.
+    """
+    r = own * own + other * other + cfg.eps
+    d_own = -2.0 * cfg.omega3 * own / r
+    dd_own = -2.0 * cfg.omega3 * (r - 2.0 * own * own) / (r * r)
+    return 2.0 * cfg.omega1 * u, 2.0 * cfg.omega2 * (v - cfg.v_max), d_own, dd_own
+
+
 def objective_terms(u, z0, v0, z2_hat, v2_hat, cfg: MPCConfig, log=np.log):
     """The stage costs ``l_k`` of plan ``u``; ``log`` is ``np.log`` or ``casadi.log``."""
     zs, vs = cav_rollout(z0, v0, u, cfg.dt)
-    terms = []
-    for k in range(cfg.horizon):
-        own = zs[k] - cfg.z_c + cfg.rho * vs[k]
-        other = z2_hat[k] - cfg.z_c + cfg.rho * v2_hat[k]
-        dv = vs[k] - cfg.v_max
-        terms.append(
-            cfg.omega1 * u[k] * u[k] + cfg.omega2 * dv * dv - cfg.omega3 * log(own * own + other * other + cfg.eps)
-        )
-    return terms
+    return [
+        stage_cost(u[k], vs[k], conflict_offset(zs[k], vs[k], cfg), conflict_offset(z2_hat[k], v2_hat[k], cfg), cfg, log)
+        for k in range(cfg.horizon)
+    ]
 
 
 def objective(u, instance: MPCInstance, cfg: MPCConfig) -> float:
@@ -132,17 +150,26 @@ def bound_violation(u, v0: float, cfg: MPCConfig) -> float:
     return float(max(0.0, np.max(cfg.u_min - u), np.max(u - cfg.u_max), np.max(cfg.v_min - v), np.max(v - cfg.v_max)))
 
 
-def braking_plan(v0: float, cfg: MPCConfig) -> np.ndarray:
+def feasible_plan(u, v0, cfg: MPCConfig):
+    """Plan ``u`` with each action clipped, in turn, to what keeps the speed within its bounds.
+
+    ``u`` is (H,) or (H, B) with ``v0`` scalar or (B,): a batch of plans lies along the last axis.
+    """
+    out = np.array(u, dtype=float)
+    v = v0
+    for k in range(cfg.horizon):
+        lo, hi = feasible_interval(v, cfg.u_min, cfg.u_max, cfg.v_min, cfg.v_max, cfg.dt)
+        out[k] = np.clip(out[k], lo, hi)
+        v = integrate(0.0, v, out[k], cfg.dt)[1]
+    return out
+
+
+def braking_plan(v0, cfg: MPCConfig) -> np.ndarray:
     """Hard braking within the bounds: ``u_min`` until the CAV would stop, then what holds it at rest.
 
     This is the documented fallback of every solver when no start converges.
     """
-    u = np.empty(cfg.horizon)
-    z, v = 0.0, v0
-    for k in range(cfg.horizon):
-        u[k] = feasible_interval(v, cfg.u_min, cfg.u_max, cfg.v_min, cfg.v_max, cfg.dt, SCALAR)[0]
-        z, v = integrate(z, v, u[k], cfg.dt)
-    return u
+    return feasible_plan(np.full((cfg.horizon,) + np.shape(v0), cfg.u_min), v0, cfg)
 
 
 def random_instances(n: int, cfg: MPCConfig, seed: int = 0) -> list[MPCInstance]:

@@ -1,7 +1,11 @@
 """Predictors of the HDV's future ``(z2_hat, v2_hat)`` at steps ``1..H``, as MPC plug-ins.
 
-The protocol: ``reset(observation)`` at an episode's start, ``update(observation)`` with each new
-observation, ``predict(observation, plan)`` given the CAV's planned accelerations (H,).
+A predictor serves a batch of ``n`` episodes at once (``n = 1`` for a single env):
+
+- ``reset(observations, mask)`` where episodes start (``mask`` (n,) bools);
+- ``update(observations)`` with each new observation ``y_t`` (n, 6);
+- ``predict(observations, plans)`` given the CAV's planned accelerations (n, H), returning the
+  predicted HDV positions and speeds, each (n, H).
 """
 
 from __future__ import annotations
@@ -10,17 +14,17 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from merge_env.backend import SCALAR
+from merge_env.backend import NUMPY
 
 
 class Predictor(Protocol):
     """What the iterative MPC needs from a model of the HDV."""
 
-    def reset(self, observation: np.ndarray) -> None: ...
+    def reset(self, observations: np.ndarray, mask: np.ndarray) -> None: ...
 
-    def update(self, observation: np.ndarray) -> None: ...
+    def update(self, observations: np.ndarray) -> None: ...
 
-    def predict(self, observation: np.ndarray, plan: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+    def predict(self, observations: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 class ConstantVelocityPredictor:
@@ -29,47 +33,49 @@ class ConstantVelocityPredictor:
     def __init__(self, horizon: int, dt: float):
         self._k_dt = dt * np.arange(1, horizon + 1)
 
-    def reset(self, observation: np.ndarray) -> None:
+    def reset(self, observations: np.ndarray, mask: np.ndarray) -> None:
         pass
 
-    def update(self, observation: np.ndarray) -> None:
+    def update(self, observations: np.ndarray) -> None:
         pass
 
-    def predict(self, observation: np.ndarray, plan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        z2, v2 = float(observation[3]), float(observation[4])
-        return z2 + self._k_dt * v2, np.full(len(self._k_dt), v2)
+    def predict(self, observations: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        z2, v2 = observations[:, 3:4], observations[:, 4:5]
+        return z2 + self._k_dt * v2, np.repeat(v2, len(self._k_dt), axis=1)
 
 
 class OraclePredictor:
-    """The env's own HDV driver rolled out against the plan: privileged, an upper bound.
+    """The env's own HDV drivers rolled out against the plans: privileged, an upper bound.
 
     It steps the env's :class:`~merge_env.scenario.Scenario` from the env's exact float64 state
-    with the current episode's true driver, so its prediction is what the env will do if the CAV
+    with each episode's true driver, so its prediction is what the env will do if the CAV
     follows the plan.
 
     Args:
-        env: a MergeRamp-v0 env (wrapped or not) whose current episode is being controlled.
+        env: the MergeRamp-v0 env (wrapped or not) or :class:`~merge_env.vector_env.MergeRampVectorEnv`
+            whose episodes are being controlled.
     """
 
     def __init__(self, env: Any):
-        self._env = env.unwrapped
-        if not hasattr(self._env, "scenario") or not hasattr(self._env, "driver"):
-            raise ValueError("the oracle predictor needs a single MergeRamp-v0 env (env=...), not a vector env")
+        self._env = getattr(env, "unwrapped", env)
+        if not all(hasattr(type(self._env), a) for a in ("state", "driver_parameters")):
+            raise ValueError("the oracle predictor needs a MergeRamp-v0 env or MergeRampVectorEnv (env=...)")
 
-    def reset(self, observation: np.ndarray) -> None:
+    def reset(self, observations: np.ndarray, mask: np.ndarray) -> None:
         pass
 
-    def update(self, observation: np.ndarray) -> None:
+    def update(self, observations: np.ndarray) -> None:
         pass
 
-    def predict(self, observation: np.ndarray, plan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def predict(self, observations: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         env = self._env
-        d = env.driver
-        driver = (d.w1, d.w2, d.w3, d.v_ref)
-        state = tuple(float(x) for x in env.state)
-        stats = env.scenario.initial_stats(state[0], state[3], SCALAR)
-        z2_hat, v2_hat = np.empty(len(plan)), np.empty(len(plan))
-        for k, u in enumerate(plan):
-            state, stats = env.scenario.step(state, stats, float(u), driver, SCALAR)[:2]
-            z2_hat[k], v2_hat[k] = state[3], state[4]
+        state = tuple(np.asarray(env.state, float).reshape(-1, 6).T)
+        driver = tuple(np.asarray(env.driver_parameters, float).reshape(4, -1))
+        if len(state[0]) != len(plans):
+            raise ValueError(f"the oracle's env runs {len(state[0])} episodes but {len(plans)} plans were given")
+        stats = env.scenario.initial_stats(state[0], state[3], NUMPY)
+        z2_hat, v2_hat = np.empty(plans.shape), np.empty(plans.shape)
+        for k in range(plans.shape[1]):
+            state, stats = env.scenario.step(state, stats, plans[:, k], driver, NUMPY)[:2]
+            z2_hat[:, k], v2_hat[:, k] = state[3], state[4]
         return z2_hat, v2_hat

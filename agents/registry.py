@@ -44,7 +44,7 @@ def _idm(env=None, config=None, **params) -> Agent:
 
 
 def _mpc(predictor: str, default_j_max: int):
-    def factory(env=None, config=None, rho: float = 1.0, solver: str = "ipopt", j_max: int = default_j_max, **mpc):
+    def factory(env=None, config=None, rho: float = 1.0, solver: str = "auto", j_max: int = default_j_max, **mpc):
         from agents.impc import IterativeMPCAgent
         from agents.mpc_problem import MPCConfig
         from agents.predictors import ConstantVelocityPredictor, OraclePredictor
@@ -55,10 +55,13 @@ def _mpc(predictor: str, default_j_max: int):
         if predictor == "oracle":
             if env is None:
                 raise ValueError("mpc-oracle needs the env it looks into: load_agent('mpc-oracle', env=env)")
-            make = lambda: OraclePredictor(env)  # noqa: E731
+            model = OraclePredictor(env)
         else:
-            make = lambda: ConstantVelocityPredictor(mpc_cfg.horizon, mpc_cfg.dt)  # noqa: E731
-        return IterativeMPCAgent(scenario, make, mpc_cfg, make_solver(solver, mpc_cfg), j_max=j_max)
+            model = ConstantVelocityPredictor(mpc_cfg.horizon, mpc_cfg.dt)
+        if solver == "auto":  # SQP for one episode, the batched solver for a batch of them
+            return IterativeMPCAgent(scenario, model, mpc_cfg, make_solver("sqp", mpc_cfg), j_max=j_max,
+                                     batch_solver=make_solver("batched", mpc_cfg))
+        return IterativeMPCAgent(scenario, model, mpc_cfg, make_solver(solver, mpc_cfg), j_max=j_max)
 
     return factory
 

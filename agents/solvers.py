@@ -4,16 +4,22 @@
   the HDV prediction as parameters: the reference.
 - ``sqp``: CasADi ``sqpmethod`` with qpOASES on the same problem, falling back to IPOPT for a
   start where it reports failure.
+- ``batched``: :class:`agents.batched_solver.BatchedSolver`, a numpy barrier-Newton method over
+  many problems at once.
 
-Every solver tries each initial guess (multi-start: passing before and after the HDV are separate
+All have ``solve(instance, guesses) -> Solution`` for one problem and ``solve_batch(z0, v0, z2_hat,
+v2_hat, guesses) -> BatchSolution`` for many.  Every solver tries each initial guess (multi-start: passing before and after the HDV are separate
 local optima) and keeps the best plan that is feasible to 1e-8.  When none is, it returns
 :func:`~agents.mpc_problem.braking_plan` with ``fallback=True``; it never raises on a failed solve.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 from dataclasses import dataclass
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import casadi as ca
 import numpy as np
@@ -50,6 +56,15 @@ class Solution:
     starts: int = 0
 
 
+class BatchSolution(NamedTuple):
+    """Results for ``n`` problems: plans (n, H) in m/s^2, objectives (n,), and (n,) flags."""
+
+    u: np.ndarray
+    objective: np.ndarray
+    success: np.ndarray
+    fallback: np.ndarray
+
+
 def default_guesses(cfg: MPCConfig, previous: np.ndarray | None = None) -> list[np.ndarray]:
     """Initial guesses: the previous plan shifted by one step, hard braking, full acceleration."""
     h = cfg.horizon
@@ -71,7 +86,8 @@ class CasadiSolver:
         plan = [u[k] for k in range(h)]
         f = ca.sum1(ca.vertcat(*objective_terms(plan, z0, v0, z2_hat, v2_hat, cfg, log=ca.log)))
         g = ca.vertcat(*cav_rollout(z0, v0, plan, cfg.dt)[1])  # speeds at steps 1..H
-        self._solver = ca.nlpsol(self.name, plugin, {"x": u, "p": p, "f": f, "g": g}, options)
+        with _native_stdout_silenced():  # qpOASES prints its licence banner on construction
+            self._solver = ca.nlpsol(self.name, plugin, {"x": u, "p": p, "f": f, "g": g}, options)
         self._bounds = dict(lbx=np.full(h, cfg.u_min), ubx=np.full(h, cfg.u_max), lbg=np.full(h, cfg.v_min), ubg=np.full(h, cfg.v_max))
 
     def solve_from(self, instance: MPCInstance, guess: np.ndarray) -> np.ndarray | None:
@@ -87,6 +103,40 @@ class CasadiSolver:
     def solve(self, instance: MPCInstance, guesses: Sequence[np.ndarray]) -> Solution:
         """Best feasible plan over ``guesses``; the braking fallback if there is none."""
         return best_of(self.cfg, instance, [self.solve_from(instance, g) for g in guesses])
+
+    def solve_batch(self, z0, v0, z2_hat, v2_hat, guesses) -> BatchSolution:
+        """``n`` problems one after the other (arguments as :meth:`BatchedSolver.solve_batch`);
+        a guess repeated within a problem is solved once."""
+        out = [self.solve(MPCInstance(float(z0[i]), float(v0[i]), z2_hat[i], v2_hat[i]), _distinct(guesses[i]))
+               for i in range(len(z0))]
+        return BatchSolution(np.array([s.u for s in out]), np.array([s.objective for s in out]),
+                             np.array([s.success for s in out]), np.array([s.fallback for s in out]))
+
+
+@contextlib.contextmanager
+def _native_stdout_silenced():
+    """Send what compiled code writes to file descriptor 1 to /dev/null for the block."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no usable descriptor 1 (some embedded interpreters): nothing to silence
+        yield
+        return
+    with open(os.devnull, "w") as null:
+        os.dup2(null.fileno(), 1)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
+
+
+def _distinct(guesses: np.ndarray) -> list[np.ndarray]:
+    kept: list[np.ndarray] = []
+    for g in guesses:
+        if not any(np.array_equal(g, k) for k in kept):
+            kept.append(g)
+    return kept
 
 
 def best_of(cfg: MPCConfig, instance: MPCInstance, plans: Sequence[np.ndarray | None]) -> Solution:
@@ -147,12 +197,17 @@ class SqpSolver(CasadiSolver):
         return u
 
 
-SOLVERS = {"ipopt": IpoptSolver, "sqp": SqpSolver}
+SOLVER_NAMES = ("batched", "ipopt", "sqp")
 
 
-def make_solver(name: str, cfg: MPCConfig) -> CasadiSolver:
-    """The solver called ``name`` (``ipopt`` or ``sqp``) for ``cfg``."""
-    try:
-        return SOLVERS[name](cfg)
-    except KeyError:
-        raise ValueError(f"unknown MPC solver {name!r}; choose one of {sorted(SOLVERS)}") from None
+def make_solver(name: str, cfg: MPCConfig):
+    """The solver called ``name`` (``ipopt``, ``sqp`` or ``batched``) for ``cfg``."""
+    if name == "ipopt":
+        return IpoptSolver(cfg)
+    if name == "sqp":
+        return SqpSolver(cfg)
+    if name == "batched":
+        from agents.batched_solver import BatchedSolver  # it builds on this module
+
+        return BatchedSolver(cfg)
+    raise ValueError(f"unknown MPC solver {name!r}; choose one of {list(SOLVER_NAMES)}")

@@ -1,11 +1,14 @@
-"""MPC solve times side by side, in one process: IPOPT (the reference) and SQP, cold and warm.
+"""MPC solve times side by side, in one process: IPOPT (the reference), SQP and the batched solver.
 
     python benchmarks/mpc_speed.py [--instances 200]
 
-Per instance each solver runs once from a cold guess (zeros) and once warm-started from IPOPT's
-optimum shifted by one step, as in a receding horizon.  Also the iterative agent's decision
-time with the constant-velocity predictor at j_max = 3 (multi-start: 4 starts a solve).
-Targets of the MPC issue: sqp <= 0.2 ms median a solve; decision time <= 1 ms median.
+Per instance IPOPT and SQP run once from a cold guess (zeros) and once warm-started from IPOPT's
+optimum shifted by one step, as in a receding horizon.  The batched solver takes N = 1, 100 and
+1000 problems at once, from the two cold starts of the agent (hard braking, full acceleration);
+its time per problem is compared with IPOPT's time per start.  Also the iterative agent's
+decision time with the constant-velocity predictor at j_max = 3 (4 starts a solve).
+Targets of the MPC issue: sqp <= 0.2 ms median a solve; batched <= 50 us a problem at N = 1000;
+decision time <= 1 ms median.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import numpy as np
 import merge_env  # noqa: F401
 from agents import load_agent
 from agents.mpc_problem import MPCConfig, random_instances
-from agents.solvers import make_solver
+from agents.solvers import default_guesses, make_solver
 
 
 def timed(fn) -> float:
@@ -41,11 +44,32 @@ def main() -> None:
         for name, solver in solvers.items():
             times[f"{name} cold"].append(timed(lambda: solver.solve_from(inst, np.zeros(cfg.horizon))))
             times[f"{name} warm"].append(timed(lambda: solver.solve_from(inst, warm)))
+    batched = make_solver("batched", cfg)
+    per_problem = {}
+    for n in (1, 100, 1000):
+        instances = random_instances(n, cfg, seed=2)
+        data = [np.array([getattr(i, f) for i in instances]) for f in ("z0", "v0", "z2_hat", "v2_hat")]
+        guesses = np.array([default_guesses(cfg)] * n)
+        per_problem[n] = min(timed(lambda: batched.solve_batch(*data, guesses)) for _ in range(3)) / n
+    decisions = {name: decision_times(name) for name in ("sqp", "batched")}
+    ref = np.median(times["ipopt cold"])
+    print(f"{'solver':26s} {'median ms':>10s} {'p95 ms':>8s} {'x IPOPT cold':>13s}")
+    for name, t in times.items():
+        print(f"{name:26s} {1e3 * np.median(t):10.3f} {1e3 * np.percentile(t, 95):8.3f} {ref / np.median(t):13.2f}")
+    for n, t in per_problem.items():
+        print(f"{f'batched N={n} (per problem)':26s} {1e3 * t:10.3f} {'':8s} {ref / t:13.2f}   (2 starts a problem)")
+    for name, d in decisions.items():
+        print(f"{f'mpc-cv j_max=3 ({name})':26s} {1e3 * np.median(d):10.3f} {1e3 * np.percentile(d, 95):8.3f}"
+              f" {ref / np.median(d):13.2f}   (decision: 3 solves x 4 starts)")
+
+
+def decision_times(solver: str, steps: int = 200) -> list[float]:
+    """Seconds per ``predict`` of mpc-cv (j_max = 3) driving one env for ``steps`` steps."""
     env = gym.make("MergeRamp-v0")
-    agent = load_agent("mpc-cv", env=env, j_max=3, solver="sqp")
+    agent = load_agent("mpc-cv", env=env, j_max=3, solver=solver)
     obs, _ = env.reset(seed=0)
     decisions, start = [], np.array([True])
-    for _ in range(200):
+    for _ in range(steps):
         t0 = time.perf_counter()
         action, _ = agent.predict(obs, episode_start=start)
         decisions.append(time.perf_counter() - t0)
@@ -53,13 +77,7 @@ def main() -> None:
         start = np.array([terminated or truncated])
         if terminated or truncated:
             obs, _ = env.reset()
-    ref = np.median(times["ipopt cold"])
-    print(f"{'solver':22s} {'median ms':>10s} {'p95 ms':>8s} {'x IPOPT cold':>13s}")
-    for name, t in times.items():
-        print(f"{name:22s} {1e3 * np.median(t):10.3f} {1e3 * np.percentile(t, 95):8.3f} {ref / np.median(t):13.2f}")
-    print(f"{'mpc-cv j_max=3 (sqp)':22s} {1e3 * np.median(decisions):10.3f} {1e3 * np.percentile(decisions, 95):8.3f}"
-          f" {ref / np.median(decisions):13.2f}   (decision: 3 solves x 4 starts)")
-
+    return decisions
 
 if __name__ == "__main__":
     main()

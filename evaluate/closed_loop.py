@@ -3,7 +3,8 @@
     python -m evaluate.closed_loop --agents mpc-cv mpc-oracle idm --rho 0.6 1.0 --episodes 1000 --json out.json
 
 Episode ``i`` is ``reset(seed=seed + i)`` for every agent and every rho, so rows differ only by
-the controller (common random numbers).
+the controller (common random numbers).  Episodes run in a vector env, ``--n-envs`` at a time;
+the results do not depend on that number.
 """
 
 from __future__ import annotations
@@ -11,26 +12,26 @@ from __future__ import annotations
 import argparse
 import time
 
-import gymnasium as gym
 import numpy as np
-from tqdm import tqdm
 
-import merge_env  # noqa: F401
 from agents import load_agent
 from evaluate.io import write_json
-from evaluate.simulate import run_episode
+from evaluate.rollouts import run_vectorised
+from merge_env.config import default_config
 
 MPC_AGENTS = ("mpc-cv", "mpc-oracle")
 
 
-def evaluate_agent(name: str, episodes: int, seed: int = 0, **agent_kwargs) -> dict:
+def evaluate_agent(name: str, episodes: int, seed: int = 0, n_envs: int = 250, **agent_kwargs) -> dict:
     """Unsafe %, collision %, mean travel time (s) and energy (m^2/s^3) of one agent."""
-    env = gym.make("MergeRamp-v0")
-    agent = load_agent(name, env=env, **agent_kwargs)
-    rows = []
+    agents = []
+
+    def make(env):
+        agents.append(load_agent(name, env=env, **agent_kwargs))
+        return agents[-1]
+
     start = time.perf_counter()
-    for i in tqdm(range(episodes), desc=f"{name} {agent_kwargs}", leave=False):
-        rows.append(run_episode(env, agent, seed=seed + i).metrics)
+    rows = run_vectorised(make, range(seed, seed + episodes), default_config(), n_envs=n_envs)
     travel = np.array([m["travel_time"] for m in rows], float)
     return {
         "agent": name,
@@ -41,7 +42,7 @@ def evaluate_agent(name: str, episodes: int, seed: int = 0, **agent_kwargs) -> d
         "mean_travel_time": float(np.nanmean(travel)),
         "finished": int(np.sum(np.isfinite(travel))),
         "mean_energy": float(np.mean([m["energy"] for m in rows])),
-        "fallbacks": int(getattr(agent, "fallbacks", 0)),
+        "fallbacks": int(getattr(agents[0], "fallbacks", 0)),
         "seconds": time.perf_counter() - start,
     }
 
@@ -52,14 +53,15 @@ def main() -> None:
     parser.add_argument("--rho", nargs="+", type=float, default=[0.6, 1.0])
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--solver", default="ipopt")
+    parser.add_argument("--solver", default="auto", help="ipopt, sqp, batched, or auto (batched for a batch)")
+    parser.add_argument("--n-envs", type=int, default=250, help="episodes stepped together")
     parser.add_argument("--json", metavar="PATH")
     args = parser.parse_args()
     results = []
     for name in args.agents:
         for rho in args.rho if name in MPC_AGENTS else [None]:
             kwargs = {} if rho is None else {"rho": rho, "solver": args.solver}
-            results.append(evaluate_agent(name, args.episodes, args.seed, **kwargs))
+            results.append(evaluate_agent(name, args.episodes, args.seed, args.n_envs, **kwargs))
             r = results[-1]
             print(f"{name:12s} rho={rho!s:4s} unsafe {r['unsafe_pct']:5.1f} %  collision {r['collision_pct']:5.1f} %  "
                   f"travel {r['mean_travel_time']:6.2f} s  energy {r['mean_energy']:6.2f}  fallbacks {r['fallbacks']}  "

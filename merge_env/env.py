@@ -144,6 +144,11 @@ class MergeRampEnv(gym.Env):
         """The current ``y_t`` at float64."""
         return np.array(self._state)
 
+    @property
+    def driver_parameters(self) -> np.ndarray:
+        """The current HDV driver's ``(w1, w2, w3, v_ref)``: privileged, for oracles and tests."""
+        return np.array(self._driver_args, dtype=float)
+
     def render(self):
         """A top-down frame (``rgb_array``: an ``(H, W, 3)`` uint8 array) or a window (``human``)."""
         if self.render_mode is None:

@@ -164,6 +164,16 @@ class MergeRampVectorEnv(VectorEnv):
         info["driver"] = self._driver_view
         return self._observation(), reward, terminated, truncated, info
 
+    @property
+    def state(self) -> np.ndarray:
+        """The sub-envs' current ``y_t`` (N, 6) at float64."""
+        return self._state.T.copy()
+
+    @property
+    def driver_parameters(self) -> np.ndarray:
+        """The HDV drivers' ``(w1, w2, w3, v_ref)`` (4, N): privileged, for oracles and tests."""
+        return self._driver.copy()
+
     # ------------------------------------------------------------------------------ helpers
     def _observation(self) -> np.ndarray:
         return self._state.T.astype(np.float32)

@@ -8,21 +8,73 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 from agents import load_agent
-from agents.mpc_problem import MPCConfig, bound_violation, braking_plan, objective, random_instances
+from agents.batched_solver import BatchedSolver, batched_cholesky_solve
+from agents.mpc_problem import (
+    MPCConfig,
+    bound_violation,
+    braking_plan,
+    objective,
+    random_instances,
+    stage_cost,
+    stage_cost_derivatives,
+)
 from agents.solvers import CasadiSolver, default_guesses, make_solver
 
 CFG = MPCConfig()
 
 
-def test_sqp_matches_ipopt_on_300_instances():
+def _arrays(instances):
+    return tuple(np.array([getattr(i, f) for i in instances]) for f in ("z0", "v0", "z2_hat", "v2_hat"))
+
+
+def test_fast_solvers_match_ipopt_on_300_instances():
+    instances = random_instances(300, CFG)
+    guesses = np.array([default_guesses(CFG) + [np.zeros(CFG.horizon)]] * len(instances))
     ipopt, sqp = make_solver("ipopt", CFG), make_solver("sqp", CFG)
-    for inst in random_instances(300, CFG):
-        guesses = default_guesses(CFG) + [np.zeros(CFG.horizon)]
-        ref, fast = ipopt.solve(inst, guesses), sqp.solve(inst, guesses)
-        assert ref.success and fast.success
-        assert fast.objective <= ref.objective + 1e-6 * abs(ref.objective)
-        assert bound_violation(fast.u, inst.v0, CFG) <= 1e-8
-        assert fast.objective == pytest.approx(objective(fast.u, inst, CFG))
+    batched = make_solver("batched", CFG).solve_batch(*_arrays(instances), guesses)
+    assert batched.success.all()
+    for i, inst in enumerate(instances):
+        ref = ipopt.solve(inst, list(guesses[i]))
+        assert ref.success
+        for u, j in ((sqp.solve(inst, list(guesses[i])).u, None), (batched.u[i], batched.objective[i])):
+            assert objective(u, inst, CFG) <= ref.objective + 1e-6 * abs(ref.objective), i
+            assert bound_violation(u, inst.v0, CFG) <= 1e-8
+            if j is not None:
+                assert j == pytest.approx(objective(u, inst, CFG), rel=1e-12)
+
+
+def test_batched_solver_gives_each_problem_its_own_answer():
+    instances = random_instances(6, CFG, seed=5)
+    solver = make_solver("batched", CFG)
+    guesses = np.array([default_guesses(CFG)] * 6)
+    together = solver.solve_batch(*_arrays(instances), guesses)
+    for i, inst in enumerate(instances):
+        alone = solver.solve(inst, list(guesses[i]))
+        np.testing.assert_allclose(alone.u, together.u[i], atol=1e-9)
+
+
+def test_batched_cholesky_solves_and_flags_indefinite_matrices():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(50, 10, 10))
+    a = a @ a.transpose(0, 2, 1) + np.eye(10)
+    a[7] -= 100 * np.eye(10)  # not positive definite
+    b = rng.normal(size=(50, 10))
+    x, ok = batched_cholesky_solve(np.ascontiguousarray(a.transpose(1, 2, 0)), b.T.copy())
+    assert ok.sum() == 49 and not ok[7]
+    np.testing.assert_allclose(x.T[ok], np.linalg.solve(a[ok], b[ok][..., None])[..., 0], atol=1e-10)
+
+
+def test_stage_cost_derivatives_match_finite_differences():
+    rng = np.random.default_rng(1)
+    u, v, own, other = rng.normal(size=(4, 200)) * np.array([[2], [5], [3], [3]]) + np.array([[0], [7], [0], [0]])
+    d_u, d_v, d_own, dd_own = stage_cost_derivatives(u, v, own, other, CFG)
+    h = 1e-6
+    cost = lambda du=0, dv=0, do=0: stage_cost(u + du, v + dv, own + do, other, CFG)  # noqa: E731
+    np.testing.assert_allclose(d_u, (cost(du=h) - cost(du=-h)) / (2 * h), rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(d_v, (cost(dv=h) - cost(dv=-h)) / (2 * h), rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(d_own, (cost(do=h) - cost(do=-h)) / (2 * h), rtol=1e-5, atol=1e-3)
+    num = (stage_cost_derivatives(u, v, own + h, other, CFG)[2] - stage_cost_derivatives(u, v, own - h, other, CFG)[2]) / (2 * h)
+    np.testing.assert_allclose(dd_own, num, rtol=1e-5, atol=1e-3)
 
 
 def test_braking_fallback_stays_within_bounds():
@@ -41,10 +93,16 @@ def test_config_validation():
         make_solver("newton", CFG)
 
 
-def test_forced_solver_failure_gives_fallback_and_count(monkeypatch):
+def _no_start_converges(self, z0, v0, z2_hat, v2_hat, u0):
+    return u0, np.zeros(u0.shape[1]), np.zeros(u0.shape[1], bool)
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "batched"])
+def test_forced_solver_failure_gives_fallback_and_count(monkeypatch, solver):
     env = gym.make("MergeRamp-v0")
-    agent = load_agent("mpc-cv", env=env)
+    agent = load_agent("mpc-cv", env=env, solver=solver)
     monkeypatch.setattr(CasadiSolver, "solve_from", lambda self, inst, guess: None)
+    monkeypatch.setattr(BatchedSolver, "_solve_starts", _no_start_converges)
     obs, _ = env.reset(seed=0)
     action, _ = agent.predict(obs, episode_start=np.array([True]))
     assert action[0] == pytest.approx(max(-3.0, -obs[1] / 0.2))
@@ -57,7 +115,7 @@ def test_mpc_agent_protocol_single_and_batched():
     mean, _ = evaluate_policy(load_agent("mpc-cv", env=env, solver="sqp"), env, n_eval_episodes=2)
     assert np.isfinite(mean)
     venv = make_vec_env("MergeRamp-v0", n_envs=2, seed=0)
-    agent = load_agent("mpc-cv", config=env.unwrapped.config)
+    agent = load_agent("mpc-cv", config=env.unwrapped.config, solver="batched")
     mean, _ = evaluate_policy(agent, venv, n_eval_episodes=2)
     assert np.isfinite(mean)
     assert agent.last_info["objective"].shape == (2,)
@@ -77,10 +135,11 @@ def test_oracle_predictor_is_exact():
     from agents.predictors import OraclePredictor
 
     plan = np.linspace(-1.0, 1.0, CFG.horizon)
-    z2_hat, v2_hat = OraclePredictor(env).predict(obs, plan)
+    z2_hat, v2_hat = OraclePredictor(env).predict(obs[None], plan[None])
     for k in range(CFG.horizon):
         _, _, terminated, truncated, info = env.step(plan[k : k + 1].astype(np.float32))
-        assert info["state"][3] == pytest.approx(z2_hat[k], abs=1e-5) and info["state"][4] == pytest.approx(v2_hat[k], abs=1e-5)
+        assert info["state"][3] == pytest.approx(z2_hat[0, k], abs=1e-5)
+        assert info["state"][4] == pytest.approx(v2_hat[0, k], abs=1e-5)
         if terminated or truncated:
             break
 

@@ -1,0 +1,69 @@
+"""Many seeded episodes of one agent, in a vector env or one env after another.
+
+Episode ``seed`` is the episode a single ``MergeRamp-v0`` gives after ``reset(seed=seed)``,
+whichever path runs it: the vector env reproduces single envs bit for bit, so results do not
+depend on how many episodes run side by side.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode
+from tqdm import tqdm
+
+from agents.base import Agent
+from evaluate.simulate import run_episode
+from merge_env.config import MergeRampConfig
+from merge_env.vector_env import MergeRampVectorEnv
+
+
+def run_vectorised(make_agent: Callable[[Any], Agent], seeds: Sequence[int], config: MergeRampConfig,
+                   n_envs: int = 256, progress: bool = True) -> list[dict[str, Any]]:
+    """Episode metrics for ``seeds`` (in that order), ``n_envs`` episodes stepped together.
+
+    ``make_agent(env)`` builds the agent for the vector env; it sees a batch of ``n_envs``
+    observations each step, with ``episode_start`` set for the slots that began a new episode.
+    Slots left without a seed at the end keep running a spare episode whose result is dropped
+    (the batch keeps its shape).
+    """
+    seeds = [int(s) for s in seeds]
+    n = max(1, min(n_envs, len(seeds)))
+    env = MergeRampVectorEnv(n, config, autoreset_mode=AutoresetMode.DISABLED)
+    agent = make_agent(env)
+    owner = list(range(n))  # index into seeds of each slot's episode (-1: spare)
+    next_seed = n
+    obs, _ = env.reset(seed=seeds[:n])
+    start = np.ones(n, bool)
+    results: list[dict[str, Any] | None] = [None] * len(seeds)
+    with tqdm(total=len(seeds), disable=not progress, leave=False, desc="episodes") as bar:
+        while any(r is None for r in results):
+            actions, _ = agent.predict(obs, episode_start=start, deterministic=True)
+            obs, _, terminated, truncated, info = env.step(actions)
+            done = terminated | truncated
+            start = done.copy()
+            if not done.any():
+                continue
+            reseed: list[int | None] = [None] * n
+            for i in np.flatnonzero(done):
+                if owner[i] >= 0:
+                    results[owner[i]] = {k: np.asarray(info[k][i]).item() for k in info if f"_{k}" in info}
+                    bar.update()
+                owner[i], next_seed = (next_seed, next_seed + 1) if next_seed < len(seeds) else (-1, next_seed)
+                reseed[i] = seeds[owner[i]] if owner[i] >= 0 else 0
+            obs, _ = env.reset(seed=reseed, options={"reset_mask": done})
+    return results  # type: ignore[return-value]
+
+
+def run_sequential(make_agent: Callable[[gym.Env], Agent], seeds: Sequence[int], config: MergeRampConfig,
+                   progress: bool = True) -> list[dict[str, Any]]:
+    """Episode metrics for ``seeds``, one env; for agents that look into the env (the oracle)."""
+    env = gym.make("MergeRamp-v0", config=config)
+    agent = make_agent(env)
+    out = []
+    for seed in tqdm(seeds, disable=not progress, leave=False, desc="episodes"):
+        metrics = run_episode(env, agent, seed=int(seed)).metrics
+        out.append({k: np.asarray(v).item() for k, v in metrics.items()})
+    return out
