@@ -59,13 +59,13 @@ def _update_where(cond, old, fn, *args):
 
 
 def _update_where_array(cond, old, fn, *args):
-    idx = np.flatnonzero(cond)
-    if len(idx) == 0:
+    mask = np.asarray(cond)
+    if not mask.any():
         return old
-    new = fn(*(a[idx] if np.ndim(a) else a for a in args))
-    out = tuple(np.array(o, dtype=np.float64) for o in old)
+    new = fn(*(np.broadcast_to(a, mask.shape)[mask] if np.ndim(a) else a for a in args))
+    out = tuple(np.array(np.broadcast_to(o, mask.shape), dtype=np.float64) for o in old)
     for o, n in zip(out, new):
-        o[idx] = n
+        o[mask] = n
     return out
 
 

@@ -159,10 +159,11 @@ class DriverModel:
         """``(lo, hi)``: the accelerations within bounds that keep the speed within bounds."""
         return feasible_interval(v, self.u_min, self.u_max, self.v_min, self.v_max, self.dt, xp)
 
-    def action(self, z, v, z_other, v_other, w1, w2, w3, v_ref, xp=NUMPY):
-        """The exact minimiser of the driver's cost over the feasible interval.
+    def local_minima(self, z, v, z_other, v_other, w1, w2, w3, v_ref, xp=NUMPY):
+        """The cost's two candidate minimisers ``(u_small, u_large)`` within the feasible interval.
 
-        Arguments are floats (with ``xp=SCALAR``) or broadcastable float64 arrays (``xp=NUMPY``).
+        They are the smallest and largest real roots of the cubic ``dJ/du = 0`` (times the log's
+        argument), clipped to the interval; they coincide where the cost has one minimum.
         """
         dt = self.dt
         c = 0.5 * dt * dt
@@ -185,8 +186,14 @@ class DriverModel:
         # dJ/du has the sign of the cubic, so the cost's local minima are its smallest and largest
         # real roots; clipped to the feasible interval, they also cover both ends of it.
         lo, hi = self.feasible_interval(v, xp)
-        u_small = xp.clip(r_small, lo, hi)
-        u_large = xp.clip(r_large, lo, hi)
+        return xp.clip(r_small, lo, hi), xp.clip(r_large, lo, hi)
+
+    def action(self, z, v, z_other, v_other, w1, w2, w3, v_ref, xp=NUMPY):
+        """The exact minimiser of the driver's cost over the feasible interval.
+
+        Arguments are floats (with ``xp=SCALAR``) or broadcastable float64 arrays (``xp=NUMPY``).
+        """
+        u_small, u_large = self.local_minima(z, v, z_other, v_other, w1, w2, w3, v_ref, xp)
         j_small, j_large = xp.on_pair(
             lambda u: self.cost(u, z, v, z_other, v_other, w1, w2, w3, v_ref, xp), u_small, u_large
         )
