@@ -69,13 +69,49 @@ class OraclePredictor:
 
     def predict(self, observations: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         env = self._env
-        state = tuple(np.asarray(env.state, float).reshape(-1, 6).T)
-        driver = tuple(np.asarray(env.driver_parameters, float).reshape(4, -1))
-        if len(state[0]) != len(plans):
-            raise ValueError(f"the oracle's env runs {len(state[0])} episodes but {len(plans)} plans were given")
-        stats = env.scenario.initial_stats(state[0], state[3], NUMPY)
-        z2_hat, v2_hat = np.empty(plans.shape), np.empty(plans.shape)
-        for k in range(plans.shape[1]):
-            state, stats = env.scenario.step(state, stats, plans[:, k], driver, NUMPY)[:2]
-            z2_hat[:, k], v2_hat[:, k] = state[3], state[4]
-        return z2_hat, v2_hat
+        state = np.asarray(env.state, float).reshape(-1, 6)
+        if len(state) != len(plans):
+            raise ValueError(f"the oracle's env runs {len(state)} episodes but {len(plans)} plans were given")
+        return rollout_hdv(env.scenario, state, np.asarray(env.driver_parameters, float).reshape(4, -1), plans)
+
+
+class IRLPredictor:
+    """The HDV driven by its online IRL estimate (moving horizon), rolled out against the plans.
+
+    Args:
+        scenario: the scenario the HDV lives in (its driver model and bounds).
+        window: steps of history behind each estimate.
+        newton_steps: Newton steps per update.
+    """
+
+    def __init__(self, scenario: Any, window: int = 20, newton_steps: int = 2):
+        from train.irl import MaxEntIRL  # the estimator lives with the training code
+
+        self.scenario, self.window, self.newton_steps = scenario, window, newton_steps
+        self._irl = MaxEntIRL(scenario.hdv)
+        self.online = None
+
+    def reset(self, observations: np.ndarray, mask: np.ndarray) -> None:
+        from train.irl import OnlineIRL
+
+        if self.online is None or len(self.online.lam) != len(observations):
+            self.online = OnlineIRL(self._irl, len(observations), self.window, self.newton_steps)
+        self.online.reset(mask)
+
+    def update(self, observations: np.ndarray) -> None:
+        self.online.update(observations)
+
+    def predict(self, observations: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return rollout_hdv(self.scenario, np.asarray(observations, float), self.online.drivers, plans)
+
+
+def rollout_hdv(scenario: Any, states: np.ndarray, drivers: np.ndarray, plans: np.ndarray):
+    """HDV positions and speeds (n, H) when the CAV follows ``plans`` (n, H) from ``states`` (n, 6)
+    and each HDV drives as ``drivers`` ``(w1, w2, w3, v_ref)`` (4, n) in ``scenario``."""
+    state = tuple(states.T)
+    stats = scenario.initial_stats(state[0], state[3], NUMPY)
+    z2_hat, v2_hat = np.empty(plans.shape), np.empty(plans.shape)
+    for k in range(plans.shape[1]):
+        state, stats = scenario.step(state, stats, plans[:, k], tuple(drivers), NUMPY)[:2]
+        z2_hat[:, k], v2_hat[:, k] = state[3], state[4]
+    return z2_hat, v2_hat

@@ -43,12 +43,19 @@ def _idm(env=None, config=None, **params) -> Agent:
     return IDMAgent(config_of(env, config), IDMParams(**params))
 
 
+def _irl_driver(env=None, config=None, seed: int | None = None) -> Agent:
+    from agents.irl_driver import IRLDriverAgent
+
+    return IRLDriverAgent(config_of(env, config), seed=seed)
+
+
 def _mpc(predictor: str, default_j_max: int):
     def factory(env=None, config=None, rho: float = 1.0, solver: str = "auto", j_max: int = default_j_max, **mpc):
         from agents.impc import IterativeMPCAgent
         from agents.mpc_problem import MPCConfig
-        from agents.predictors import ConstantVelocityPredictor, OraclePredictor
+        from agents.predictors import ConstantVelocityPredictor, IRLPredictor, OraclePredictor
         from agents.solvers import make_solver
+        from merge_env.scenario import Scenario
 
         scenario = config_of(env, config)
         mpc_cfg = MPCConfig.from_env(scenario, rho=rho, **mpc)
@@ -56,6 +63,8 @@ def _mpc(predictor: str, default_j_max: int):
             if env is None:
                 raise ValueError("mpc-oracle needs the env it looks into: load_agent('mpc-oracle', env=env)")
             model = OraclePredictor(env)
+        elif predictor == "irl":
+            model = IRLPredictor(Scenario(scenario))
         else:
             model = ConstantVelocityPredictor(mpc_cfg.horizon, mpc_cfg.dt)
         if solver == "auto":  # SQP for one episode, the batched solver for a batch of them
@@ -70,3 +79,5 @@ register_agent("constant-speed", _constant_speed)
 register_agent("idm", _idm)
 register_agent("mpc-cv", _mpc("cv", default_j_max=1))
 register_agent("mpc-oracle", _mpc("oracle", default_j_max=3))
+register_agent("mpc-irl", _mpc("irl", default_j_max=3))
+register_agent("irl-driver", _irl_driver)

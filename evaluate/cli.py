@@ -47,6 +47,49 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _generate(args: argparse.Namespace) -> int:
+    from evaluate.io import write_json
+    from train.generate import GenerationSpec, generate
+
+    config: dict = {}
+    for name in ("init_z1", "init_v1", "init_z2", "init_v2"):
+        if getattr(args, name) is not None:
+            config[name] = tuple(getattr(args, name))
+    distribution = {k: tuple(getattr(args, k)) for k in ("log10_w1", "log10_w2", "v_ref") if getattr(args, k) is not None}
+    if distribution:
+        config["driver_distribution"] = distribution
+    spec = GenerationSpec(args.strategy, args.episodes, seed=args.seed, chunk_size=args.chunk_size, rho=args.rho, config=config)
+    summary = generate(spec, args.out, workers=args.workers)
+    print(f"{summary['strategy']} dataset {summary['path']}: {summary['episodes']} episodes, {summary['steps']} steps, "
+          f"unsafe {summary['unsafe_pct']:.1f} %, collision {summary['collision_pct']:.1f} %, "
+          f"mean travel time {summary['mean_travel_time']:.2f} s")
+    if args.json:
+        write_json(args.json, summary)
+    return 0
+
+
+def _add_generate(sub) -> None:
+    from train.generate import DEFAULT_SEED
+
+    gen = sub.add_parser("generate", help="generate a dataset of episodes for the AIS model (resumable)")
+    gen.add_argument("--strategy", required=True, choices=["safe", "exploratory"],
+                     help="safe: MPC against an online IRL estimate; exploratory: the CAV as a random IRL driver")
+    gen.add_argument("--episodes", type=int, default=2000, help="number of episodes (default: 2000)")
+    gen.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"episode e is reset(seed=SEED + e) (default: {DEFAULT_SEED})")
+    gen.add_argument("--workers", type=int, default=1, help="processes; the result does not depend on it (default: 1)")
+    gen.add_argument("--out", required=True, help="dataset directory; an unfinished one with the same options resumes")
+    gen.add_argument("--chunk-size", type=int, default=100, help="episodes per chunk file (default: 100)")
+    gen.add_argument("--rho", type=float, default=1.0, help="look-ahead of the safe strategy's MPC, s (default: 1.0)")
+    for name, unit in (("log10-w1", ""), ("log10-w2", ""), ("v-ref", " (m/s)")):
+        gen.add_argument(f"--{name}", nargs=2, type=float, metavar=("LOW", "HIGH"),
+                         help=f"range of the HDV drivers' {name.replace('-', '_')}{unit}")
+    for name, unit in (("z1", "m"), ("v1", "m/s"), ("z2", "m"), ("v2", "m/s")):
+        gen.add_argument(f"--{name}", dest=f"init_{name}", nargs=2, type=float, metavar=("LOW", "HIGH"),
+                         help=f"range of the initial {name} ({unit})")
+    gen.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
+    gen.set_defaults(run=_generate)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from agents import available_agents
     from merge_env.driver import PRESETS
@@ -65,6 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--figure", default="simulate.png", help="figure path (default: simulate.png)")
     sim.add_argument("--json", metavar="PATH", help="also write the metrics as JSON")
     sim.set_defaults(run=_simulate)
+    _add_generate(sub)
     return parser
 
 

@@ -20,28 +20,46 @@ from merge_env.config import MergeRampConfig
 from merge_env.vector_env import MergeRampVectorEnv
 
 
+class RolloutHooks:
+    """Callbacks of :func:`run_vectorised`, to record or steer episodes (the default does nothing).
+
+    Slots are the vector env's sub-envs; ``owner[i]`` is the index into ``seeds`` of the episode
+    slot ``i`` is running (-1 for a spare slot).
+    """
+
+    def on_start(self, agent: Agent, slots: np.ndarray, owner: np.ndarray) -> None:
+        """Episodes just began in ``slots`` (their first observation is not acted on yet)."""
+
+    def on_step(self, owner: np.ndarray, observations: np.ndarray, info: dict) -> None:
+        """Every slot acted on ``observations`` (n, 6); ``info`` is the step's vector-env info."""
+
+
 def run_vectorised(make_agent: Callable[[Any], Agent], seeds: Sequence[int], config: MergeRampConfig,
-                   n_envs: int = 256, progress: bool = True) -> list[dict[str, Any]]:
+                   n_envs: int = 256, progress: bool = True, hooks: RolloutHooks | None = None) -> list[dict[str, Any]]:
     """Episode metrics for ``seeds`` (in that order), ``n_envs`` episodes stepped together.
 
     ``make_agent(env)`` builds the agent for the vector env; it sees a batch of ``n_envs``
     observations each step, with ``episode_start`` set for the slots that began a new episode.
     Slots left without a seed at the end keep running a spare episode whose result is dropped
-    (the batch keeps its shape).
+    (the batch keeps its shape).  The schedule depends only on ``seeds`` and ``n_envs``.
     """
     seeds = [int(s) for s in seeds]
+    hooks = hooks or RolloutHooks()
     n = max(1, min(n_envs, len(seeds)))
     env = MergeRampVectorEnv(n, config, autoreset_mode=AutoresetMode.DISABLED)
     agent = make_agent(env)
-    owner = list(range(n))  # index into seeds of each slot's episode (-1: spare)
+    owner = np.arange(n)  # index into seeds of each slot's episode (-1: spare)
     next_seed = n
     obs, _ = env.reset(seed=seeds[:n])
     start = np.ones(n, bool)
+    hooks.on_start(agent, np.arange(n), owner)
     results: list[dict[str, Any] | None] = [None] * len(seeds)
     with tqdm(total=len(seeds), disable=not progress, leave=False, desc="episodes") as bar:
         while any(r is None for r in results):
             actions, _ = agent.predict(obs, episode_start=start, deterministic=True)
+            before = obs
             obs, _, terminated, truncated, info = env.step(actions)
+            hooks.on_step(owner, before, info)
             done = terminated | truncated
             start = done.copy()
             if not done.any():
@@ -54,6 +72,7 @@ def run_vectorised(make_agent: Callable[[Any], Agent], seeds: Sequence[int], con
                 owner[i], next_seed = (next_seed, next_seed + 1) if next_seed < len(seeds) else (-1, next_seed)
                 reseed[i] = seeds[owner[i]] if owner[i] >= 0 else 0
             obs, _ = env.reset(seed=reseed, options={"reset_mask": done})
+            hooks.on_start(agent, np.flatnonzero(done), owner)
     return results  # type: ignore[return-value]
 
 

@@ -48,3 +48,28 @@ def test_idm_slows_behind_a_virtual_leader_and_is_free_otherwise():
     a_free, _ = agent.predict(no_leader)
     assert a_close[0] == -3.0  # clipped hard braking
     assert a_free[0] > 0.0
+
+
+def test_irl_driver_draws_weights_per_episode_and_accepts_given_ones():
+    agent = load_agent("irl-driver", seed=0)
+    obs = np.array([[10.0, 12.0, 0.0, 5.0, 9.0, 0.0]] * 3)
+    agent.predict(obs, episode_start=np.ones(3, bool))
+    first = agent.drivers.copy()
+    assert len({tuple(c) for c in first.T}) == 3  # each episode its own style
+    agent.predict(obs, episode_start=np.zeros(3, bool))
+    np.testing.assert_array_equal(agent.drivers, first)
+    given = np.array([[1.0], [1.0], [1e3], [12.0]])
+    agent.set_drivers(given, np.array([False, True, False]))
+    actions, _ = agent.predict(obs, episode_start=np.array([False, True, False]))
+    np.testing.assert_array_equal(agent.drivers[:, 1], given[:, 0])
+    assert np.all((actions >= -3.0) & (actions <= 2.0))
+
+
+def test_mpc_irl_runs_an_episode():
+    from evaluate.simulate import run_episode
+
+    env = gym.make("MergeRamp-v0")
+    agent = load_agent("mpc-irl", env=env)
+    record = run_episode(env, agent, seed=4)
+    assert np.all((record.actions >= -3.0) & (record.actions <= 2.0)) and agent.fallbacks == 0
+    assert agent.predictor.online.drivers.shape == (4, 1)

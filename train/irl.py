@@ -31,7 +31,7 @@ from merge_env.dynamics import integrate
 W_BOUNDS = (1e-3, 1e3)  # search range of w1 and w2 (one decade beyond the default distribution)
 V_REF_BOUNDS = (0.0, 30.0)  # m/s
 BETA_BOUNDS = (1e-2, 1e5)  # rationality; the upper end stands for the exact minimiser
-_NODES, _WEIGHTS = np.polynomial.legendre.leggauss(16)
+_NODES, _WEIGHTS = np.polynomial.legendre.leggauss(12)
 _PANEL_WIDTH = 12.0  # half-width of the panels around each local minimum, in standard deviations
 
 
@@ -108,8 +108,12 @@ class MaxEntIRL:
         h = 1e-4
         j = self.model.cost(minima[..., None] + np.array([-h, 0.0, h]), *(x[..., None] for x in (*args, w1, w2, w3, v_ref)))
         curvature = np.maximum((j[..., 0] - 2 * j[..., 1] + j[..., 2]) / (h * h), 2 * (w1 + w2 * self.model.dt**2))
-        half = _PANEL_WIDTH / np.sqrt(beta * curvature)
-        edges = np.sort(np.clip(np.concatenate([lo, hi, minima - half, minima + half], axis=-1), lo, hi), axis=-1)
+        slope = np.abs(j[..., 2] - j[..., 0]) / (2 * h)  # not zero where a minimum sits on a bound
+        # Where the density falls off: a Gaussian's width at an inner minimum, an exponential's at
+        # a bound; graded panels resolve both scales.
+        scale = np.minimum(_PANEL_WIDTH / np.sqrt(beta * curvature), 40.0 / (beta * slope + 1e-300))
+        graded = [minima + f * scale for f in (-1.0, -0.1, 0.1, 1.0)]
+        edges = np.sort(np.clip(np.concatenate([lo, hi, *graded], axis=-1), lo, hi), axis=-1)
         a, b = edges[..., :-1, None], edges[..., 1:, None]  # (n, T, panels, 1)
         nodes = 0.5 * (a + b) + 0.5 * (b - a) * _NODES
         weights = 0.5 * (b - a) * _WEIGHTS
@@ -273,7 +277,7 @@ def project(lam: np.ndarray) -> np.ndarray:
     """``lam`` with ``w1``, ``w2``, ``v_ref`` and ``beta`` clipped to the search bounds."""
     beta = np.clip(lam[:, 3], *BETA_BOUNDS)
     w1, w2 = (np.clip(lam[:, i] / beta, *W_BOUNDS) for i in (0, 1))
-    v_ref = np.clip(lam[:, 2] / np.maximum(lam[:, 1], 1e-300), *V_REF_BOUNDS)
+    v_ref = np.clip(np.divide(lam[:, 2], lam[:, 1], out=np.zeros(len(lam)), where=lam[:, 1] > 0), *V_REF_BOUNDS)
     return driver_to_lam(w1, w2, v_ref, beta)
 
 

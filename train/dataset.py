@@ -1,0 +1,160 @@
+"""The on-disk format of generated datasets, and its loader.
+
+A dataset is a directory::
+
+    PATH/manifest.json      format name, schema version, generating spec and config, and the
+                            SHA-256 of every finished chunk
+    PATH/chunk-00000.npz    episodes [0, chunk_size), then the next chunk_size, ...
+
+Each chunk is an uncompressed ``.npz`` written with fixed zip timestamps, so the same episodes give
+the same bytes.  Its arrays (``S`` step rows, ``E`` episodes):
+
+=================  ============  =============================================================
+``obs``            (S, 6) f32    ``y_t`` for t = 0..T of each episode, its final state included
+``u1``, ``u2``     (S,) f64      CAV and HDV accelerations applied at ``t`` (NaN on final rows)
+``episode``        (S,) i64      global episode index of the row
+``t``              (S,) i32      step index within the episode
+``offsets``        (E+1,) i64    row offsets of the chunk's episodes
+``episode_index``  (E,) i64      global episode indices
+``seed``           (E,) i64      the env seed of each episode (``reset(seed=...)``)
+``driver``         (E, 4) f64    the HDV's ``(w1, w2, w3, v_ref)``
+``cav_params``     (E, P) f64    the CAV policy's parameters (names in the manifest)
+``metric_<name>``  (E,)          the episode metrics of DESIGN.md section 2.2
+=================  ============  =============================================================
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT = "merge-ramp-dataset"
+SCHEMA_VERSION = 1
+MANIFEST = "manifest.json"
+STEP_KEYS = ("obs", "u1", "u2", "episode", "t")
+EPISODE_KEYS = ("episode_index", "seed", "driver", "cav_params")
+_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
+
+
+class DatasetError(ValueError):
+    """A dataset file is missing, corrupt, truncated, or not a merge-ramp dataset."""
+
+
+def chunk_name(index: int) -> str:
+    return f"chunk-{index:05d}.npz"
+
+
+def chunk_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """The ``.npz`` bytes of ``arrays``, identical for identical arrays (sorted, fixed timestamps)."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_STORED) as archive:
+        for name in sorted(arrays):
+            entry = io.BytesIO()
+            np.lib.format.write_array(entry, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+            archive.writestr(zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_TIME), entry.getvalue())
+    return buffer.getvalue()
+
+
+def sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def read_manifest(path: str | Path) -> dict[str, Any]:
+    """The manifest of the dataset at ``path``, checked for format and schema version."""
+    file = Path(path) / MANIFEST
+    try:
+        manifest = json.loads(file.read_text())
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: not a merge-ramp dataset (no {MANIFEST})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise DatasetError(f"{file}: corrupt manifest ({err})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        raise DatasetError(f"{file}: not a merge-ramp dataset manifest (format {manifest.get('format')!r})"
+                           if isinstance(manifest, dict) else f"{file}: not a merge-ramp dataset manifest")
+    if manifest.get("schema_version") != SCHEMA_VERSION:
+        raise DatasetError(f"{file}: schema version {manifest.get('schema_version')!r}; this code reads {SCHEMA_VERSION}")
+    return manifest
+
+
+def read_chunk(path: Path, expected_sha256: str) -> dict[str, np.ndarray]:
+    """A chunk's arrays, after checking its checksum and its arrays' shapes."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: chunk listed in the manifest is missing") from None
+    if sha256(data) != expected_sha256:
+        raise DatasetError(f"{path}: checksum mismatch (the file is truncated or was altered)")
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except (ValueError, OSError, zipfile.BadZipFile) as err:
+        raise DatasetError(f"{path}: unreadable chunk ({err})") from None
+    _check_shapes(path, arrays)
+    return arrays
+
+
+def _check_shapes(path: Path, a: dict[str, np.ndarray]) -> None:
+    missing = [k for k in STEP_KEYS + EPISODE_KEYS + ("offsets",) if k not in a]
+    if missing:
+        raise DatasetError(f"{path}: missing arrays {missing}")
+    s, e = len(a["obs"]), len(a["seed"])
+    bad = [k for k in STEP_KEYS if len(a[k]) != s] + [k for k in EPISODE_KEYS if len(a[k]) != e]
+    if a["obs"].shape[1:] != (6,) or bad or a["offsets"].shape != (e + 1,) or a["offsets"][-1] != s:
+        raise DatasetError(f"{path}: inconsistent array shapes {sorted(set(bad) | {'obs', 'offsets'})}")
+
+
+@dataclass
+class Dataset:
+    """A loaded dataset: ``steps`` (the step arrays of all chunks, concatenated), ``episodes``
+    (the per-episode arrays, metrics as ``metric_<name>``), ``offsets`` (E+1,) into the step rows,
+    and the ``manifest``."""
+
+    manifest: dict[str, Any]
+    steps: dict[str, np.ndarray]
+    episodes: dict[str, np.ndarray]
+    offsets: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.offsets) - 1
+
+    def episode(self, i: int) -> dict[str, np.ndarray]:
+        """The step arrays of episode ``i`` (rows t = 0..T), plus its per-episode values."""
+        rows = slice(self.offsets[i], self.offsets[i + 1])
+        return {**{k: v[rows] for k, v in self.steps.items()}, **{k: v[i] for k, v in self.episodes.items()}}
+
+    def as_torch(self) -> dict[str, Any]:
+        """The step arrays as torch tensors (float32 for floats), for training."""
+        import torch
+
+        return {k: torch.as_tensor(v.astype(np.float32) if v.dtype.kind == "f" else v) for k, v in self.steps.items()}
+
+
+def load_dataset(path: str | Path, allow_partial: bool = False) -> Dataset:
+    """Read and validate the dataset at ``path``.
+
+    Raises:
+        DatasetError: naming the file, for a foreign, corrupt, truncated or altered file, or an
+            unfinished generation (unless ``allow_partial``, which loads the finished chunks).
+    """
+    path = Path(path)
+    manifest = read_manifest(path)
+    chunks = manifest.get("chunks", {})
+    expected = [chunk_name(i) for i in range(manifest["num_chunks"])]
+    if not allow_partial and sorted(chunks) != expected:
+        raise DatasetError(f"{path}: generation unfinished ({len(chunks)} of {len(expected)} chunks); "
+                           "rerun the same `merge-ramp generate` command to resume it")
+    parts = [read_chunk(path / name, chunks[name]) for name in expected if name in chunks]
+    if not parts:
+        raise DatasetError(f"{path}: no finished chunks")
+    steps = {k: np.concatenate([p[k] for p in parts]) for k in STEP_KEYS}
+    episode_keys = [k for k in parts[0] if k not in STEP_KEYS and k != "offsets"]
+    episodes = {k: np.concatenate([p[k] for p in parts]) for k in episode_keys}
+    lengths = np.concatenate([np.diff(p["offsets"]) for p in parts])
+    return Dataset(manifest, steps, episodes, np.concatenate([[0], np.cumsum(lengths)]))

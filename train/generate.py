@@ -1,0 +1,239 @@
+"""Dataset generation: episodes of a CAV strategy against the IRL human driver, in chunks.
+
+Strategies (DESIGN.md section 4):
+
+- ``safe``: ``mpc-irl``, the MPC against an online IRL estimate of the HDV (Le & Malikopoulos).
+- ``exploratory``: ``irl-driver``, the CAV as an IRL driver with weights drawn per episode from
+  the same style distribution as the HDV's, with no safety consideration.
+
+Episode ``e`` of a dataset with seed ``S`` is the env episode ``reset(seed=S + e)``; the
+exploratory CAV's weights come from ``numpy.random.default_rng((S, e))``.  A chunk's episodes run
+together in one vector env whose schedule depends only on the chunk, so a chunk's bytes are the
+same whichever worker makes it, and a whole dataset is the same for any ``--workers``.  Each chunk
+is written atomically and recorded in the manifest with its checksum; rerunning an interrupted
+generation skips the chunks already there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from evaluate.io import atomic_write, write_json
+from evaluate.rollouts import RolloutHooks, run_vectorised
+from merge_env.config import MergeRampConfig, make_config
+from train.dataset import FORMAT, MANIFEST, SCHEMA_VERSION, DatasetError, chunk_bytes, chunk_name, load_dataset, sha256
+
+STRATEGIES = ("safe", "exploratory")
+DEFAULT_SEED = 1_000_000  # far from the benchmark's seeds 0..4999, so no episode is in both
+
+
+@dataclass(frozen=True)
+class GenerationSpec:
+    """What a dataset holds.
+
+    Attributes:
+        strategy: ``safe`` or ``exploratory``.
+        episodes: number of episodes.
+        seed: episode ``e`` is ``reset(seed=seed + e)``.
+        chunk_size: episodes per chunk file (and per vector env).
+        rho: the safe strategy's MPC look-ahead, s.
+        config: fields of :class:`~merge_env.config.MergeRampConfig` that differ from the default
+            (initial-state ranges, the driver distribution, ...).
+    """
+
+    strategy: str
+    episodes: int
+    seed: int = DEFAULT_SEED
+    chunk_size: int = 100
+    rho: float = 1.0
+    config: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.strategy not in STRATEGIES:
+            raise ValueError(f"strategy must be one of {STRATEGIES}, got {self.strategy!r}")
+        for name in ("episodes", "chunk_size"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+                raise ValueError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
+        self.env_config()  # validates the overrides, naming any bad field
+
+    def env_config(self) -> MergeRampConfig:
+        return make_config(self.config)
+
+    @property
+    def num_chunks(self) -> int:
+        return -(-self.episodes // self.chunk_size)
+
+    def chunk_episodes(self, index: int) -> range:
+        return range(index * self.chunk_size, min((index + 1) * self.chunk_size, self.episodes))
+
+    def to_json(self) -> dict[str, Any]:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+
+class GenerationInterrupted(RuntimeError):
+    """Raised by :func:`generate` with ``stop_after`` (used to test resumption)."""
+
+
+def generate(spec: GenerationSpec, out: str | Path, workers: int = 1, progress: bool = True,
+             stop_after: int | None = None) -> dict[str, Any]:
+    """Generate (or finish generating) the dataset ``spec`` in directory ``out``; returns its summary.
+
+    Args:
+        workers: processes making chunks in parallel (results do not depend on it).
+        stop_after: stop with :class:`GenerationInterrupted` after this many new chunks.
+    """
+    out = Path(out)
+    manifest = _start_manifest(spec, out)
+    todo = [i for i in range(spec.num_chunks) if chunk_name(i) not in manifest["chunks"]]
+    made = 0
+    with tqdm(total=spec.episodes, initial=spec.episodes - sum(len(spec.chunk_episodes(i)) for i in todo),
+              disable=not progress, desc=f"{spec.strategy} episodes") as bar:
+        for index, digest in _make_chunks(spec, out, todo, workers):
+            manifest["chunks"][chunk_name(index)] = digest
+            write_json(out / MANIFEST, manifest)
+            bar.update(len(spec.chunk_episodes(index)))
+            made += 1
+            if stop_after is not None and made >= stop_after and len(manifest["chunks"]) < spec.num_chunks:
+                raise GenerationInterrupted(f"stopped after {made} chunks")
+    return summarize(out)
+
+
+def _start_manifest(spec: GenerationSpec, out: Path) -> dict[str, Any]:
+    """The manifest to continue from: the existing one (minus chunks that fail their checksum)
+    if it is for the same spec, else a new one."""
+    fresh = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "spec": spec.to_json(),
+             "env_config": json.loads(json.dumps(dataclasses.asdict(spec.env_config()))),
+             "num_chunks": spec.num_chunks, "cav_params": CAV_PARAMS[spec.strategy], "chunks": {}}
+    path = out / MANIFEST
+    if not path.exists():
+        write_json(path, fresh)
+        return fresh
+    from train.dataset import read_manifest
+
+    old = read_manifest(out)
+    if old.get("spec") != fresh["spec"]:
+        raise DatasetError(f"{out} holds a different dataset ({old.get('spec')}); choose another --out")
+    kept = {}
+    for name, digest in old.get("chunks", {}).items():
+        file = out / name
+        if file.exists() and sha256(file.read_bytes()) == digest:
+            kept[name] = digest
+    return {**fresh, "chunks": kept}
+
+
+def _make_chunks(spec: GenerationSpec, out: Path, indices: list[int], workers: int):
+    """Yield ``(index, sha256)`` as chunks are written, in any order."""
+    if workers <= 1 or len(indices) <= 1:
+        for i in indices:
+            yield i, _write_chunk(spec, out, i)
+        return
+    context = multiprocessing.get_context("spawn")  # no fork of a process holding threads
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        futures = {pool.submit(_write_chunk, spec, out, i): i for i in indices}
+        from concurrent.futures import as_completed
+
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+
+
+def _write_chunk(spec: GenerationSpec, out: Path, index: int) -> str:
+    data = chunk_bytes(make_chunk(spec, index))
+    atomic_write(out / chunk_name(index), lambda tmp: Path(tmp).write_bytes(data))
+    return sha256(data)
+
+
+CAV_PARAMS = {"safe": ["rho", "j_max"], "exploratory": ["w1", "w2", "w3", "v_ref"]}
+
+
+class _Recorder(RolloutHooks):
+    """Keeps each episode's rows; sets the exploratory CAV's weights as its episodes begin."""
+
+    def __init__(self, n: int, cav_drivers: np.ndarray | None):
+        self.rows: list[list[tuple]] = [[] for _ in range(n)]
+        self.final: list[np.ndarray | None] = [None] * n
+        self.drivers = np.zeros((n, 4))
+        self.cav_drivers = cav_drivers
+
+    def on_start(self, agent, slots, owner) -> None:
+        if self.cav_drivers is not None:
+            mask = np.zeros(len(owner), bool)
+            mask[slots] = True
+            agent.set_drivers(self.cav_drivers[:, np.maximum(owner[slots], 0)], mask)
+
+    def on_step(self, owner, observations, info) -> None:
+        state, driver = info["state"], info["driver"]
+        for i in np.flatnonzero(owner >= 0):
+            if not self.rows[owner[i]]:
+                self.drivers[owner[i]] = [driver[k][i] for k in ("w1", "w2", "w3", "v_ref")]
+            self.rows[owner[i]].append((observations[i], state[i, 2], state[i, 5]))
+            self.final[owner[i]] = state[i]
+
+
+def make_chunk(spec: GenerationSpec, index: int) -> dict[str, np.ndarray]:
+    """The arrays of chunk ``index`` (see :mod:`train.dataset` for their meaning)."""
+    from agents import load_agent
+
+    episodes = spec.chunk_episodes(index)
+    config = spec.env_config()
+    seeds = [spec.seed + e for e in episodes]
+    if spec.strategy == "exploratory":
+        cav = np.stack([_exploratory_driver(config, spec.seed, e) for e in episodes], axis=1)
+        make_agent = lambda env: load_agent("irl-driver", env=env)  # noqa: E731
+    else:
+        cav = None
+        make_agent = lambda env: load_agent("mpc-irl", env=env, rho=spec.rho)  # noqa: E731
+    recorder = _Recorder(len(seeds), cav)
+    metrics = run_vectorised(make_agent, seeds, config, n_envs=len(seeds), progress=False, hooks=recorder)
+    return _chunk_arrays(spec, episodes, seeds, recorder, metrics, cav)
+
+
+def _exploratory_driver(config: MergeRampConfig, seed: int, episode: int) -> np.ndarray:
+    d = config.driver_distribution.sample(np.random.default_rng((seed, episode)))
+    return np.array([d.w1, d.w2, d.w3, d.v_ref])
+
+
+def _chunk_arrays(spec, episodes, seeds, recorder: _Recorder, metrics, cav) -> dict[str, np.ndarray]:
+    obs, u1, u2, ep, t, lengths = [], [], [], [], [], []
+    for k, e in enumerate(episodes):
+        rows = recorder.rows[k]
+        obs += [r[0] for r in rows] + [recorder.final[k].astype(np.float32)]
+        u1 += [r[1] for r in rows] + [np.nan]
+        u2 += [r[2] for r in rows] + [np.nan]
+        ep += [e] * (len(rows) + 1)
+        t += list(range(len(rows) + 1))
+        lengths.append(len(rows) + 1)
+    if cav is None:
+        cav_params = np.tile([spec.rho, 3.0], (len(seeds), 1))
+    else:
+        cav_params = cav.T
+    arrays = {
+        "obs": np.array(obs, np.float32), "u1": np.array(u1), "u2": np.array(u2),
+        "episode": np.array(ep, np.int64), "t": np.array(t, np.int32),
+        "offsets": np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+        "episode_index": np.array(list(episodes), np.int64), "seed": np.array(seeds, np.int64),
+        "driver": recorder.drivers, "cav_params": cav_params,
+    }
+    for name in metrics[0]:
+        arrays[f"metric_{name}"] = np.array([m[name] for m in metrics])
+    return arrays
+
+
+def summarize(out: str | Path) -> dict[str, Any]:
+    """Episodes, steps, unsafe %, collision % and mean travel time of a finished dataset."""
+    data = load_dataset(out)
+    e = data.episodes
+    spec = data.manifest["spec"]
+    return {
+        "path": str(out), "strategy": spec["strategy"], "episodes": len(data), "steps": int(np.sum(np.diff(data.offsets) - 1)),
+        "unsafe_pct": 100.0 * float(np.mean(e["metric_unsafe"])), "collision_pct": 100.0 * float(np.mean(e["metric_collision"])),
+        "mean_travel_time": float(np.nanmean(e["metric_travel_time"])),
+    }
