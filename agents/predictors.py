@@ -115,3 +115,41 @@ def rollout_hdv(scenario: Any, states: np.ndarray, drivers: np.ndarray, plans: n
         state, stats = scenario.step(state, stats, plans[:, k], tuple(drivers), NUMPY)[:2]
         z2_hat[:, k], v2_hat[:, k] = state[3], state[4]
     return z2_hat, v2_hat
+
+
+class AISPredictor:
+    """The learned AIS world model: ``s_t = psi(s_{t-1}, y_t)`` each step, then the decoder's HDV
+    positions for the plan; speeds are the positions' central differences.
+
+    Args:
+        model: a trained :class:`~train.ais_model.AISModel`.
+    """
+
+    def __init__(self, model: Any):
+        self.model = model.eval()
+        self.state = None
+
+    def reset(self, observations: np.ndarray, mask: np.ndarray) -> None:
+        import torch
+
+        if self.state is None or len(self.state) != len(observations):
+            self.state = self.model.initial_state(len(observations))
+        self.state[torch.as_tensor(np.asarray(mask, bool))] = 0.0
+
+    def update(self, observations: np.ndarray) -> None:
+        import torch
+
+        with torch.no_grad():
+            self.state = self.model.encode(self.state, torch.as_tensor(observations, dtype=torch.float32))
+
+    def predict(self, observations: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        import torch
+
+        cfg = self.model.config
+        action = plans if cfg.condition_on_plan else plans[:, :1]
+        y = torch.tensor(observations, dtype=torch.float32)
+        with torch.no_grad():
+            z = self.model.positions(self.state, y, torch.tensor(action, dtype=torch.float32)).double().numpy()
+        path = np.concatenate([np.asarray(observations, float)[:, 3:4], z], axis=1)
+        v = np.gradient(path, cfg.dt, axis=1)[:, 1:]
+        return z, np.maximum(v, 0.0)

@@ -49,8 +49,9 @@ def _irl_driver(env=None, config=None, seed: int | None = None) -> Agent:
     return IRLDriverAgent(config_of(env, config), seed=seed)
 
 
-def _mpc(predictor: str, default_j_max: int):
-    def factory(env=None, config=None, rho: float = 1.0, solver: str = "auto", j_max: int = default_j_max, **mpc):
+def _mpc(predictor: str, default_j_max: int, default_model: str | None = None):
+    def factory(env=None, config=None, rho: float = 1.0, solver: str = "auto", j_max: int = default_j_max,
+                model: str | None = default_model, **mpc):
         from agents.impc import IterativeMPCAgent
         from agents.mpc_problem import MPCConfig
         from agents.predictors import ConstantVelocityPredictor, IRLPredictor, OraclePredictor
@@ -62,15 +63,20 @@ def _mpc(predictor: str, default_j_max: int):
         if predictor == "oracle":
             if env is None:
                 raise ValueError("mpc-oracle needs the env it looks into: load_agent('mpc-oracle', env=env)")
-            model = OraclePredictor(env)
+            hdv = OraclePredictor(env)
         elif predictor == "irl":
-            model = IRLPredictor(Scenario(scenario))
+            hdv = IRLPredictor(Scenario(scenario))
+        elif predictor == "ais":
+            from agents.predictors import AISPredictor
+            from agents.shipped import load_ais
+
+            hdv = AISPredictor(load_ais(model))
         else:
-            model = ConstantVelocityPredictor(mpc_cfg.horizon, mpc_cfg.dt)
+            hdv = ConstantVelocityPredictor(mpc_cfg.horizon, mpc_cfg.dt)
         if solver == "auto":  # SQP for one episode, the batched solver for a batch of them
-            return IterativeMPCAgent(scenario, model, mpc_cfg, make_solver("sqp", mpc_cfg), j_max=j_max,
+            return IterativeMPCAgent(scenario, hdv, mpc_cfg, make_solver("sqp", mpc_cfg), j_max=j_max,
                                      batch_solver=make_solver("batched", mpc_cfg))
-        return IterativeMPCAgent(scenario, model, mpc_cfg, make_solver(solver, mpc_cfg), j_max=j_max)
+        return IterativeMPCAgent(scenario, hdv, mpc_cfg, make_solver(solver, mpc_cfg), j_max=j_max)
 
     return factory
 
@@ -81,3 +87,5 @@ register_agent("mpc-cv", _mpc("cv", default_j_max=1))
 register_agent("mpc-oracle", _mpc("oracle", default_j_max=3))
 register_agent("mpc-irl", _mpc("irl", default_j_max=3))
 register_agent("irl-driver", _irl_driver)
+register_agent("impc-ais-safe", _mpc("ais", default_j_max=3, default_model="safe"))
+register_agent("impc-ais-exploratory", _mpc("ais", default_j_max=3, default_model="exploratory"))

@@ -90,6 +90,50 @@ def _add_generate(sub) -> None:
     gen.set_defaults(run=_generate)
 
 
+def _train_ais(args: argparse.Namespace) -> int:
+    from train.ais_training import train_from_dataset
+
+    s = train_from_dataset(args.dataset, args.preset, args.out, epochs=args.epochs, seed=args.seed,
+                           condition_on_plan=args.condition_on_plan, log_dir=args.tensorboard)
+    print(f"{args.preset} AIS model ({s['parameters']} parameters) on {s['strategy']} data: {s['epochs']} epochs in "
+          f"{s['train_seconds']:.0f} s; validation RMSE {s['best_val_rmse']:.4f} m, test RMSE {s['test_rmse']:.4f} m")
+    print(f"checkpoint: {args.out}")
+    return 0
+
+
+def _evaluate_ais(args: argparse.Namespace) -> int:
+    from evaluate.ais_eval import evaluate_ais
+    from evaluate.io import write_json
+
+    r = evaluate_ais(args.model, args.dataset, args.figure)
+    print(f"{r['model']} ({r['preset']}) on {r['dataset']}, {r['split']}: {r['episodes']} episodes, RMSE {r['rmse']:.4f} m")
+    print("  per horizon step (m): " + " ".join(f"{x:.3f}" for x in r["rmse_per_step"]))
+    if args.figure:
+        print(f"figure: {args.figure}")
+    if args.json:
+        write_json(args.json, r)
+    return 0
+
+
+def _add_ais(sub) -> None:
+    tr = sub.add_parser("train-ais", help="train the AIS world model on a generated dataset")
+    tr.add_argument("--dataset", required=True, help="dataset directory (merge-ramp generate)")
+    tr.add_argument("--preset", default="paper", choices=["paper", "default"], help="model sizes (default: paper)")
+    tr.add_argument("--out", required=True, help="checkpoint path (.pt)")
+    tr.add_argument("--epochs", type=int, default=300, help="most epochs; early stopping on validation RMSE (default: 300)")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--condition-on-plan", action="store_true",
+                    help="give the decoder the CAV's H planned actions instead of its first one")
+    tr.add_argument("--tensorboard", metavar="DIR", help="write TensorBoard logs to DIR (needs tensorboard)")
+    tr.set_defaults(run=_train_ais)
+    ev = sub.add_parser("evaluate-ais", help="RMSE of an AIS model's HDV predictions on held-out episodes")
+    ev.add_argument("--model", required=True, help="checkpoint path, or a shipped model: safe, exploratory, safe-paper, exploratory-paper")
+    ev.add_argument("--dataset", required=True, help="dataset directory")
+    ev.add_argument("--figure", default="ais_predictions.png", help="Fig. 3-style figure (default: ais_predictions.png)")
+    ev.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    ev.set_defaults(run=_evaluate_ais)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from agents import available_agents
     from merge_env.driver import PRESETS
@@ -109,6 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", metavar="PATH", help="also write the metrics as JSON")
     sim.set_defaults(run=_simulate)
     _add_generate(sub)
+    _add_ais(sub)
     return parser
 
 

@@ -19,7 +19,7 @@ from evaluate.io import write_json
 from evaluate.rollouts import run_vectorised
 from merge_env.config import default_config
 
-MPC_AGENTS = ("mpc-cv", "mpc-oracle")
+MPC_AGENTS = ("mpc-cv", "mpc-oracle", "mpc-irl", "impc-ais-safe", "impc-ais-exploratory")
 
 
 def evaluate_agent(name: str, episodes: int, seed: int = 0, n_envs: int = 250, **agent_kwargs) -> dict:

@@ -1,0 +1,31 @@
+"""The models shipped inside the package, loaded by name with no training and no network."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+MODELS_DIR = Path(__file__).parent / "models"
+AIS_MODELS = {
+    "safe": "ais-safe.pt",
+    "exploratory": "ais-exploratory.pt",
+    "safe-paper": "ais-safe-paper.pt",
+    "exploratory-paper": "ais-exploratory-paper.pt",
+}
+
+
+def ais_path(name_or_path: str) -> Path:
+    """The checkpoint file of a shipped AIS model name, or ``name_or_path`` itself."""
+    if name_or_path in AIS_MODELS:
+        return MODELS_DIR / AIS_MODELS[name_or_path]
+    path = Path(name_or_path)
+    if not path.exists():
+        raise ValueError(f"unknown AIS model {name_or_path!r}: not a file, nor one of the shipped {sorted(AIS_MODELS)}")
+    return path
+
+
+def load_ais(name_or_path: str) -> Any:
+    """A shipped AIS model by name (``safe``, ``exploratory``, ``safe-paper``, ...) or a checkpoint path."""
+    from train.ais_model import load_checkpoint
+
+    return load_checkpoint(ais_path(name_or_path))[0]

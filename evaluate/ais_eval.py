@@ -1,0 +1,64 @@
+"""Scoring a trained AIS model on a dataset, and the figure of the paper's Fig. 3."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+
+def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None) -> dict[str, Any]:
+    """RMSE (m) of the HDV positions predicted by ``model_ref`` (a checkpoint path or a shipped
+    name) on ``dataset``'s held-out episodes: its test split if the model was trained on this
+    dataset, else every episode.  Optionally saves the Fig. 3-style figure of one episode."""
+    from agents.shipped import ais_path
+    from train.ais_model import fingerprint, load_checkpoint
+    from train.ais_training import episode_batch, rmse, split_indices
+    from train.dataset import load_dataset
+
+    path = ais_path(model_ref)
+    model, meta = load_checkpoint(path)
+    data = load_dataset(dataset)
+    same = meta["extra"].get("dataset_fingerprint") == fingerprint(data.manifest)
+    episodes = split_indices(data, "test" if same else "all")
+    batch = episode_batch(data, episodes, model.config)
+    out = {"model": str(path), "preset": meta["preset"], "dataset": str(dataset),
+           "split": "test" if same else "all (not the training dataset)", "episodes": len(episodes), **rmse(model, batch)}
+    if figure:
+        from evaluate.plots import save_figure
+
+        longest = int(np.argmax(batch.mask[..., 0].sum(1)))
+        save_figure(prediction_figure(model, batch.take([longest]), f"AIS ({meta['preset']}) on {dataset}"), figure)
+        out["figure"] = figure
+    return out
+
+
+def prediction_figure(model, one, title: str, times: int = 5):
+    """Predicted (dashed) and reference (solid) HDV positions over the horizon from several times
+    of one episode (``one``: an :class:`~train.ais_training.EpisodeBatch` of one episode)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from train.ais_training import predictions
+
+    cfg = model.config
+    with torch.no_grad():
+        residual = predictions(model, one)[0].numpy()
+    obs = one.obs[0].numpy()
+    length = int(one.mask[0, :, 0].sum())
+    k_dt = cfg.dt * np.arange(1, cfg.horizon + 1)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(np.arange(length + 1) * cfg.dt, obs[: length + 1, 3], color="0.3", label="HDV (reference)")
+    for i, t in enumerate(np.linspace(0, max(length - cfg.horizon, 0), times).astype(int)):
+        cv = obs[t, 3] + k_dt * obs[t, 4]
+        ax.plot(t * cfg.dt + k_dt, cv + residual[t], "--", color=f"C{i}", label=f"predicted from t = {t * cfg.dt:.1f} s")
+        ax.plot(t * cfg.dt, obs[t, 3], "o", color=f"C{i}")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("HDV position z2 (m)")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,136 @@
+"""The AIS world model: causality, loss, training, checkpoints, the wrapper, shipped models."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from agents import load_agent
+from agents.shipped import AIS_MODELS, load_ais
+from train.ais_model import AISModel, CheckpointError, load_checkpoint, make_config, mmd_surrogate, save_checkpoint
+from train.ais_training import episode_batch, rmse, split_indices, train
+from train.ais_wrapper import AISWorldModelWrapper
+from train.dataset import load_dataset
+from train.generate import GenerationSpec, generate
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ais") / "data"
+    generate(GenerationSpec("exploratory", 10, seed=3, chunk_size=10), out, progress=False)
+    return load_dataset(out)
+
+
+def test_encoder_is_causal():
+    torch.manual_seed(0)
+    model = AISModel(make_config("paper"))
+    y = torch.randn(2, 12, 6)
+    changed = y.clone()
+    changed[:, 7:] += 5.0
+    a, b = model.encode_sequence(y), model.encode_sequence(changed)
+    assert torch.equal(a[:, :7], b[:, :7]) and not torch.allclose(a[:, 7:], b[:, 7:])
+    # one step at a time gives the same states as the whole sequence
+    s = model.initial_state(2)
+    for t in range(12):
+        s = model.encode(s, y[:, t])
+        torch.testing.assert_close(s, a[:, t])
+
+
+def test_mmd_surrogate_is_mse_minus_a_constant():
+    torch.manual_seed(1)
+    target = torch.randn(50, 10)
+    for _ in range(3):
+        pred = torch.randn(50, 10)
+        mse = ((pred - target) ** 2).mean()
+        torch.testing.assert_close(mmd_surrogate(pred, target), mse - (target**2).mean())
+
+
+def test_tiny_model_overfits_tiny_dataset(tiny):
+    from train.ais_training import fit_normalisation, predictions
+
+    torch.manual_seed(0)
+    model = AISModel(make_config("default"))
+    full = episode_batch(tiny, np.arange(3), model.config)
+    batch = type(full)(*(x[:, :30] for x in (full.obs, full.actions, full.targets, full.mask)))
+    fit_normalisation(model, batch)
+    baseline = float(((batch.targets**2 * batch.mask).sum() / batch.mask.sum()).sqrt())  # constant velocity
+    optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
+    scale = model.target_std[: model.config.horizon]
+    for _ in range(400):
+        loss = mmd_surrogate(predictions(model, batch) / scale, batch.targets / scale, batch.mask)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    assert rmse(model, batch)["rmse"] < 0.1 * baseline
+
+
+def test_training_reduces_the_loss_and_keeps_the_best_validation_model(tiny):
+    model, history = train(tiny, make_config("paper"), epochs=6, progress=False)
+    losses = [e["loss"] for e in history["epochs"]]
+    assert losses[-1] < losses[0]
+    assert history["best_val_rmse"] == pytest.approx(min(e["val_rmse"] for e in history["epochs"]))
+    val = rmse(model, episode_batch(tiny, split_indices(tiny, "validation"), model.config))["rmse"]
+    assert val == pytest.approx(history["best_val_rmse"], rel=1e-5)
+
+
+def test_checkpoint_round_trip_and_refusals(tiny, tmp_path):
+    model, _ = train(tiny, make_config("paper"), epochs=2, progress=False)
+    path = save_checkpoint(model, tmp_path / "m.pt", "paper", {"note": "test"})
+    loaded, meta = load_checkpoint(path)
+    assert meta["preset"] == "paper" and meta["extra"] == {"note": "test"}
+    for key, value in model.state_dict().items():
+        assert torch.equal(value, loaded.state_dict()[key]), key
+    data = path.read_bytes()
+    (tmp_path / "cut.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="cut.pt: unreadable"):
+        load_checkpoint(tmp_path / "cut.pt")
+    payload = torch.load(path, weights_only=True)
+    payload["config"]["state_dim"] = 7
+    torch.save(payload, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="does not match the model code"):
+        load_checkpoint(tmp_path / "other.pt")
+    payload["version"] = 99
+    torch.save(payload, tmp_path / "future.pt")
+    with pytest.raises(CheckpointError, match="version 99"):
+        load_checkpoint(tmp_path / "future.pt")
+    torch.save({"weights": 1}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not a merge-ramp AIS checkpoint"):
+        load_checkpoint(tmp_path / "foreign.pt")
+
+
+def test_wrapper_state_equals_the_model_over_the_same_history():
+    torch.manual_seed(2)
+    model = AISModel(make_config("paper"))
+    env = AISWorldModelWrapper(gym.make("MergeRamp-v0"), model, record=True)
+    obs, info = env.reset(seed=0)
+    history = [obs]
+    for _ in range(15):
+        obs, _, terminated, truncated, info = env.step(np.array([0.5], np.float32))
+        history.append(obs)
+        if terminated or truncated:
+            break
+    states = model.encode_sequence(torch.as_tensor(np.array(history))[None])
+    np.testing.assert_allclose(info["ais_state"], states[0, -1].detach().numpy(), rtol=1e-6, atol=1e-7)
+    z, v = env.predict(0.0)
+    assert z.shape == (10,) and v.shape == (10,) and np.all(np.isfinite(z))
+    with pytest.raises(ValueError, match="plan"):
+        env.predict(np.zeros(3))
+    env.reset(seed=1)
+    assert len(env.rollouts) == 1 and len(env.rollouts[0]["obs"]) == len(history)
+
+
+@pytest.mark.parametrize("name", sorted(AIS_MODELS))
+def test_shipped_models_load_and_predict(name):
+    model = load_ais(name)
+    y = torch.tensor([[10.0, 12.0, 0.0, 5.0, 9.0, 0.0]])
+    z = model.positions(model.encode(model.initial_state(1), y), y, torch.zeros(1, model.config.action_dim))
+    assert z.shape == (1, 10) and torch.all(torch.isfinite(z))
+
+
+def test_impc_ais_agent_runs_an_episode():
+    from evaluate.simulate import run_episode
+
+    env = gym.make("MergeRamp-v0")
+    agent = load_agent("impc-ais-safe", env=env)
+    record = run_episode(env, agent, seed=2)
+    assert agent.fallbacks == 0 and np.all((record.actions >= -3.0) & (record.actions <= 2.0))

@@ -1,0 +1,191 @@
+"""The approximate-information-state (AIS) world model (DESIGN.md section 5), and its checkpoints.
+
+The encoder ``psi`` (fully connected layers, then a GRU cell) updates the information state
+``s_t = psi(s_{t-1}, y_t)``; the decoder ``phi(s_t, u)`` predicts the HDV's positions at steps
+``t+1..t+H``.  ``u`` is the CAV's current action (the paper) or, with ``condition_on_plan``, its
+whole planned sequence ``u_{t:t+H-1}``.
+
+The decoder's output is the HDV's displacement beyond constant velocity,
+``z2_{t+k} - (z2_t + k dt v2_t)``, in normalised units: the network learns the part of the future
+that the current observation does not already give.  :meth:`AISModel.positions` turns it into
+metres.  Inputs are normalised with statistics of the training data stored in the model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+CHECKPOINT_FORMAT = "merge-ramp-ais"
+CHECKPOINT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class AISConfig:
+    """Sizes of the AIS model.
+
+    Attributes:
+        obs_dim: inputs per step (6: ``y_t``; 9 for the NGSIM variant).
+        encoder: widths of the fully connected layers before the GRU.
+        state_dim: size of the GRU's hidden state ``s_t``.
+        decoder: widths of the decoder's hidden layers.
+        horizon: H, predicted steps.
+        outputs: predicted quantities per step (1: the HDV's position).
+        condition_on_plan: feed the decoder the CAV's H planned actions instead of one.
+        dt: step, s (for the constant-velocity reference).
+    """
+
+    obs_dim: int = 6
+    encoder: tuple[int, ...] = (8, 16)
+    state_dim: int = 4
+    decoder: tuple[int, ...] = (2, 4)
+    horizon: int = 10
+    outputs: int = 1
+    condition_on_plan: bool = False
+    dt: float = 0.2
+
+    @property
+    def action_dim(self) -> int:
+        return self.horizon if self.condition_on_plan else 1
+
+
+PRESETS = {
+    # DESIGN.md section 5: Linear(6,8)-ReLU-Linear(8,16)-ReLU-GRU(16->4); Linear(4+1,2)-ReLU-Linear(2,4)-ReLU-Linear(4,H)
+    "paper": AISConfig(),
+    # Chosen on validation RMSE (see the README): a wider encoder and state carry more of the
+    # driver's style, and a wider decoder resolves the conflict-point manoeuvres.
+    "default": AISConfig(encoder=(64, 64), state_dim=32, decoder=(64, 64)),
+}
+
+
+def make_config(preset: str = "paper", **overrides: Any) -> AISConfig:
+    """The named preset with ``overrides`` (e.g. ``condition_on_plan=True``)."""
+    try:
+        base = PRESETS[preset]
+    except KeyError:
+        raise ValueError(f"unknown AIS preset {preset!r}; choose one of {sorted(PRESETS)}") from None
+    return dataclasses.replace(base, **overrides)
+
+
+def _mlp(sizes: list[int], last_activation: bool) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(a, b))
+        if last_activation or i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class AISModel(nn.Module):
+    """Encoder, GRU and decoder, with the normalisation of inputs and outputs as buffers."""
+
+    def __init__(self, config: AISConfig):
+        super().__init__()
+        self.config = config
+        self.embed = _mlp([config.obs_dim, *config.encoder], last_activation=True)
+        self.gru = nn.GRU(config.encoder[-1], config.state_dim, batch_first=True)
+        self.decoder = _mlp([config.state_dim + config.action_dim, *config.decoder, config.horizon * config.outputs],
+                            last_activation=False)
+        self.register_buffer("obs_mean", torch.zeros(config.obs_dim))
+        self.register_buffer("obs_std", torch.ones(config.obs_dim))
+        self.register_buffer("action_scale", torch.ones(1))
+        self.register_buffer("target_std", torch.ones(config.horizon * config.outputs))
+
+    def initial_state(self, n: int) -> torch.Tensor:
+        """``s_{-1}`` for ``n`` episodes: zeros (n, state_dim)."""
+        return torch.zeros(n, self.config.state_dim, dtype=self.obs_mean.dtype)
+
+    def encode(self, state: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """``s_t = psi(s_{t-1}, y_t)``: (n, state_dim) from (n, state_dim) and (n, obs_dim)."""
+        return self.encode_sequence(y[:, None], state)[:, 0]
+
+    def encode_sequence(self, y: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
+        """States ``s_0..s_{T-1}`` (n, T, state_dim) over observations (n, T, obs_dim), from
+        ``state`` (n, state_dim; zeros if omitted)."""
+        s = self.initial_state(len(y)) if state is None else state
+        out, _ = self.gru(self.embed((y - self.obs_mean) / self.obs_std), s[None].contiguous())
+        return out
+
+    def decode(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Normalised displacements beyond constant velocity (..., H*outputs) for ``action`` (..., action_dim)."""
+        return self.decoder(torch.cat([state, action / self.action_scale], dim=-1))
+
+    def positions(self, state: torch.Tensor, y: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Predicted HDV positions (..., H) in metres at steps t+1..t+H."""
+        k_dt = self.config.dt * torch.arange(1, self.config.horizon + 1, dtype=y.dtype)
+        cv = y[..., 3:4] + k_dt * y[..., 4:5]
+        return cv + self.decode(state, action)[..., : self.config.horizon] * self.target_std[: self.config.horizon]
+
+
+def mmd_surrogate(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """The loss of eq. 10: ``mean of (x_hat - 2 x_ref) . x_hat``, which is the MSE minus ``mean x_ref^2``."""
+    terms = (prediction - 2.0 * target) * prediction
+    if mask is None:
+        return terms.mean()
+    return (terms * mask).sum() / mask.sum().clamp(min=1)
+
+
+# -- checkpoints ---------------------------------------------------------------------------------
+class CheckpointError(ValueError):
+    """A checkpoint is corrupt, not an AIS checkpoint, or does not match this code."""
+
+
+def save_checkpoint(model: AISModel, path: str | Path, preset: str, extra: dict[str, Any]) -> Path:
+    """Write the model, its preset and config, normalisation and ``extra`` (e.g. the dataset
+    fingerprint and training figures) atomically."""
+    from evaluate.io import atomic_write
+
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "preset": preset,
+        "config": dataclasses.asdict(model.config),
+        "state_dict": model.state_dict(),
+        "extra": extra,
+    }
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    data = buffer.getvalue()
+    return atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
+
+
+def load_checkpoint(path: str | Path) -> tuple[AISModel, dict[str, Any]]:
+    """The model of a checkpoint and the checkpoint's metadata (``preset``, ``config``, ``extra``).
+
+    Raises:
+        CheckpointError: naming the file, if it is unreadable, not an AIS checkpoint, of another
+            version, or its weights do not fit the model its config describes.
+    """
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no such checkpoint") from None
+    except Exception as err:  # torch raises many kinds for a damaged file
+        raise CheckpointError(f"{path}: unreadable checkpoint ({type(err).__name__}: {err})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not a merge-ramp AIS checkpoint")
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {payload.get('version')!r}; this code reads {CHECKPOINT_VERSION}")
+    try:
+        cfg = dict(payload["config"])
+        for name in ("encoder", "decoder"):
+            cfg[name] = tuple(cfg[name])
+        model = AISModel(AISConfig(**cfg))
+        model.load_state_dict(payload["state_dict"])
+    except (TypeError, KeyError, RuntimeError) as err:
+        raise CheckpointError(f"{path}: checkpoint does not match the model code ({err})") from None
+    model.eval()
+    return model, {k: payload[k] for k in ("preset", "config", "extra")}
+
+
+def fingerprint(manifest: dict[str, Any]) -> str:
+    """A dataset's identity: the hash of its spec and chunk checksums."""
+    text = repr((manifest.get("spec"), sorted(manifest.get("chunks", {}).items())))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]

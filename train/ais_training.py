@@ -1,0 +1,195 @@
+"""Training and scoring the AIS model on a generated dataset.
+
+Episodes are split by index: ``episode_index % 10 == 8`` is the test split, ``== 9`` the
+validation split (early stopping), the rest trains.  The loss is the MMD surrogate of eq. 10 on
+normalised targets; the score is the RMSE in metres of the predicted HDV positions over the
+horizon.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from train.ais_model import AISConfig, AISModel, mmd_surrogate
+from train.dataset import Dataset
+
+SPLITS = {"test": 8, "validation": 9}
+
+
+@dataclass
+class EpisodeBatch:
+    """Padded episodes: observations (E, T, obs_dim), decoder actions (E, T, action_dim),
+    targets (E, T, H) in metres beyond constant velocity, and their mask (E, T, H)."""
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    targets: torch.Tensor
+    mask: torch.Tensor
+
+    def take(self, idx) -> "EpisodeBatch":
+        return EpisodeBatch(self.obs[idx], self.actions[idx], self.targets[idx], self.mask[idx])
+
+
+def split_indices(data: Dataset, split: str) -> np.ndarray:
+    """Episode numbers (into ``data``) of ``split``: ``train``, ``validation``, ``test`` or ``all``."""
+    rem = data.episodes["episode_index"] % 10
+    if split == "all":
+        return np.arange(len(data))
+    if split == "train":
+        return np.flatnonzero(~np.isin(rem, list(SPLITS.values())))
+    return np.flatnonzero(rem == SPLITS[split])
+
+
+def episode_batch(data: Dataset, episodes: np.ndarray, config: AISConfig) -> EpisodeBatch:
+    """The padded tensors of ``episodes`` for a model of ``config``."""
+    h = config.horizon
+    rows = [data.episode(int(i)) for i in episodes]
+    t_max = max(len(r["obs"]) for r in rows)
+    obs = np.zeros((len(rows), t_max, 6), np.float32)
+    actions = np.zeros((len(rows), t_max, config.action_dim), np.float32)
+    targets = np.zeros((len(rows), t_max, h), np.float32)
+    mask = np.zeros((len(rows), t_max, h), np.float32)
+    k = np.arange(1, h + 1)
+    for e, r in enumerate(rows):
+        o = r["obs"].astype(np.float64)
+        n = len(o)
+        u1 = np.nan_to_num(r["u1"])
+        obs[e, :n] = o
+        future = np.arange(n)[:, None] + k  # row of z2_{t+k}
+        valid = future < n
+        z2 = o[np.minimum(future, n - 1), 3]
+        targets[e, :n] = np.where(valid, z2 - (o[:, 3:4] + config.dt * k * o[:, 4:5]), 0.0)
+        mask[e, :n] = valid
+        plan_rows = np.minimum(np.arange(n)[:, None] + np.arange(config.action_dim), n - 1)
+        actions[e, :n] = u1[plan_rows]
+    return EpisodeBatch(*(torch.from_numpy(x) for x in (obs, actions, targets, mask)))
+
+
+def fit_normalisation(model: AISModel, batch: EpisodeBatch) -> None:
+    """Set the model's input and output scales from the training episodes."""
+    valid = batch.mask[..., 0] > 0
+    obs = batch.obs[valid]
+    model.obs_mean.copy_(obs.mean(0))
+    model.obs_std.copy_(obs.std(0).clamp(min=1e-3))
+    model.action_scale.fill_(3.0)  # the largest CAV deceleration, m/s^2
+    sq = (batch.targets**2 * batch.mask).sum((0, 1)) / batch.mask.sum((0, 1)).clamp(min=1)
+    model.target_std[: model.config.horizon].copy_(sq.sqrt().clamp(min=1e-3))
+
+
+def predictions(model: AISModel, batch: EpisodeBatch) -> torch.Tensor:
+    """Predicted displacements beyond constant velocity (E, T, H), metres."""
+    states = model.encode_sequence(batch.obs)
+    h = model.config.horizon
+    return model.decode(states, batch.actions)[..., :h] * model.target_std[:h]
+
+
+def rmse(model: AISModel, batch: EpisodeBatch, chunk: int = 256) -> dict[str, Any]:
+    """RMSE (m) of the predicted HDV positions, overall and per horizon step."""
+    sq, count = torch.zeros(model.config.horizon), torch.zeros(model.config.horizon)
+    with torch.no_grad():
+        for start in range(0, len(batch.obs), chunk):
+            part = batch.take(slice(start, start + chunk))
+            err = (predictions(model, part) - part.targets) ** 2 * part.mask
+            sq += err.sum((0, 1))
+            count += part.mask.sum((0, 1))
+    per_step = (sq / count.clamp(min=1)).sqrt()
+    return {"rmse": float((sq.sum() / count.sum()).sqrt()), "rmse_per_step": per_step.tolist(),
+            "targets": int(count.sum())}
+
+
+def train(data: Dataset, config: AISConfig, epochs: int = 300, batch_size: int = 32, lr: float = 3e-3,
+          patience: int = 30, seed: int = 0, log_dir: str | None = None, progress: bool = True):
+    """Train a model of ``config`` on ``data``'s training split, early-stopped on validation RMSE.
+
+    Returns:
+        ``(model, history)``: the best model (by validation RMSE) and the per-epoch figures.
+    """
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    model = AISModel(config)
+    train_batch = episode_batch(data, split_indices(data, "train"), config)
+    val_batch = episode_batch(data, split_indices(data, "validation"), config)
+    fit_normalisation(model, train_batch)
+    optimiser = torch.optim.Adam(model.parameters(), lr=lr)
+    scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(optimiser, factor=0.5, patience=patience // 3)
+    writer = _tensorboard(log_dir)
+    lengths = train_batch.mask[..., 0].sum(1).numpy()
+    order = np.argsort(lengths, kind="stable")  # batches of similar lengths pad little
+    batches = [order[i : i + batch_size] for i in range(0, len(order), batch_size)]
+    best, best_rmse, since_best, history = None, np.inf, 0, []
+    start = time.perf_counter()
+    bar = tqdm(range(epochs), disable=not progress, desc="train-ais")
+    for epoch in bar:
+        model.train()
+        losses = []
+        for b in rng.permutation(len(batches)):
+            part = train_batch.take(batches[b])
+            t_max = int(part.mask[..., 0].sum(1).max()) + 1
+            part = EpisodeBatch(part.obs[:, :t_max], part.actions[:, :t_max], part.targets[:, :t_max], part.mask[:, :t_max])
+            target = part.targets / model.target_std[: config.horizon]
+            loss = mmd_surrogate(predictions(model, part) / model.target_std[: config.horizon], target, part.mask)
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            losses.append(float(loss.detach()))
+        model.eval()
+        val = rmse(model, val_batch)["rmse"]
+        scheduler.step(val)
+        history.append({"epoch": epoch, "loss": float(np.mean(losses)), "val_rmse": val})
+        if writer is not None:
+            writer.add_scalar("loss/train", history[-1]["loss"], epoch)
+            writer.add_scalar("rmse/validation", val, epoch)
+        bar.set_postfix(val_rmse=f"{val:.4f}")
+        if val < best_rmse - 1e-5:
+            best, best_rmse, since_best = copy.deepcopy(model.state_dict()), val, 0
+        else:
+            since_best += 1
+            if since_best >= patience:
+                break
+    model.load_state_dict(best)
+    model.eval()
+    if writer is not None:
+        writer.close()
+    return model, {"epochs": history, "best_val_rmse": best_rmse, "train_seconds": time.perf_counter() - start}
+
+
+def _tensorboard(log_dir: str | None):
+    if log_dir is None:
+        return None
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        raise ValueError("--tensorboard needs the tensorboard package: pip install tensorboard") from None
+    return SummaryWriter(log_dir)
+
+
+def train_from_dataset(dataset: str, preset: str, out: str, epochs: int = 300, seed: int = 0,
+                       condition_on_plan: bool = False, log_dir: str | None = None, progress: bool = True) -> dict:
+    """Train the ``preset`` model on the dataset directory ``dataset`` and write checkpoint ``out``.
+
+    Returns the summary written into the checkpoint: training figures, the test-split RMSE and
+    the dataset's fingerprint.
+    """
+    from train.ais_model import fingerprint, make_config, save_checkpoint
+    from train.dataset import load_dataset
+
+    data = load_dataset(dataset)
+    config = make_config(preset, condition_on_plan=condition_on_plan, dt=float(data.manifest["env_config"]["dt"]))
+    model, history = train(data, config, epochs=epochs, seed=seed, log_dir=log_dir, progress=progress)
+    test = rmse(model, episode_batch(data, split_indices(data, "test"), config))
+    summary = {
+        "dataset": str(dataset), "dataset_fingerprint": fingerprint(data.manifest),
+        "strategy": data.manifest["spec"]["strategy"], "epochs": len(history["epochs"]),
+        "best_val_rmse": history["best_val_rmse"], "train_seconds": history["train_seconds"],
+        "test_rmse": test["rmse"], "test_rmse_per_step": test["rmse_per_step"],
+        "parameters": sum(p.numel() for p in model.parameters()), "seed": seed,
+    }
+    save_checkpoint(model, out, preset, summary)
+    return summary
