@@ -28,7 +28,7 @@ def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None) -> dic
     if figure:
         from evaluate.plots import save_figure
 
-        longest = int(np.argmax(batch.mask[..., 0].sum(1)))
+        longest = int(batch.mask[..., 0].sum(1).argmax())
         save_figure(prediction_figure(model, batch.take([longest]), f"AIS ({meta['preset']}) on {dataset}"), figure)
         out["figure"] = figure
     return out

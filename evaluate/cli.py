@@ -94,7 +94,7 @@ def _train_ais(args: argparse.Namespace) -> int:
     from train.ais_training import train_from_dataset
 
     s = train_from_dataset(args.dataset, args.preset, args.out, epochs=args.epochs, seed=args.seed,
-                           condition_on_plan=args.condition_on_plan, log_dir=args.tensorboard)
+                           condition_on_plan=args.condition_on_plan, patience=args.patience, log_dir=args.tensorboard)
     print(f"{args.preset} AIS model ({s['parameters']} parameters) on {s['strategy']} data: {s['epochs']} epochs in "
           f"{s['train_seconds']:.0f} s; validation RMSE {s['best_val_rmse']:.4f} m, test RMSE {s['test_rmse']:.4f} m")
     print(f"checkpoint: {args.out}")
@@ -122,6 +122,7 @@ def _add_ais(sub) -> None:
     tr.add_argument("--out", required=True, help="checkpoint path (.pt)")
     tr.add_argument("--epochs", type=int, default=300, help="most epochs; early stopping on validation RMSE (default: 300)")
     tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--patience", type=int, default=30, help="epochs without a better validation RMSE before stopping (default: 30)")
     tr.add_argument("--condition-on-plan", action="store_true",
                     help="give the decoder the CAV's H planned actions instead of its first one")
     tr.add_argument("--tensorboard", metavar="DIR", help="write TensorBoard logs to DIR (needs tensorboard)")

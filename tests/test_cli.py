@@ -30,3 +30,22 @@ def test_simulate_bad_weights_is_a_clear_error(tmp_path, capsys):
     assert rc == 2
     assert "w2" in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()
+
+
+def test_generate_train_and_evaluate_ais(tmp_path, capsys):
+    data, ckpt = tmp_path / "data", tmp_path / "m.pt"
+    assert main(["generate", "--strategy", "exploratory", "--episodes", "20", "--chunk-size", "10", "--out", str(data),
+                 "--v-ref", "11", "15", "--z2", "0", "10", "--json", str(tmp_path / "g.json")]) == 0
+    summary = json.loads((tmp_path / "g.json").read_text())
+    assert summary["episodes"] == 20 and 0 <= summary["unsafe_pct"] <= 100
+    manifest = json.loads((data / "manifest.json").read_text())
+    assert manifest["env_config"]["driver_distribution"]["v_ref"] == [11.0, 15.0]
+    assert main(["train-ais", "--dataset", str(data), "--preset", "paper", "--epochs", "3", "--out", str(ckpt)]) == 0
+    out = tmp_path / "e.json"
+    assert main(["evaluate-ais", "--model", str(ckpt), "--dataset", str(data), "--figure", str(tmp_path / "f.png"),
+                 "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["split"] == "test" and len(result["rmse_per_step"]) == 10 and result["rmse"] > 0
+    assert (tmp_path / "f.png").stat().st_size > 10_000
+    assert main(["evaluate-ais", "--model", "nonexistent", "--dataset", str(data)]) == 2
+    assert "unknown AIS model" in capsys.readouterr().err

@@ -59,9 +59,10 @@ class AISConfig:
 PRESETS = {
     # DESIGN.md section 5: Linear(6,8)-ReLU-Linear(8,16)-ReLU-GRU(16->4); Linear(4+1,2)-ReLU-Linear(2,4)-ReLU-Linear(4,H)
     "paper": AISConfig(),
-    # Chosen on validation RMSE (see the README): a wider encoder and state carry more of the
-    # driver's style, and a wider decoder resolves the conflict-point manoeuvres.
-    "default": AISConfig(encoder=(64, 64), state_dim=32, decoder=(64, 64)),
+    # Chosen on validation RMSE (README, "The AIS world model"): most of the paper preset's error
+    # is the HDV's reaction to CAV actions it is not told about, so the decoder sees the whole
+    # plan; widths past 64 gave nothing more.
+    "default": AISConfig(encoder=(64, 64), state_dim=32, decoder=(64, 64), condition_on_plan=True),
 }
 
 

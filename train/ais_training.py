@@ -171,8 +171,10 @@ def _tensorboard(log_dir: str | None):
 
 
 def train_from_dataset(dataset: str, preset: str, out: str, epochs: int = 300, seed: int = 0,
-                       condition_on_plan: bool = False, log_dir: str | None = None, progress: bool = True) -> dict:
-    """Train the ``preset`` model on the dataset directory ``dataset`` and write checkpoint ``out``.
+                       condition_on_plan: bool = False, patience: int = 30, log_dir: str | None = None,
+                       progress: bool = True) -> dict:
+    """Train the ``preset`` model on the dataset directory ``dataset`` and write checkpoint ``out``
+    (``condition_on_plan`` turns the option on for a preset that has it off).
 
     Returns the summary written into the checkpoint: training figures, the test-split RMSE and
     the dataset's fingerprint.
@@ -181,8 +183,9 @@ def train_from_dataset(dataset: str, preset: str, out: str, epochs: int = 300, s
     from train.dataset import load_dataset
 
     data = load_dataset(dataset)
-    config = make_config(preset, condition_on_plan=condition_on_plan, dt=float(data.manifest["env_config"]["dt"]))
-    model, history = train(data, config, epochs=epochs, seed=seed, log_dir=log_dir, progress=progress)
+    overrides = {"condition_on_plan": True} if condition_on_plan else {}
+    config = make_config(preset, dt=float(data.manifest["env_config"]["dt"]), **overrides)
+    model, history = train(data, config, epochs=epochs, patience=patience, seed=seed, log_dir=log_dir, progress=progress)
     test = rmse(model, episode_batch(data, split_indices(data, "test"), config))
     summary = {
         "dataset": str(dataset), "dataset_fingerprint": fingerprint(data.manifest),
