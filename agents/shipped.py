@@ -11,6 +11,8 @@ AIS_MODELS = {
     "exploratory": "ais-exploratory.pt",
     "safe-paper": "ais-safe-paper.pt",
     "exploratory-paper": "ais-exploratory-paper.pt",
+    "safe-plan": "ais-safe-plan.pt",
+    "exploratory-plan": "ais-exploratory-plan.pt",
 }
 
 

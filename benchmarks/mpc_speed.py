@@ -6,7 +6,8 @@ Per instance IPOPT and SQP run once from a cold guess (zeros) and once warm-star
 optimum shifted by one step, as in a receding horizon.  The batched solver takes N = 1, 100 and
 1000 problems at once, from the two cold starts of the agent (hard braking, full acceleration);
 its time per problem is compared with IPOPT's time per start.  Also the iterative agent's
-decision time with the constant-velocity predictor at j_max = 3 (4 starts a solve).
+decision time with the constant-velocity predictor at j_max = 3 (4 starts a solve), for one env and,
+amortised per episode-step, for 256 envs decided together.
 Targets of the MPC issue: sqp <= 0.2 ms median a solve; batched <= 50 us a problem at N = 1000;
 decision time <= 1 ms median.
 """
@@ -52,6 +53,7 @@ def main() -> None:
         guesses = np.array([default_guesses(cfg)] * n)
         per_problem[n] = min(timed(lambda: batched.solve_batch(*data, guesses)) for _ in range(3)) / n
     decisions = {name: decision_times(name) for name in ("sqp", "batched")}
+    amortised = batch_decision_time(256)
     ref = np.median(times["ipopt cold"])
     print(f"{'solver':26s} {'median ms':>10s} {'p95 ms':>8s} {'x IPOPT cold':>13s}")
     for name, t in times.items():
@@ -61,6 +63,25 @@ def main() -> None:
     for name, d in decisions.items():
         print(f"{f'mpc-cv j_max=3 ({name})':26s} {1e3 * np.median(d):10.3f} {1e3 * np.percentile(d, 95):8.3f}"
               f" {ref / np.median(d):13.2f}   (decision: 3 solves x 4 starts)")
+    print(f"{'mpc-cv j_max=3, 256 envs':26s} {1e3 * amortised:10.3f} {'':8s} {ref / amortised:13.2f}"
+          "   (batched, per episode-step, vector env)")
+
+
+def batch_decision_time(n: int, steps: int = 30) -> float:
+    """Median seconds per episode-step of mpc-cv (j_max = 3) deciding for ``n`` envs at once."""
+    from merge_env.vector_env import MergeRampVectorEnv
+
+    env = MergeRampVectorEnv(n)
+    agent = load_agent("mpc-cv", env=env, j_max=3, solver="batched")
+    obs, _ = env.reset(seed=0)
+    start, times = np.ones(n, bool), []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        actions, _ = agent.predict(obs, episode_start=start)
+        times.append((time.perf_counter() - t0) / n)
+        obs, _, terminated, truncated, _ = env.step(actions)
+        start = terminated | truncated
+    return float(np.median(times))
 
 
 def decision_times(solver: str, steps: int = 200) -> list[float]:

@@ -145,11 +145,27 @@ def test_oracle_predictor_is_exact():
 
 
 def test_closed_loop_oracle_has_no_collision():
-    env = gym.make("MergeRamp-v0")
-    agent = load_agent("mpc-oracle", env=env, rho=1.0)
-    from evaluate.simulate import run_episode
+    from evaluate.rollouts import run_vectorised
+    from merge_env.config import default_config
 
-    for seed in range(24):
-        metrics = run_episode(env, agent, seed=1000 + seed).metrics
-        assert not metrics["collision"], seed
-    assert agent.fallbacks == 0
+    agents = []
+
+    def make(env):
+        agents.append(load_agent("mpc-oracle", env=env, rho=1.0))
+        return agents[-1]
+
+    metrics = run_vectorised(make, range(1000, 1036), default_config(), n_envs=36, progress=False)
+    assert not any(m["collision"] for m in metrics)
+    assert agents[0].fallbacks == 0
+
+
+def test_vector_and_single_env_paths_give_the_same_episodes():
+    from evaluate.rollouts import run_sequential, run_vectorised
+    from merge_env.config import default_config
+
+    seeds = range(20, 26)
+    vector = run_vectorised(lambda env: load_agent("mpc-cv", env=env, rho=0.6), seeds, default_config(), n_envs=3, progress=False)
+    single = run_sequential(lambda env: load_agent("mpc-cv", env=env, rho=0.6, solver="ipopt"), seeds, default_config(), progress=False)
+    for a, b in zip(vector, single):
+        assert a["order"] == b["order"] and a["unsafe"] == b["unsafe"]
+        assert a["travel_time"] == pytest.approx(b["travel_time"], abs=1e-4)

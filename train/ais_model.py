@@ -59,10 +59,11 @@ class AISConfig:
 PRESETS = {
     # DESIGN.md section 5: Linear(6,8)-ReLU-Linear(8,16)-ReLU-GRU(16->4); Linear(4+1,2)-ReLU-Linear(2,4)-ReLU-Linear(4,H)
     "paper": AISConfig(),
-    # Chosen on validation RMSE (README, "The AIS world model"): most of the paper preset's error
-    # is the HDV's reaction to CAV actions it is not told about, so the decoder sees the whole
-    # plan; widths past 64 gave nothing more.
-    "default": AISConfig(encoder=(64, 64), state_dim=32, decoder=(64, 64), condition_on_plan=True),
+    # Chosen on validation RMSE (README, "The AIS world model"): 64 wide beats the paper's sizes,
+    # 128 wide gives nothing more.  ``condition_on_plan=True`` halves the RMSE again (the error is
+    # mostly the HDV's reaction to CAV actions the decoder is not told about) but made the
+    # closed loop less safe at rho = 0.6, so it stays an option.
+    "default": AISConfig(encoder=(64, 64), state_dim=32, decoder=(64, 64)),
 }
 
 
