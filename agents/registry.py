@@ -87,5 +87,18 @@ register_agent("mpc-cv", _mpc("cv", default_j_max=1))
 register_agent("mpc-oracle", _mpc("oracle", default_j_max=3))
 register_agent("mpc-irl", _mpc("irl", default_j_max=3))
 register_agent("irl-driver", _irl_driver)
+def _sb3(name: str):
+    def factory(env=None, config=None, path: str | None = None) -> Agent:
+        from agents.shipped import load_sb3
+        from train.sb3_training import load_sb3_agent
+
+        scenario = config_of(env, config)
+        return load_sb3_agent(path, scenario) if path else load_sb3(name, scenario)
+
+    return factory
+
+
+register_agent("ppo", _sb3("ppo"))
+register_agent("sac", _sb3("sac"))
 register_agent("impc-ais-safe", _mpc("ais", default_j_max=3, default_model="safe"))
 register_agent("impc-ais-exploratory", _mpc("ais", default_j_max=3, default_model="exploratory"))

@@ -16,6 +16,9 @@ AIS_MODELS = {
 }
 
 
+SB3_MODELS = {"ppo": "ppo", "sac": "sac"}  # directories written by merge-ramp train-sb3
+
+
 def ais_path(name_or_path: str) -> Path:
     """The checkpoint file of a shipped AIS model name, or ``name_or_path`` itself."""
     if name_or_path in AIS_MODELS:
@@ -31,3 +34,12 @@ def load_ais(name_or_path: str) -> Any:
     from train.ais_model import load_checkpoint
 
     return load_checkpoint(ais_path(name_or_path))[0]
+
+
+def load_sb3(name: str, config: Any = None) -> Any:
+    """The shipped PPO or SAC agent (``ppo``, ``sac``)."""
+    from train.sb3_training import load_sb3_agent
+
+    if name not in SB3_MODELS:
+        raise ValueError(f"unknown SB3 model {name!r}; shipped: {sorted(SB3_MODELS)}")
+    return load_sb3_agent(MODELS_DIR / SB3_MODELS[name], config)

@@ -135,6 +135,30 @@ def _add_ais(sub) -> None:
     ev.set_defaults(run=_evaluate_ais)
 
 
+def _train_sb3(args: argparse.Namespace) -> int:
+    from train.sb3_training import train_sb3
+
+    s = train_sb3(args.algo, args.timesteps, args.n_envs, args.seed, args.out, tensorboard=args.tensorboard,
+                  eval_every=args.eval_every)
+    last = s["curve"][-1] if s["curve"] else {}
+    print(f"{args.algo.upper()}: {args.timesteps} steps in {s['train_seconds']:.0f} s; last evaluation: "
+          f"return {last.get('mean_return', float('nan')):.1f}, unsafe {last.get('unsafe_pct', float('nan')):.0f} %")
+    print(f"model: {args.out}/model.zip, learning curve: {args.out}/curve.png")
+    return 0
+
+
+def _add_sb3(sub) -> None:
+    sb = sub.add_parser("train-sb3", help="train a stable-baselines3 PPO or SAC baseline on MergeRamp-v0")
+    sb.add_argument("--algo", required=True, choices=["ppo", "sac"])
+    sb.add_argument("--timesteps", type=int, default=300_000, help="env steps (default: 300000)")
+    sb.add_argument("--n-envs", type=int, default=8, help="parallel envs (default: 8)")
+    sb.add_argument("--seed", type=int, default=0)
+    sb.add_argument("--out", required=True, help="output directory (model.zip, vecnormalize.pkl, curve.png, checkpoints)")
+    sb.add_argument("--eval-every", type=int, default=20_000, help="steps between evaluations and checkpoints")
+    sb.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs under OUT/tb (needs tensorboard)")
+    sb.set_defaults(run=_train_sb3)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from agents import available_agents
     from merge_env.driver import PRESETS
@@ -155,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(run=_simulate)
     _add_generate(sub)
     _add_ais(sub)
+    _add_sb3(sub)
     return parser
 
 
