@@ -37,10 +37,8 @@ def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None) -> dic
 def prediction_figure(model, one, title: str, times: int = 5):
     """Predicted (dashed) and reference (solid) HDV positions over the horizon from several times
     of one episode (``one``: an :class:`~train.ais_training.EpisodeBatch` of one episode)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     from train.ais_training import predictions
 
@@ -50,7 +48,9 @@ def prediction_figure(model, one, title: str, times: int = 5):
     obs = one.obs[0].numpy()
     length = int(one.mask[0, :, 0].sum())
     k_dt = cfg.dt * np.arange(1, cfg.horizon + 1)
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig = Figure(figsize=(7, 4))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
     ax.plot(np.arange(length + 1) * cfg.dt, obs[: length + 1, 3], color="0.3", label="HDV (reference)")
     for i, t in enumerate(np.linspace(0, max(length - cfg.horizon, 0), times).astype(int)):
         cv = obs[t, 3] + k_dt * obs[t, 4]

@@ -159,6 +159,32 @@ def _add_sb3(sub) -> None:
     sb.set_defaults(run=_train_sb3)
 
 
+def _benchmark(args: argparse.Namespace) -> int:
+    from evaluate.benchmark import benchmark, markdown_table
+    from evaluate.io import write_json
+
+    summary = benchmark(args.agents, args.rho, args.episodes, args.seed, args.workers, args.out)
+    print(markdown_table(summary["rows"]))
+    print(f"{args.episodes} episodes a row in {summary['seconds']:.0f} s; table, records and figures in {args.out}/")
+    if args.json:
+        write_json(args.json, summary)
+    return 0
+
+
+def _add_benchmark(sub) -> None:
+    from evaluate.benchmark import DEFAULT_AGENTS
+
+    b = sub.add_parser("benchmark", help="every agent on common episodes: the paper's Table I and more")
+    b.add_argument("--agents", nargs="+", default=list(DEFAULT_AGENTS), help="registered agents (default: all rows)")
+    b.add_argument("--rho", nargs="+", type=float, default=[0.6, 0.8, 1.0], help="rho of the MPC agents (default: 0.6 0.8 1.0)")
+    b.add_argument("--episodes", type=int, default=100, help="episodes a row (default: 100; the paper used 5000)")
+    b.add_argument("--seed", type=int, default=0, help="episode i is reset(seed=SEED + i) (default: 0)")
+    b.add_argument("--workers", type=int, default=1, help="processes; the table does not depend on it (default: 1)")
+    b.add_argument("--out", default="benchmark", help="output directory; a rerun resumes it (default: benchmark)")
+    b.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
+    b.set_defaults(run=_benchmark)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from agents import available_agents
     from merge_env.driver import PRESETS
@@ -180,6 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_generate(sub)
     _add_ais(sub)
     _add_sb3(sub)
+    _add_benchmark(sub)
     return parser
 
 

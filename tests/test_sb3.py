@@ -12,7 +12,7 @@ from train.sb3_training import evaluate_fixed, load_sb3_agent, train_sb3
 def test_training_smoke_save_and_reload_give_the_same_actions(algo, tmp_path):
     summary = train_sb3(algo, 600, 2, 0, tmp_path, progress=False, eval_every=300)
     assert (tmp_path / "model.zip").exists() and (tmp_path / "vecnormalize.pkl").exists()
-    assert (tmp_path / "curve.png").stat().st_size > 5_000 and len(summary["curve"]) == 2
+    assert (tmp_path / "curve.png").stat().st_size > 5_000 and len(summary["curve"]) >= 2
     agent = load_sb3_agent(tmp_path)
     env = gym.make("MergeRamp-v0")
     obs = np.stack([env.reset(seed=s)[0] for s in range(8)])

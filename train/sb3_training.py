@@ -135,14 +135,14 @@ def evaluate_fixed(agent: Agent, seeds=EVAL_SEEDS) -> dict[str, float]:
 
 
 def _curve_figure(points, path: Path, algo: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     from evaluate.plots import save_figure
 
-    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.2))
+    fig = Figure(figsize=(9, 3.2))
+    FigureCanvasAgg(fig)
+    a, b = fig.subplots(1, 2)
     steps = [p["timesteps"] for p in points]
     a.plot(steps, [p["mean_return"] for p in points], marker="o")
     a.set_xlabel("timesteps")

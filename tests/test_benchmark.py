@@ -1,0 +1,60 @@
+"""The benchmark: common episodes, resumption, worker count, and tables that match the records."""
+
+import csv
+
+import pytest
+
+from evaluate.benchmark import benchmark
+
+TIMING = {"decision_ms_median", "decision_ms_p95"}
+
+
+def _table(path):
+    with open(path) as f:
+        return [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "a"
+    summary = benchmark(["mpc-cv", "idm"], [0.6, 1.0], episodes=130, seed=7, out=out, progress=False)
+    return out, summary
+
+
+def test_every_row_sees_the_same_episodes(run):
+    out, _ = run
+    with open(out / "episodes.csv") as f:
+        rows = list(csv.DictReader(f))
+    by_row = {}
+    for r in rows:
+        by_row.setdefault((r["agent"], r["rho"]), []).append(r["seed"])
+    seeds = list(by_row.values())
+    assert len(seeds) == 3 and all(s == seeds[0] for s in seeds) and seeds[0] == [str(7 + i) for i in range(130)]
+
+
+def test_tables_agree_with_the_episode_records(run):
+    out, summary = run
+    with open(out / "episodes.csv") as f:
+        rows = list(csv.DictReader(f))
+    for row in summary["rows"]:
+        rho = "" if row["rho"] is None else str(row["rho"])
+        mine = [r for r in rows if r["agent"] == row["agent"] and r["rho"] == rho]
+        assert row["safe"] == sum(r["unsafe"] == "False" for r in mine)
+        assert row["collision_pct"] == pytest.approx(100 * sum(r["collision"] == "True" for r in mine) / len(mine))
+        assert f"{row['safe']}/{row['episodes']}" in (out / "table.md").read_text()
+    assert [r["safe"] for r in _table(out / "table.csv")] == [str(r["safe"]) for r in summary["rows"]]
+
+
+def test_resume_and_workers_give_the_same_table(run, tmp_path):
+    out, _ = run
+    import shutil
+
+    resumed = tmp_path / "resumed"
+    shutil.copytree(out, resumed)
+    for chunk in list((resumed / "chunks").glob("mpc-cv_rho1.0*"))[:1] + list((resumed / "chunks").glob("idm*"))[1:]:
+        chunk.unlink()  # as if the run had been interrupted
+    benchmark(["mpc-cv", "idm"], [0.6, 1.0], episodes=130, seed=7, out=resumed, progress=False)
+    assert _table(resumed / "table.csv") == _table(out / "table.csv")
+    parallel = tmp_path / "parallel"
+    benchmark(["mpc-cv", "idm"], [0.6, 1.0], episodes=130, seed=7, workers=2, out=parallel, progress=False)
+    assert _table(parallel / "table.csv") == _table(out / "table.csv")
