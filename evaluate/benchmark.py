@@ -85,8 +85,12 @@ def _task(args) -> tuple[tuple, dict]:
 
 
 def benchmark(agents=DEFAULT_AGENTS, rhos=(0.6, 0.8, 1.0), episodes: int = 100, seed: int = 0, workers: int = 1,
-              out: str | Path = "benchmark", progress: bool = True) -> dict[str, Any]:
-    """Run (or resume) the benchmark and write its table, records and figures under ``out``."""
+              out: str | Path = "benchmark", progress: bool = True, check_ipopt: int = 0) -> dict[str, Any]:
+    """Run (or resume) the benchmark and write its table, records and figures under ``out``.
+
+    With ``check_ipopt = n``, also time the first ``n`` episodes of the first MPC row through the
+    one-episode-at-a-time IPOPT loop, after checking it gives the same outcomes.
+    """
     out = Path(out)
     rows = rows_of(agents, rhos)
     chunks = [(i, list(range(seed + i * CHUNK, seed + min((i + 1) * CHUNK, episodes)))) for i in range(-(-episodes // CHUNK))]
@@ -109,8 +113,33 @@ def benchmark(agents=DEFAULT_AGENTS, rhos=(0.6, 0.8, 1.0), episodes: int = 100, 
     write_outputs(out, table, results, rows, chunks)
     summary = {"episodes": episodes, "seed": seed, "rows": table, "seconds": time.perf_counter() - start,
                "paper_table_i": {f"{a} rho={r}": n for (a, r), n in PAPER_TABLE_I.items()}}
+    if check_ipopt:
+        summary["ipopt_check"] = ipopt_check(rows, seed, check_ipopt, results)
     write_json(out / "summary.json", summary)
     return summary
+
+
+def ipopt_check(rows, seed: int, n: int, results) -> dict[str, Any]:
+    """Rerun the first ``n`` episodes of the first MPC row one at a time with IPOPT, check that the
+    outcomes match the batched run's, and compare the time per episode."""
+    from agents import load_agent
+    from evaluate.rollouts import run_sequential
+    from merge_env.config import default_config
+
+    agent, rho = next(((a, r) for a, r in rows if a in MPC_AGENTS), (None, None))
+    if agent is None:
+        return {"skipped": "no MPC agent among the rows"}
+    seeds = list(range(seed, seed + n))
+    start = time.perf_counter()
+    batched = run_chunk(agent, rho, seeds)["records"]
+    t_batched = time.perf_counter() - start
+    start = time.perf_counter()
+    ipopt = run_sequential(lambda env: load_agent(agent, env=env, rho=rho, solver="ipopt"), seeds, default_config(), progress=False)
+    t_ipopt = time.perf_counter() - start
+    same = [a["unsafe"] == b["unsafe"] and a["order"] == b["order"]
+            and abs(np.nan_to_num(a["travel_time"]) - np.nan_to_num(b["travel_time"])) < 1e-3 for a, b in zip(batched, ipopt)]
+    return {"agent": agent, "rho": rho, "episodes": n, "same_outcomes": int(sum(same)),
+            "batched_seconds": t_batched, "ipopt_seconds": t_ipopt, "speed_ratio": t_ipopt / t_batched}
 
 
 def _run_tasks(todo, workers: int):

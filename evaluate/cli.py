@@ -163,8 +163,12 @@ def _benchmark(args: argparse.Namespace) -> int:
     from evaluate.benchmark import benchmark, markdown_table
     from evaluate.io import write_json
 
-    summary = benchmark(args.agents, args.rho, args.episodes, args.seed, args.workers, args.out)
+    summary = benchmark(args.agents, args.rho, args.episodes, args.seed, args.workers, args.out, check_ipopt=args.check_ipopt)
     print(markdown_table(summary["rows"]))
+    check = summary.get("ipopt_check")
+    if check and "skipped" not in check:
+        print(f"IPOPT loop on {check['episodes']} episodes of {check['agent']} rho={check['rho']}: "
+              f"{check['same_outcomes']}/{check['episodes']} same outcomes, {check['speed_ratio']:.1f}x slower than the batched path")
     print(f"{args.episodes} episodes a row in {summary['seconds']:.0f} s; table, records and figures in {args.out}/")
     if args.json:
         write_json(args.json, summary)
@@ -181,6 +185,8 @@ def _add_benchmark(sub) -> None:
     b.add_argument("--seed", type=int, default=0, help="episode i is reset(seed=SEED + i) (default: 0)")
     b.add_argument("--workers", type=int, default=1, help="processes; the table does not depend on it (default: 1)")
     b.add_argument("--out", default="benchmark", help="output directory; a rerun resumes it (default: benchmark)")
+    b.add_argument("--check-ipopt", type=int, default=0, metavar="N",
+                   help="also run N episodes of the first MPC row through the per-episode IPOPT loop and compare")
     b.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
     b.set_defaults(run=_benchmark)
 

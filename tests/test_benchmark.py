@@ -58,3 +58,9 @@ def test_resume_and_workers_give_the_same_table(run, tmp_path):
     parallel = tmp_path / "parallel"
     benchmark(["mpc-cv", "idm"], [0.6, 1.0], episodes=130, seed=7, workers=2, out=parallel, progress=False)
     assert _table(parallel / "table.csv") == _table(out / "table.csv")
+
+
+def test_ipopt_loop_check_agrees_with_the_batched_path(tmp_path):
+    summary = benchmark(["mpc-cv"], [0.6], episodes=4, seed=3, out=tmp_path, progress=False, check_ipopt=4)
+    check = summary["ipopt_check"]
+    assert check["same_outcomes"] == 4 and check["speed_ratio"] > 0
