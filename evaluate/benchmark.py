@@ -216,7 +216,7 @@ def _trajectory_figure(path: Path, agent: str, preset: str) -> None:
     from merge_env.driver import preset as driver_preset
 
     env = gym.make("MergeRamp-v0")
-    options = {"driver": driver_preset(preset).to_dict(), "state": (0.0, 12.0, 5.0, 12.0)}
+    options = {"driver": driver_preset(preset).to_dict(), "state": (0.0, 12.0, 0.0, 12.0)}  # as in the driver tests
     record = run_episode(env, load_agent(agent, env=env), seed=0, options=options)
     save_figure(episode_figure(record, env.unwrapped.config, f"{agent} vs the {preset} driver"), path)
 
