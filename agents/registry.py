@@ -54,25 +54,11 @@ def _mpc(predictor: str, default_j_max: int, default_model: str | None = None):
                 model: str | None = default_model, **mpc):
         from agents.impc import IterativeMPCAgent
         from agents.mpc_problem import MPCConfig
-        from agents.predictors import ConstantVelocityPredictor, IRLPredictor, OraclePredictor
         from agents.solvers import make_solver
-        from merge_env.scenario import Scenario
 
         scenario = config_of(env, config)
         mpc_cfg = MPCConfig.from_env(scenario, rho=rho, **mpc)
-        if predictor == "oracle":
-            if env is None:
-                raise ValueError("mpc-oracle needs the env it looks into: load_agent('mpc-oracle', env=env)")
-            hdv = OraclePredictor(env)
-        elif predictor == "irl":
-            hdv = IRLPredictor(Scenario(scenario))
-        elif predictor == "ais":
-            from agents.predictors import AISPredictor
-            from agents.shipped import load_ais
-
-            hdv = AISPredictor(load_ais(model))
-        else:
-            hdv = ConstantVelocityPredictor(mpc_cfg.horizon, mpc_cfg.dt)
+        hdv = _predictor(predictor, env, scenario, mpc_cfg, model)
         if solver == "auto":  # SQP for one episode, the batched solver for a batch of them
             return IterativeMPCAgent(scenario, hdv, mpc_cfg, make_solver("sqp", mpc_cfg), j_max=j_max,
                                      batch_solver=make_solver("batched", mpc_cfg))
@@ -81,12 +67,26 @@ def _mpc(predictor: str, default_j_max: int, default_model: str | None = None):
     return factory
 
 
-register_agent("constant-speed", _constant_speed)
-register_agent("idm", _idm)
-register_agent("mpc-cv", _mpc("cv", default_j_max=1))
-register_agent("mpc-oracle", _mpc("oracle", default_j_max=3))
-register_agent("mpc-irl", _mpc("irl", default_j_max=3))
-register_agent("irl-driver", _irl_driver)
+def _predictor(kind: str, env, scenario, mpc_cfg, model: str | None):
+    """The HDV predictor ``kind`` (cv, oracle, irl, ais) for an MPC agent."""
+    from agents import predictors
+    from merge_env.scenario import Scenario
+
+    if model is not None and kind != "ais":
+        raise ValueError(f"model= is for the AIS agents; the {kind} predictor has no model")
+    if kind == "oracle":
+        if env is None:
+            raise ValueError("mpc-oracle needs the env it looks into: load_agent('mpc-oracle', env=env)")
+        return predictors.OraclePredictor(env)
+    if kind == "irl":
+        return predictors.IRLPredictor(Scenario(scenario))
+    if kind == "ais":
+        from agents.shipped import load_ais
+
+        return predictors.AISPredictor(load_ais(model))
+    return predictors.ConstantVelocityPredictor(mpc_cfg.horizon, mpc_cfg.dt)
+
+
 def _sb3(name: str):
     def factory(env=None, config=None, path: str | None = None) -> Agent:
         from agents.shipped import load_sb3
@@ -98,6 +98,12 @@ def _sb3(name: str):
     return factory
 
 
+register_agent("constant-speed", _constant_speed)
+register_agent("idm", _idm)
+register_agent("mpc-cv", _mpc("cv", default_j_max=1))
+register_agent("mpc-oracle", _mpc("oracle", default_j_max=3))
+register_agent("mpc-irl", _mpc("irl", default_j_max=3))
+register_agent("irl-driver", _irl_driver)
 register_agent("ppo", _sb3("ppo"))
 register_agent("sac", _sb3("sac"))
 register_agent("impc-ais-safe", _mpc("ais", default_j_max=3, default_model="safe"))

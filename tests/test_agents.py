@@ -9,9 +9,12 @@ from agents import available_agents, load_agent
 
 
 def test_registry_names_and_errors():
-    assert {"idm", "constant-speed"} <= set(available_agents())
+    assert set(available_agents()) == {"constant-speed", "idm", "mpc-cv", "mpc-oracle", "mpc-irl", "irl-driver",
+                                       "impc-ais-safe", "impc-ais-exploratory", "ppo", "sac"}
     with pytest.raises(ValueError, match="unknown agent"):
         load_agent("teleport")
+    with pytest.raises(ValueError, match="model= is for the AIS agents"):
+        load_agent("mpc-cv", model="safe")
 
 
 @pytest.mark.parametrize("name", ["idm", "constant-speed"])
