@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,7 +30,17 @@ from tqdm import tqdm
 from evaluate.io import atomic_write, write_json
 from evaluate.rollouts import RolloutHooks, run_vectorised
 from merge_env.config import MergeRampConfig, make_config
-from train.dataset import FORMAT, MANIFEST, SCHEMA_VERSION, DatasetError, chunk_bytes, chunk_name, load_dataset, sha256
+from train.dataset import (
+    FORMAT,
+    MANIFEST,
+    SCHEMA_VERSION,
+    DatasetError,
+    chunk_bytes,
+    chunk_name,
+    load_dataset,
+    read_manifest,
+    sha256,
+)
 
 STRATEGIES = ("safe", "exploratory")
 DEFAULT_SEED = 1_000_000  # far from the benchmark's seeds 0..4999, so no episode is in both
@@ -117,8 +127,6 @@ def _start_manifest(spec: GenerationSpec, out: Path) -> dict[str, Any]:
     if not path.exists():
         write_json(path, fresh)
         return fresh
-    from train.dataset import read_manifest
-
     old = read_manifest(out)
     if old.get("spec") != fresh["spec"]:
         raise DatasetError(f"{out} holds a different dataset ({old.get('spec')}); choose another --out")
@@ -139,8 +147,6 @@ def _make_chunks(spec: GenerationSpec, out: Path, indices: list[int], workers: i
     context = multiprocessing.get_context("spawn")  # no fork of a process holding threads
     with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
         futures = {pool.submit(_write_chunk, spec, out, i): i for i in indices}
-        from concurrent.futures import as_completed
-
         for future in as_completed(futures):
             yield futures[future], future.result()
 
