@@ -227,11 +227,15 @@ class BatchedSolver:
         base = base.reshape(h, h, -1)
         diag = np.arange(h)
         base[diag, diag] += mu * (inv2[0] + inv2[1])
-        step, ok = batched_cholesky_solve(base + (self._offset_outer @ dd_own).reshape(h, h, -1), -grad)
-        if not ok.all():
-            convex = base[..., ~ok] + (self._offset_outer @ np.maximum(dd_own[:, ~ok], 0.0)).reshape(h, h, -1)
-            step[:, ~ok] = batched_cholesky_solve(convex, -grad[:, ~ok])[0]
-        return step, -np.einsum("kb,kb->b", grad, step)
+        # A start whose system is too ill-conditioned for float64 gets a non-finite step; it is
+        # then dropped as failed (the other starts and the braking fallback remain), so the
+        # overflow there is expected, not an error.
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            step, ok = batched_cholesky_solve(base + (self._offset_outer @ dd_own).reshape(h, h, -1), -grad)
+            if not ok.all():
+                convex = base[..., ~ok] + (self._offset_outer @ np.maximum(dd_own[:, ~ok], 0.0)).reshape(h, h, -1)
+                step[:, ~ok] = batched_cholesky_solve(convex, -grad[:, ~ok])[0]
+            return step, -np.einsum("kb,kb->b", grad, step)
 
     def _line_search(self, batch: _Batch, p: _Point, step, mu, decrement, tries: int = 30):
         """Damped step: 99 % of the way to the nearest bound at most, then Armijo backtracking.
