@@ -15,11 +15,11 @@ import time
 import numpy as np
 
 from agents import load_agent
+from evaluate.benchmark import rows_of
 from evaluate.io import write_json
 from evaluate.rollouts import run_vectorised
 from merge_env.config import default_config
 
-MPC_AGENTS = ("mpc-cv", "mpc-oracle", "mpc-irl", "impc-ais-safe", "impc-ais-exploratory")
 
 
 def evaluate_agent(name: str, episodes: int, seed: int = 0, n_envs: int = 250, **agent_kwargs) -> dict:
@@ -58,14 +58,13 @@ def main() -> None:
     parser.add_argument("--json", metavar="PATH")
     args = parser.parse_args()
     results = []
-    for name in args.agents:
-        for rho in args.rho if name in MPC_AGENTS else [None]:
-            kwargs = {} if rho is None else {"rho": rho, "solver": args.solver}
-            results.append(evaluate_agent(name, args.episodes, args.seed, args.n_envs, **kwargs))
-            r = results[-1]
-            print(f"{name:12s} rho={rho!s:4s} unsafe {r['unsafe_pct']:5.1f} %  collision {r['collision_pct']:5.1f} %  "
-                  f"travel {r['mean_travel_time']:6.2f} s  energy {r['mean_energy']:6.2f}  fallbacks {r['fallbacks']}  "
-                  f"({r['seconds']:.0f} s)", flush=True)
+    for name, rho in rows_of(args.agents, args.rho):  # every rho for the MPC agents, once for the rest
+        kwargs = {} if rho is None else {"rho": rho, "solver": args.solver}
+        results.append(evaluate_agent(name, args.episodes, args.seed, args.n_envs, **kwargs))
+        r = results[-1]
+        print(f"{name:12s} rho={rho!s:4s} unsafe {r['unsafe_pct']:5.1f} %  collision {r['collision_pct']:5.1f} %  "
+              f"travel {r['mean_travel_time']:6.2f} s  energy {r['mean_energy']:6.2f}  fallbacks {r['fallbacks']}  "
+              f"({r['seconds']:.0f} s)", flush=True)
     if args.json:
         write_json(args.json, {"seed": args.seed, "episodes": args.episodes, "results": results})
 
