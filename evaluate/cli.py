@@ -191,6 +191,42 @@ def _add_benchmark(sub) -> None:
     b.set_defaults(run=_benchmark)
 
 
+def _ngsim(args: argparse.Namespace) -> int:
+    from evaluate.io import write_json
+    from evaluate.ngsim_validation import validate_ngsim
+    from train.ngsim_fixture import fixture_files
+
+    args.data = args.data or fixture_files()
+    s = validate_ngsim(args.data, args.out, epochs=args.epochs, patience=args.patience, seed=args.seed,
+                       location=None if args.location == "all" else args.location)
+    t, b = s["test"], s["baseline"]
+    print(f"{s['mergers']} mergers in {len(args.data)} file(s) ({s['report']['rows_read']} rows, "
+          f"{s['report']['duplicates_dropped']} duplicates dropped); split {s['split']}")
+    print(f"test RMSE: lateral {t['rmse_lateral']:.3f} m (train-mean baseline {b['rmse_lateral_train_mean']:.3f}), "
+          f"longitudinal {t['rmse_longitudinal']:.3f} m (constant velocity {b['rmse_longitudinal_constant_velocity']:.3f})")
+    for v in t["vehicles"]:
+        print(f"  vehicle {v['ramp_id']} ({v['frames']} frames): lateral {v['rmse_lateral']:.3f} m, "
+              f"longitudinal {v['rmse_longitudinal']:.3f} m")
+    print(f"model, mergers.csv, ngsim_predictions.png and summary.json in {args.out}/")
+    if args.json:
+        write_json(args.json, s)
+    return 0
+
+
+def _add_ngsim(sub) -> None:
+    n = sub.add_parser("ngsim", help="train and score the AIS model on NGSIM I-80 merging vehicles (the paper's Fig. 2)")
+    n.add_argument("--data", action="append", metavar="FILE",
+                   help="a raw NGSIM trajectories-*.txt file or the NGSIM CSV; repeat for several "
+                        "(default: the shipped synthetic fixture, in raw form)")
+    n.add_argument("--out", default="ngsim", help="output directory (default: ngsim)")
+    n.add_argument("--location", default="i-80", help="CSV rows of this Location only, or 'all' (default: i-80)")
+    n.add_argument("--epochs", type=int, default=300, help="most epochs; early stopping on validation RMSE (default: 300)")
+    n.add_argument("--patience", type=int, default=30, help="epochs without a better validation RMSE before stopping (default: 30)")
+    n.add_argument("--seed", type=int, default=0, help="the vehicle split and the training (default: 0)")
+    n.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
+    n.set_defaults(run=_ngsim)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from agents import available_agents
     from merge_env.driver import PRESETS
@@ -213,6 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_ais(sub)
     _add_sb3(sub)
     _add_benchmark(sub)
+    _add_ngsim(sub)
     return parser
 
 

@@ -37,7 +37,9 @@ class AISConfig:
         state_dim: size of the GRU's hidden state ``s_t``.
         decoder: widths of the decoder's hidden layers.
         horizon: H, predicted steps.
-        outputs: predicted quantities per step (1: the HDV's position).
+        outputs: predicted quantities per step (1: the HDV's position; 2 for NGSIM: lateral and
+            longitudinal position).
+        actions: actions per step given to the decoder (1: the CAV's; 3 for NGSIM: each vehicle's).
         condition_on_plan: feed the decoder the CAV's H planned actions instead of one.
         dt: step, s (for the constant-velocity reference).
     """
@@ -48,12 +50,14 @@ class AISConfig:
     decoder: tuple[int, ...] = (2, 4)
     horizon: int = 10
     outputs: int = 1
+    actions: int = 1
     condition_on_plan: bool = False
     dt: float = 0.2
 
     @property
     def action_dim(self) -> int:
-        return self.horizon if self.condition_on_plan else 1
+        """Width of the decoder's action input."""
+        return self.actions * (self.horizon if self.condition_on_plan else 1)
 
 
 PRESETS = {
@@ -64,6 +68,10 @@ PRESETS = {
     # mostly the HDV's reaction to CAV actions the decoder is not told about) but made the
     # closed loop less safe at rho = 0.6, so it stays an option.
     "default": AISConfig(encoder=(64, 64), state_dim=32, decoder=(64, 64)),
+    # DESIGN.md section 5, the paper's NGSIM network: Linear(9,8)-ReLU-Linear(8,16)-ReLU-GRU(16->24);
+    # Linear(24+3,32)-ReLU-Linear(32,64)-ReLU-Linear(64,2); 10 Hz, H = 1.
+    "ngsim": AISConfig(obs_dim=9, encoder=(8, 16), state_dim=24, decoder=(32, 64), horizon=1, outputs=2, actions=3,
+                       dt=0.1),
 }
 
 

@@ -1,9 +1,10 @@
-"""Training and scoring the AIS model on a generated dataset.
+"""Training and scoring the AIS model: one loop, for generated datasets and for NGSIM sequences.
 
-Episodes are split by index: ``episode_index % 10 == 8`` is the test split, ``== 9`` the
-validation split (early stopping), the rest trains.  The loss is the MMD surrogate of eq. 10 on
-normalised targets; the score is the RMSE in metres of the predicted HDV positions over the
-horizon.
+:func:`fit` trains on padded :class:`EpisodeBatch` tensors, whatever made them; :func:`train`
+builds them from a generated dataset, :mod:`evaluate.ngsim_validation` from NGSIM mergers.
+Generated episodes are split by index: ``episode_index % 10 == 8`` is the test split, ``== 9``
+the validation split (early stopping), the rest trains.  The loss is the MMD surrogate of eq. 10
+on normalised targets; the score is the RMSE in metres of the predicted positions.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ SPLITS = {"test": 8, "validation": 9}
 @dataclass
 class EpisodeBatch:
     """Padded episodes: observations (E, T, obs_dim), decoder actions (E, T, action_dim),
-    targets (E, T, H) in metres beyond constant velocity, and their mask (E, T, H)."""
+    targets (E, T, H * outputs) in metres beyond a reference the data source chooses (constant
+    velocity for the HDV), and their mask (E, T, H * outputs)."""
 
     obs: torch.Tensor
     actions: torch.Tensor
@@ -80,28 +82,28 @@ def fit_normalisation(model: AISModel, batch: EpisodeBatch) -> None:
     model.obs_std.copy_(obs.std(0).clamp(min=1e-3))
     model.action_scale.fill_(3.0)  # the largest CAV deceleration, m/s^2
     sq = (batch.targets**2 * batch.mask).sum((0, 1)) / batch.mask.sum((0, 1)).clamp(min=1)
-    model.target_std[: model.config.horizon].copy_(sq.sqrt().clamp(min=1e-3))
+    model.target_std.copy_(sq.sqrt().clamp(min=1e-3))
 
 
 def predictions(model: AISModel, batch: EpisodeBatch) -> torch.Tensor:
-    """Predicted displacements beyond constant velocity (E, T, H), metres."""
-    states = model.encode_sequence(batch.obs)
-    h = model.config.horizon
-    return model.decode(states, batch.actions)[..., :h] * model.target_std[:h]
+    """Predicted targets (E, T, H * outputs), metres."""
+    return model.decode(model.encode_sequence(batch.obs), batch.actions) * model.target_std
 
 
 def rmse(model: AISModel, batch: EpisodeBatch, chunk: int = 256) -> dict[str, Any]:
-    """RMSE (m) of the predicted HDV positions, overall and per horizon step."""
-    sq, count = torch.zeros(model.config.horizon), torch.zeros(model.config.horizon)
+    """RMSE (m) of the predicted positions: overall, per horizon step and per output."""
+    cfg = model.config
+    sq, count = torch.zeros(cfg.horizon * cfg.outputs), torch.zeros(cfg.horizon * cfg.outputs)
     with torch.no_grad():
         for start in range(0, len(batch.obs), chunk):
             part = batch.take(slice(start, start + chunk))
             err = (predictions(model, part) - part.targets) ** 2 * part.mask
             sq += err.sum((0, 1))
             count += part.mask.sum((0, 1))
-    per_step = (sq / count.clamp(min=1)).sqrt()
-    return {"rmse": float((sq.sum() / count.sum()).sqrt()), "rmse_per_step": per_step.tolist(),
-            "targets": int(count.sum())}
+    sq, count = sq.reshape(cfg.horizon, cfg.outputs), count.reshape(cfg.horizon, cfg.outputs).clamp(min=1)
+    return {"rmse": float((sq.sum() / count.sum()).sqrt()),
+            "rmse_per_step": (sq.sum(1) / count.sum(1)).sqrt().tolist(),
+            "rmse_per_output": (sq.sum(0) / count.sum(0)).sqrt().tolist(), "targets": int(count.sum())}
 
 
 def train(data: Dataset, config: AISConfig, epochs: int = 300, batch_size: int = 32, lr: float = 3e-3,
@@ -112,10 +114,29 @@ def train(data: Dataset, config: AISConfig, epochs: int = 300, batch_size: int =
         ``(model, history)``: the best model (by validation RMSE) and the per-epoch figures.
     """
     torch.manual_seed(seed)
-    rng = np.random.default_rng(seed)
     model = AISModel(config)
     train_batch = episode_batch(data, split_indices(data, "train"), config)
     val_batch = episode_batch(data, split_indices(data, "validation"), config)
+    return fit(model, train_batch, val_batch, epochs, batch_size, lr, patience, seed, log_dir, progress)
+
+
+def fit(model: AISModel, train_batch: EpisodeBatch, val_batch: EpisodeBatch, epochs: int = 300, batch_size: int = 32,
+        lr: float = 3e-3, patience: int = 30, seed: int = 0, log_dir: str | None = None, progress: bool = True):
+    """Fit ``model``'s normalisation and weights to ``train_batch`` with Adam on the MMD surrogate,
+    keeping the weights of the best validation RMSE and stopping after ``patience`` epochs without
+    a better one.
+
+    Args:
+        epochs: most passes over the training episodes.
+        batch_size: episodes per gradient step.
+        lr: Adam's initial learning rate (halved on a validation plateau).
+        seed: the order of the batches.
+        log_dir: TensorBoard log directory, if any.
+
+    Returns:
+        ``(model, history)``: the best model and the per-epoch figures.
+    """
+    rng = np.random.default_rng(seed)
     fit_normalisation(model, train_batch)
     optimiser = torch.optim.Adam(model.parameters(), lr=lr)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(optimiser, factor=0.5, patience=patience // 3)
@@ -133,8 +154,7 @@ def train(data: Dataset, config: AISConfig, epochs: int = 300, batch_size: int =
             part = train_batch.take(batches[b])
             t_max = int(part.mask[..., 0].sum(1).max()) + 1
             part = EpisodeBatch(part.obs[:, :t_max], part.actions[:, :t_max], part.targets[:, :t_max], part.mask[:, :t_max])
-            target = part.targets / model.target_std[: config.horizon]
-            loss = mmd_surrogate(predictions(model, part) / model.target_std[: config.horizon], target, part.mask)
+            loss = mmd_surrogate(predictions(model, part) / model.target_std, part.targets / model.target_std, part.mask)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
