@@ -3,8 +3,10 @@
 Every row runs the same episodes: episode ``i`` is ``reset(seed=seed + i)``, so initial states
 and drivers are shared (common random numbers).  MPC agents run at every ``rho``; the others once.
 Work is split into chunks of ``CHUNK`` episodes, each run in its own vector env and saved
-atomically under ``OUT/chunks``, so an interrupted run resumes from the finished chunks and the
-table does not depend on ``--workers``.
+atomically under ``OUT/chunks`` as it arrives, so an interrupted run resumes from the finished
+chunks.  A chunk's result depends only on its agent, rho and seeds, so the table does not depend
+on ``--workers`` or on the backend: a local process pool (``process``) or Ray tasks (``ray``, the
+``ray`` extra; a local Ray instance, or a running cluster at ``ray_address``).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import io
 import json
 import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -78,19 +80,31 @@ def _chunk_path(out: Path, agent: str, rho, seed: int, index: int) -> Path:
 
 
 def _task(args) -> tuple[tuple, dict]:
-    out, agent, rho, seeds, index, seed = args
-    result = run_chunk(agent, rho, seeds)
-    write_json(_chunk_path(out, agent, rho, seed, index), result)
-    return (agent, rho, index), result
+    agent, rho, seeds, index = args
+    return (agent, rho, index), run_chunk(agent, rho, seeds)
+
+
+BACKENDS = ("process", "ray")
 
 
 def benchmark(agents=DEFAULT_AGENTS, rhos=(0.6, 0.8, 1.0), episodes: int = 100, seed: int = 0, workers: int = 1,
-              out: str | Path = "benchmark", progress: bool = True, check_ipopt: int = 0) -> dict[str, Any]:
+              out: str | Path = "benchmark", progress: bool = True, check_ipopt: int = 0, backend: str = "process",
+              ray_address: str | None = None) -> dict[str, Any]:
     """Run (or resume) the benchmark and write its table, records and figures under ``out``.
 
-    With ``check_ipopt = n``, also time the first ``n`` episodes of the first MPC row through the
-    one-episode-at-a-time IPOPT loop, after checking it gives the same outcomes.
+    Args:
+        agents: registered agent names, one row each (MPC agents: one row per rho).
+        rhos: the MPC agents' look-ahead rho, s.
+        episodes: episodes a row; episode ``i`` is ``reset(seed=seed + i)``.
+        workers: processes (``process``) or CPUs of the local Ray instance (``ray``).
+        out: output directory; finished chunks in it are reused.
+        check_ipopt: also time the first ``n`` episodes of the first MPC row through the
+            one-episode-at-a-time IPOPT loop, after checking it gives the same outcomes.
+        backend: ``process`` or ``ray``.
+        ray_address: with ``ray``, the address of a running cluster (``None``: start a local one).
     """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
     out = Path(out)
     rows = rows_of(agents, rhos)
     chunks = [(i, list(range(seed + i * CHUNK, seed + min((i + 1) * CHUNK, episodes)))) for i in range(-(-episodes // CHUNK))]
@@ -102,11 +116,12 @@ def benchmark(agents=DEFAULT_AGENTS, rhos=(0.6, 0.8, 1.0), episodes: int = 100, 
             if path.exists():
                 results[(agent, rho, i)] = json.loads(path.read_text())
             else:
-                todo.append((out, agent, rho, seeds, i, seed))
+                todo.append((agent, rho, seeds, i))
     start = time.perf_counter()
     with tqdm(total=len(rows) * episodes, initial=sum(len(r["records"]) for r in results.values()),
               disable=not progress, desc="benchmark episodes") as bar:
-        for key, result in _run_tasks(todo, workers):
+        for key, result in _run_tasks(todo, workers, backend, ray_address):
+            write_json(_chunk_path(out, key[0], key[1], seed, key[2]), result)
             results[key] = result
             bar.update(len(result["records"]))
     table = [summarise_row(agent, rho, [results[(agent, rho, i)] for i, _ in chunks]) for agent, rho in rows]
@@ -142,13 +157,39 @@ def ipopt_check(rows, seed: int, n: int, results) -> dict[str, Any]:
             "batched_seconds": t_batched, "ipopt_seconds": t_ipopt, "speed_ratio": t_ipopt / t_batched}
 
 
-def _run_tasks(todo, workers: int):
-    if workers <= 1:
+def _run_tasks(todo, workers: int, backend: str = "process", ray_address: str | None = None):
+    """``(key, result)`` of every task, in the order they finish."""
+    if backend == "ray":
+        yield from _run_ray(todo, workers, ray_address)
+    elif workers <= 1:
         for t in todo:
             yield _task(t)
-        return
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        yield from pool.map(_task, todo)
+    else:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            for future in as_completed([pool.submit(_task, t) for t in todo]):
+                yield future.result()
+
+
+def _run_ray(todo, workers: int, address: str | None):
+    """The tasks as Ray tasks; the results come back to this process, which alone writes files
+    (a cluster's nodes need not share its disk, only have merge-ramp installed)."""
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("backend 'ray' needs Ray: pip install 'merge-ramp[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        local = {"num_cpus": max(1, workers), "include_dashboard": False} if address is None else {}
+        ray.init(address=address, log_to_driver=False, **local)
+    try:
+        task = ray.remote(num_cpus=1)(_task)
+        pending = [task.remote(t) for t in todo]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def summarise_row(agent: str, rho, parts: list[dict]) -> dict[str, Any]:

@@ -163,7 +163,8 @@ def _benchmark(args: argparse.Namespace) -> int:
     from evaluate.benchmark import benchmark, markdown_table
     from evaluate.io import write_json
 
-    summary = benchmark(args.agents, args.rho, args.episodes, args.seed, args.workers, args.out, check_ipopt=args.check_ipopt)
+    summary = benchmark(args.agents, args.rho, args.episodes, args.seed, args.workers, args.out, check_ipopt=args.check_ipopt,
+                        backend=args.backend, ray_address=args.ray_address)
     print(markdown_table(summary["rows"]))
     check = summary.get("ipopt_check")
     if check and "skipped" not in check:
@@ -183,7 +184,12 @@ def _add_benchmark(sub) -> None:
     b.add_argument("--rho", nargs="+", type=float, default=[0.6, 0.8, 1.0], help="rho of the MPC agents (default: 0.6 0.8 1.0)")
     b.add_argument("--episodes", type=int, default=100, help="episodes a row (default: 100; the paper used 5000)")
     b.add_argument("--seed", type=int, default=0, help="episode i is reset(seed=SEED + i) (default: 0)")
-    b.add_argument("--workers", type=int, default=1, help="processes; the table does not depend on it (default: 1)")
+    b.add_argument("--workers", type=int, default=1,
+                   help="processes, or CPUs of a local Ray instance; the table does not depend on it (default: 1)")
+    b.add_argument("--backend", choices=["process", "ray"], default="process",
+                   help="run chunks in a local process pool or as Ray tasks (the ray extra); same table (default: process)")
+    b.add_argument("--ray-address", metavar="ADDRESS",
+                   help="with --backend ray, a running Ray cluster (e.g. auto, or ray://HOST:10001); default: start a local one")
     b.add_argument("--out", default="benchmark", help="output directory; a rerun resumes it (default: benchmark)")
     b.add_argument("--check-ipopt", type=int, default=0, metavar="N",
                    help="also run N episodes of the first MPC row through the per-episode IPOPT loop and compare")
