@@ -11,10 +11,12 @@ on ``--workers`` or on the backend: a local process pool (``process``) or Ray ta
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import multiprocessing
+import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -165,9 +167,31 @@ def _run_tasks(todo, workers: int, backend: str = "process", ray_address: str | 
         for t in todo:
             yield _task(t)
     else:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            for future in as_completed([pool.submit(_task, t) for t in todo]):
+        with _environment(ONE_THREAD):  # inherited by the workers, which start at the first submit
+            pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+            futures = [pool.submit(_task, t) for t in todo]
+        with pool:
+            for future in as_completed(futures):
                 yield future.result()
+
+
+# Each worker runs single-threaded: with several workers, multi-threaded BLAS and torch on top of
+# the process pool oversubscribe the cores (on 2 cores, 2 workers ran slower than 1 without this).
+ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@contextlib.contextmanager
+def _environment(values: dict[str, str]):
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _run_ray(todo, workers: int, address: str | None):
@@ -180,7 +204,7 @@ def _run_ray(todo, workers: int, address: str | None):
     started = not ray.is_initialized()
     if started:
         local = {"num_cpus": max(1, workers), "include_dashboard": False} if address is None else {}
-        ray.init(address=address, log_to_driver=False, **local)
+        ray.init(address=address, log_to_driver=False, runtime_env={"env_vars": ONE_THREAD}, **local)
     try:
         task = ray.remote(num_cpus=1)(_task)
         pending = [task.remote(t) for t in todo]
