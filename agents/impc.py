@@ -16,7 +16,9 @@ class IterativeMPCAgent(Agent):
 
     Each solve starts from the previous step's plan shifted (zeros at an episode's start), hard
     braking, full acceleration and ``u^(j-1)``; a batch of observations is one ``solve_batch``
-    call per iteration, so the ``batched`` solver handles a whole vector env at once.  A failed
+    call per iteration, so the ``batched`` solver handles a whole vector env at once.  An
+    iteration whose prediction equals the previous one's is skipped, since its problem is the
+    one just solved (so ``cv``, which ignores the plan, solves once whatever ``j_max``).  A failed
     solve applies the braking fallback; :attr:`last_info` reports it per call and
     :attr:`fallbacks` counts them.
 
@@ -53,16 +55,25 @@ class IterativeMPCAgent(Agent):
         z0, v0 = observations[:, 0], observations[:, 1]
         shifted = np.concatenate([self._previous[:, 1:], self._previous[:, -1:]], axis=1)
         fixed = [shifted, np.full((n, h), self.mpc.u_min), np.full((n, h), self.mpc.u_max)]
-        plans, failed = np.zeros((n, h)), np.zeros(n, bool)
+        plans, failed, objective = np.zeros((n, h)), np.zeros(n, bool), np.full(n, np.nan)
+        last = None
         for _ in range(self.j_max):
             z2_hat, v2_hat = self.predictor.predict(observations, plans)
-            solution = solver.solve_batch(z0, v0, z2_hat, v2_hat, np.stack(fixed + [plans], axis=1))
-            plans = solution.u
-            failed |= solution.fallback
-            self.solves += n
+            # Where the prediction did not change (a predictor that ignores the plan, or a plan
+            # at its fixed point), the problem is the one just solved: its answer stands.
+            todo = np.ones(n, bool) if last is None else ~((z2_hat == last[0]) & (v2_hat == last[1])).all(axis=1)
+            last = (z2_hat, v2_hat)
+            if not todo.any():
+                break
+            guesses = np.stack(fixed + [plans], axis=1)[todo]
+            solution = solver.solve_batch(z0[todo], v0[todo], z2_hat[todo], v2_hat[todo], guesses)
+            plans = plans.copy()
+            plans[todo], objective[todo] = solution.u, solution.objective
+            failed[todo] |= solution.fallback
+            self.solves += int(todo.sum())
         self._previous = plans
         self.fallbacks += int(failed.sum())
-        self.last_info = {"solver_failed": failed, "objective": solution.objective, "fallbacks_total": self.fallbacks}
+        self.last_info = {"solver_failed": failed, "objective": objective, "fallbacks_total": self.fallbacks}
         return plans[:, 0].copy()
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):

@@ -6,8 +6,9 @@ Per instance IPOPT and SQP run once from a cold guess (zeros) and once warm-star
 optimum shifted by one step, as in a receding horizon.  The batched solver takes N = 1, 100 and
 1000 problems at once, from the two cold starts of the agent (hard braking, full acceleration);
 its time per problem is compared with IPOPT's time per start.  Also the iterative agent's
-decision time with the constant-velocity predictor at j_max = 3 (4 starts a solve), for one env and,
-amortised per episode-step, for 256 envs decided together.
+decision time with the constant-velocity predictor at j_max = 3 (4 starts a solve; iterations 2
+and 3 are skipped, as cv's prediction does not depend on the plan), for one env and, amortised per
+episode-step, for 256 envs decided together.
 Targets of the MPC issue: sqp <= 0.2 ms median a solve; batched <= 50 us a problem at N = 1000;
 decision time <= 1 ms median.
 """
@@ -62,7 +63,7 @@ def main() -> None:
         print(f"{f'batched N={n} (per problem)':26s} {1e3 * t:10.3f} {'':8s} {ref / t:13.2f}   (2 starts a problem)")
     for name, d in decisions.items():
         print(f"{f'mpc-cv j_max=3 ({name})':26s} {1e3 * np.median(d):10.3f} {1e3 * np.percentile(d, 95):8.3f}"
-              f" {ref / np.median(d):13.2f}   (decision: 3 solves x 4 starts)")
+              f" {ref / np.median(d):13.2f}   (decision: cv solves once, 4 starts)")
     print(f"{'mpc-cv j_max=3, 256 envs':26s} {1e3 * amortised:10.3f} {'':8s} {ref / amortised:13.2f}"
           "   (batched, per episode-step, vector env)")
 

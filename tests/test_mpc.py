@@ -121,6 +121,23 @@ def test_mpc_agent_protocol_single_and_batched():
     assert agent.last_info["objective"].shape == (2,)
 
 
+def test_an_unchanged_prediction_skips_the_iteration():
+    env = gym.make("MergeRamp-v0")
+    once, thrice = (load_agent("mpc-cv", env=env, j_max=j, solver="batched") for j in (1, 3))
+    obs, _ = env.reset(seed=4)
+    start = np.array([True])
+    for _ in range(5):
+        a1, _ = once.predict(obs, episode_start=start)
+        a3, _ = thrice.predict(obs, episode_start=start)
+        assert a1 == a3  # cv ignores the plan: iterations 2 and 3 would re-solve the same problem
+        obs, *_ = env.step(a1)
+        start = np.array([False])
+    assert thrice.solves == once.solves == 5
+    oracle = load_agent("mpc-oracle", env=env, j_max=3, solver="batched")
+    oracle.predict(obs, episode_start=np.array([True]))
+    assert oracle.solves >= 2  # its prediction follows the plan
+
+
 def test_registry_arguments():
     env = gym.make("MergeRamp-v0")
     agent = load_agent("mpc-cv", env=env, rho=0.6, j_max=2, solver="sqp")
