@@ -64,6 +64,7 @@ def generate_fixture(out: str | Path = FIXTURE_DIR, mergers_per_period: int = 8,
     rng = np.random.default_rng(seed)
     env = gym.make("MergeRamp-v0", dt=FRAME_MS / 1000.0, max_episode_steps=400)
     cav = load_agent("idm", env=env)
+    z_c = env.unwrapped.config.conflict_point
     manifest = {"seed": seed, "periods": [], "mergers": [], "command": "python -m train.ngsim_fixture"}
     tables, episode_seed = [], 0
     for name, t0 in PERIODS:
@@ -71,10 +72,10 @@ def generate_fixture(out: str | Path = FIXTURE_DIR, mergers_per_period: int = 8,
         while slot < mergers_per_period:
             record = run_episode(env, cav, seed=episode_seed)
             episode_seed += 1
-            if record.metrics["collision"] or record.states[-1, 3] < 75.0:
+            if record.metrics["collision"] or record.states[-1, 3] < z_c + 5.0:
                 continue  # a collision, or the HDV still on the ramp at the end: not a merge
-            merge, made = _episode_vehicles(record.states, start, next_id, rng, with_stayer=slot == 0,
-                                                 with_far=slot % 2 == 1)
+            merge, made = _episode_vehicles(record.states, z_c, start, next_id, rng, with_stayer=slot == 0,
+                                            with_far=slot % 2 == 1)
             vehicles += made
             next_id = max(v["id"] for v in made) + 1
             manifest["mergers"].append({"period": name, "merge_time_ms": t0 + (start + merge["frame"] - 1) * FRAME_MS,
@@ -90,11 +91,11 @@ def generate_fixture(out: str | Path = FIXTURE_DIR, mergers_per_period: int = 8,
     return manifest
 
 
-def _episode_vehicles(states: np.ndarray, start: int, first_id: int, rng: np.random.Generator, with_stayer: bool,
-                      with_far: bool):
-    """The vehicles of one episode as dicts of per-frame arrays (frames from ``start``)."""
+def _episode_vehicles(states: np.ndarray, z_c: float, start: int, first_id: int, rng: np.random.Generator,
+                      with_stayer: bool, with_far: bool):
+    """The vehicles of one episode (``states`` of MergeRamp-v0, conflict point ``z_c``) as dicts of
+    per-frame arrays, frames from ``start``; and the merger's ids and merge frame."""
     n = len(states)
-    z_c = 70.0
     offset = CONFLICT_Y - z_c
     y_hdv, v_hdv = states[:, 3] + offset, states[:, 4]
     y_cav, v_cav = states[:, 0] + offset, states[:, 1]
