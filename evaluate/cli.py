@@ -204,7 +204,8 @@ def _ngsim(args: argparse.Namespace) -> int:
 
     args.data = args.data or fixture_files()
     s = validate_ngsim(args.data, args.out, epochs=args.epochs, patience=args.patience, seed=args.seed,
-                       location=None if args.location == "all" else args.location)
+                       location=None if args.location == "all" else args.location, ramp_lane=args.ramp_lane,
+                       target_lane=args.target_lane)
     t, b = s["test"], s["baseline"]
     print(f"{s['mergers']} mergers in {len(args.data)} file(s) ({s['report']['rows_read']} rows, "
           f"{s['report']['duplicates_dropped']} duplicates dropped); split {s['split']}")
@@ -226,6 +227,8 @@ def _add_ngsim(sub) -> None:
                         "(default: the shipped synthetic fixture, in raw form)")
     n.add_argument("--out", default="ngsim", help="output directory (default: ngsim)")
     n.add_argument("--location", default="i-80", help="CSV rows of this Location only, or 'all' (default: i-80)")
+    n.add_argument("--ramp-lane", type=int, default=7, help="Lane_ID of the on-ramp (default: 7, I-80's)")
+    n.add_argument("--target-lane", type=int, default=6, help="Lane_ID the ramp merges into (default: 6, I-80's)")
     n.add_argument("--epochs", type=int, default=300, help="most epochs; early stopping on validation RMSE (default: 300)")
     n.add_argument("--patience", type=int, default=30, help="epochs without a better validation RMSE before stopping (default: 30)")
     n.add_argument("--seed", type=int, default=0, help="the vehicle split and the training (default: 0)")

@@ -23,7 +23,7 @@ import torch
 from evaluate.io import atomic_write, write_json
 from train.ais_model import AISModel, make_config, save_checkpoint
 from train.ais_training import EpisodeBatch, fit, predictions
-from train.ngsim_mergers import Merger, find_mergers
+from train.ngsim_mergers import RAMP_LANE, TARGET_LANE, Merger, find_mergers
 from train.ngsim_tracks import load_tracks
 
 OUTPUTS = ("lateral", "longitudinal")
@@ -43,9 +43,15 @@ def vehicle_split(n: int, seed: int = 0) -> np.ndarray:
     return split
 
 
+def references(m: Merger, lateral_reference: float, dt: float) -> np.ndarray:
+    """(T-1, 2) what each frame's targets are measured from: the lateral reference, and the
+    longitudinal position at constant velocity one frame on, ``Y_t + dt v_t``."""
+    return np.stack([np.full(len(m.time_ms) - 1, lateral_reference), m.longitudinal[:-1] + dt * m.inputs[:-1, 1]], axis=1)
+
+
 def merger_batch(mergers: Sequence[Merger], lateral_reference: float, dt: float) -> EpisodeBatch:
     """Padded tensors of ``mergers``: the 9 inputs, the 3 accelerations as the decoder's actions
-    and the two targets of the next frame (see the module's docstring)."""
+    and the two targets of the next frame beyond their :func:`references`."""
     t_max = max(len(m.time_ms) for m in mergers)
     obs = np.zeros((len(mergers), t_max, 9), np.float32)
     actions = np.zeros((len(mergers), t_max, 3), np.float32)
@@ -55,8 +61,7 @@ def merger_batch(mergers: Sequence[Merger], lateral_reference: float, dt: float)
         n = len(m.time_ms)
         obs[e, :n] = m.inputs
         actions[e, :n] = m.inputs[:, 2::3]
-        targets[e, : n - 1, 0] = m.lateral[1:] - lateral_reference
-        targets[e, : n - 1, 1] = m.longitudinal[1:] - (m.longitudinal[:-1] + dt * m.inputs[:-1, 1])
+        targets[e, : n - 1] = np.stack([m.lateral[1:], m.longitudinal[1:]], axis=1) - references(m, lateral_reference, dt)
         mask[e, : n - 1] = 1.0
     return EpisodeBatch(*(torch.from_numpy(x) for x in (obs, actions, targets, mask)))
 
@@ -67,8 +72,12 @@ def _rmse(err: np.ndarray, mask: np.ndarray) -> list[float]:
 
 
 def validate_ngsim(paths: Sequence[str | Path], out: str | Path, epochs: int = 300, patience: int = 30, seed: int = 0,
-                   location: str | None = "i-80", progress: bool = True) -> dict[str, Any]:
+                   location: str | None = "i-80", ramp_lane: int = RAMP_LANE, target_lane: int = TARGET_LANE,
+                   progress: bool = True) -> dict[str, Any]:
     """Find the mergers of ``paths``, train the ``ngsim`` AIS preset on them and score its test vehicles.
+
+    ``location`` selects the CSV's rows (``None``: all); ``ramp_lane`` and ``target_lane`` are
+    I-80's on-ramp and the lane it merges into (another site may number them differently).
 
     Writes into ``out``: ``model.pt`` (the checkpoint), ``mergers.csv`` (every merger, its split
     and, for test vehicles, its RMSEs), ``ngsim_predictions.png`` (the paper's Fig. 2 style) and
@@ -80,7 +89,7 @@ def validate_ngsim(paths: Sequence[str | Path], out: str | Path, epochs: int = 3
     """
     out = Path(out)
     tracks = load_tracks(paths, location)
-    mergers = find_mergers(tracks)
+    mergers = find_mergers(tracks, ramp_lane, target_lane)
     split = vehicle_split(len(mergers), seed)
     parts = {s: [m for m, k in zip(mergers, split) if k == s] for s in ("train", "validation", "test")}
     config = make_config("ngsim")
@@ -97,7 +106,8 @@ def validate_ngsim(paths: Sequence[str | Path], out: str | Path, epochs: int = 3
                     "frames": len(m.time_ms), **dict(zip([f"rmse_{o}" for o in OUTPUTS], _rmse(err[e : e + 1], mask[e : e + 1])))}
                    for e, m in enumerate(parts["test"])]
     summary = {
-        "files": [str(p) for p in paths], "location": location, "mergers": len(mergers),
+        "files": [str(p) for p in paths], "location": location, "lanes": {"ramp": ramp_lane, "target": target_lane},
+        "mergers": len(mergers),
         "split": {s: len(ms) for s, ms in parts.items()}, "report": tracks.report,
         "test": {**dict(zip([f"rmse_{o}" for o in OUTPUTS], _rmse(err, mask))), "vehicles": per_vehicle},
         "baseline": dict(zip(["rmse_lateral_train_mean", "rmse_longitudinal_constant_velocity"], _rmse(targets, mask))),
@@ -134,8 +144,7 @@ def prediction_figure(mergers: Sequence[Merger], predicted: np.ndarray, lateral_
     for c, m in enumerate(mergers):
         n = len(m.time_ms)
         t = (m.time_ms - m.time_ms[0]) / 1000.0
-        lateral = predicted[c, : n - 1, 0] + lateral_reference
-        longitudinal = predicted[c, : n - 1, 1] + m.longitudinal[:-1] + dt * m.inputs[:-1, 1]
+        lateral, longitudinal = (predicted[c, : n - 1] + references(m, lateral_reference, dt)).T
         for row, (ref, pred, label) in enumerate(((m.lateral, lateral, "lateral position (m)"),
                                                   (m.longitudinal, longitudinal, "longitudinal position (m)"))):
             ax = axes[row, c]
