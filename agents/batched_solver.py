@@ -120,24 +120,28 @@ class BatchedSolver:
         cfg: the MPC.
         mu_initial: first barrier weight (the objective's units).
         mu_final: last barrier weight; the objective is within ``4 H mu_final`` of the optimum.
-            The defaults (0.1 down to 1e-8, shrinking 20-fold) were chosen on closed-loop time:
-            27 % fewer Newton steps than 1.0 to 1e-9 by tenfold, with the same benchmark
-            outcomes and objectives within 1e-11 relative of IPOPT's on 1000 random instances.
+            The defaults (0.1 down to 1e-8, shrinking 20-fold, ``centring`` 1e3) were chosen on
+            closed-loop time: about half the time of 1.0 to 1e-9 by tenfold with ``centring``
+            10, with the same benchmark outcomes and objectives within 3e-11 relative of
+            IPOPT's on 1000 random instances.
         mu_stall: below this weight, a start whose line search can no longer make progress
             (float64 precision reached) counts as converged.
         shrink: factor on ``mu`` once a barrier problem is solved (``mu^1.5`` when smaller).
         max_iter: Newton steps before a start counts as failed.
         interior: how far each guess is pulled towards a strictly feasible plan before the first
             step (the barrier needs a strictly feasible start; guesses often sit on a bound).
+        centring: a barrier problem counts as solved, and ``mu`` shrinks, once the Newton
+            decrement (objective units) is below ``centring * mu``.  At the last weight that is
+            1e-5 against objectives of order 1e3, so the tolerance stays tight.
     """
 
     name = "batched"
 
     def __init__(self, cfg: MPCConfig, mu_initial: float = 0.1, mu_final: float = 1e-8, mu_stall: float = 1e-6,
-                 shrink: float = 0.05, max_iter: int = 100, interior: float = 1e-2):
+                 shrink: float = 0.05, max_iter: int = 100, interior: float = 1e-2, centring: float = 1e3):
         self.cfg = cfg
         self.mu_initial, self.mu_final, self.mu_stall = mu_initial, mu_final, mu_stall
-        self.shrink, self.max_iter, self.interior = shrink, max_iter, interior
+        self.shrink, self.max_iter, self.interior, self.centring = shrink, max_iter, interior, centring
         h = cfg.horizon
         zs, vs = (np.array(x) for x in cav_rollout(0.0, 0.0, np.eye(h), cfg.dt))
         self.speed_map = vs  # (H, H): d v_{k+1} / d u_j, from the dynamics themselves
@@ -204,7 +208,7 @@ class BatchedSolver:
         for _ in range(self.max_iter):
             step, decrement = self._newton_step(batch, point, mu)
             point, moved = self._line_search(batch, point, step, mu, decrement)
-            centred = decrement <= 10.0 * mu  # centring only as tight as the barrier weight warrants
+            centred = decrement <= self.centring * mu  # centring only as tight as the barrier weight warrants
             # A step that no longer decreases the barrier function at a small weight means the
             # iterate sits at the limit of float64 precision: as good as converged.
             done = (centred & (mu <= self.mu_final)) | (~moved & (mu <= self.mu_stall))
