@@ -207,8 +207,10 @@ def _ngsim(args: argparse.Namespace) -> int:
                        location=None if args.location == "all" else args.location, ramp_lane=args.ramp_lane,
                        target_lane=args.target_lane)
     t, b = s["test"], s["baseline"]
-    print(f"{s['mergers']} mergers in {len(args.data)} file(s) ({s['report']['rows_read']} rows, "
-          f"{s['report']['duplicates_dropped']} duplicates dropped); split {s['split']}")
+    r = s["report"]
+    print(f"{s['mergers']} mergers in {len(args.data)} file(s) ({r['rows_read']} rows, {r['duplicates_dropped']} duplicates "
+          f"dropped; of {r['candidates']} tracks from the ramp lane to the target lane, {r['without_neighbours']} had no lead "
+          f"or lag and {r['too_short']} too few common frames); split {s['split']}")
     print(f"test RMSE: lateral {t['rmse_lateral']:.3f} m (train-mean baseline {b['rmse_lateral_train_mean']:.3f}), "
           f"longitudinal {t['rmse_longitudinal']:.3f} m (constant velocity {b['rmse_longitudinal_constant_velocity']:.3f})")
     for v in t["vehicles"]:

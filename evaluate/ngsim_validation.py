@@ -89,7 +89,8 @@ def validate_ngsim(paths: Sequence[str | Path], out: str | Path, epochs: int = 3
     """
     out = Path(out)
     tracks = load_tracks(paths, location)
-    mergers = find_mergers(tracks, ramp_lane, target_lane)
+    counts: dict = {}
+    mergers = find_mergers(tracks, ramp_lane, target_lane, counts=counts)
     split = vehicle_split(len(mergers), seed)
     parts = {s: [m for m, k in zip(mergers, split) if k == s] for s in ("train", "validation", "test")}
     config = make_config("ngsim")
@@ -108,7 +109,7 @@ def validate_ngsim(paths: Sequence[str | Path], out: str | Path, epochs: int = 3
     summary = {
         "files": [str(p) for p in paths], "location": location, "lanes": {"ramp": ramp_lane, "target": target_lane},
         "mergers": len(mergers),
-        "split": {s: len(ms) for s, ms in parts.items()}, "report": tracks.report,
+        "split": {s: len(ms) for s, ms in parts.items()}, "report": {**tracks.report, **counts},
         "test": {**dict(zip([f"rmse_{o}" for o in OUTPUTS], _rmse(err, mask))), "vehicles": per_vehicle},
         "baseline": dict(zip(["rmse_lateral_train_mean", "rmse_longitudinal_constant_velocity"], _rmse(targets, mask))),
         "epochs": len(history["epochs"]), "best_val_rmse": history["best_val_rmse"],

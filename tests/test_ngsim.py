@@ -113,7 +113,9 @@ def test_a_malformed_csv_names_file_and_line(tmp_path):
 
 @pytest.mark.parametrize("form", ["raw", "csv"])
 def test_extraction_finds_exactly_the_fixture_mergers(form):
-    mergers = find_mergers(load_tracks(fixture_files(form)))
+    counts = {}
+    mergers = find_mergers(load_tracks(fixture_files(form)), counts=counts)
+    assert counts == {"candidates": 16, "without_neighbours": 0, "too_short": 0}
     assert {(m.ramp_id, m.lead_id, m.lag_id, m.merge_time_ms) for m in mergers} == _expected()
     for m in mergers:
         assert m.inputs.shape == (len(m.time_ms), 9) and np.isfinite(m.inputs).all()
@@ -144,6 +146,16 @@ def test_the_pipeline_trains_and_reports_finite_rmses(tmp_path):
 
     model, meta = load_checkpoint(out / "model.pt")
     assert meta["preset"] == "ngsim" and model.config.state_dim == 24 and model.config.outputs == 2
+
+
+def test_a_merger_without_a_lead_is_counted_not_extracted(tmp_path):
+    ramp = [_row(1, f, 100.0 + 3.0 * f, lane=7 if f < 15 else 6) for f in range(1, 31)]
+    lag = [_row(2, f, 60.0 + 3.0 * f) for f in range(1, 31)]
+    path = tmp_path / "alone.txt"
+    path.write_text(format_raw(np.array(ramp + lag)))
+    counts = {}
+    assert find_mergers(load_tracks([path]), counts=counts) == []
+    assert counts == {"candidates": 1, "without_neighbours": 1, "too_short": 0}
 
 
 def test_too_few_mergers_is_a_clear_error(tmp_path):

@@ -53,21 +53,32 @@ class Merger:
 
 
 def find_mergers(tracks: Tracks, ramp_lane: int = RAMP_LANE, target_lane: int = TARGET_LANE,
-                 min_frames: int = MIN_FRAMES) -> list[Merger]:
+                 min_frames: int = MIN_FRAMES, counts: dict | None = None) -> list[Merger]:
     """Every merger of ``tracks`` with a lead and a lag and at least ``min_frames`` common frames,
-    in the order of (group, merge time, Vehicle_ID)."""
+    in the order of (group, merge time, Vehicle_ID).
+
+    ``counts``, if given, receives how many tracks went from ``ramp_lane`` to ``target_lane``
+    (``candidates``) and how many of those were left out for want of a lead or a lag
+    (``without_neighbours``) or of common frames (``too_short``): on real data, a check that the
+    lane numbers and the recorded section suit the search.
+    """
     first_lane = tracks.lane[tracks.start]
     last_lane = tracks.lane[tracks.stop - 1]
-    found = []
-    for k in np.flatnonzero((first_lane == ramp_lane) & (last_lane == target_lane)):
+    candidates = np.flatnonzero((first_lane == ramp_lane) & (last_lane == target_lane))
+    found, lonely = [], 0
+    for k in candidates:
         rows = tracks.rows(k)
         at = rows.start + int(np.argmax(tracks.lane[rows] == target_lane))
         lead, lag = _neighbours(tracks, k, at, target_lane)
         if lead is None or lag is None:
+            lonely += 1
             continue
         merger = _sequence(tracks, k, lead, lag, int(tracks.time_ms[at]))
         if merger is not None and len(merger.time_ms) >= min_frames:
             found.append(merger)
+    if counts is not None:
+        counts.update(candidates=len(candidates), without_neighbours=lonely,
+                      too_short=len(candidates) - lonely - len(found))
     return sorted(found, key=lambda m: (m.group, m.merge_time_ms, m.ramp_id))
 
 
