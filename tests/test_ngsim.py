@@ -158,6 +158,11 @@ def test_a_merger_without_a_lead_is_counted_not_extracted(tmp_path):
     assert counts == {"candidates": 1, "without_neighbours": 1, "too_short": 0}
 
 
+def test_a_location_with_no_rows_is_a_clear_error():
+    with pytest.raises(ValueError, match="no NGSIM rows"):
+        load_tracks(fixture_files("csv"), location="lankershim")
+
+
 def test_too_few_mergers_is_a_clear_error(tmp_path):
     path = tmp_path / "none.txt"
     path.write_text(format_raw(np.array([_row(1, f, 3.0 * f) for f in range(1, 30)])))

@@ -78,6 +78,8 @@ def load_tracks(paths: Sequence[str | Path], location: str | None = "i-80") -> T
 def clean(table: RawTable) -> Tracks:
     """SI units, sorting, de-duplication, gap filling and smoothing of ``table``'s rows."""
     v = table.values
+    if len(v) == 0:
+        raise ValueError(f"no NGSIM rows in {', '.join(table.group_names) or 'the input'} (wrong --location?)")
     vehicle = v[:, COLUMN["Vehicle_ID"]].astype(np.int64)
     time_ms = v[:, COLUMN["Global_Time"]].astype(np.int64)
     order = np.lexsort((time_ms, vehicle, table.group))
@@ -94,8 +96,6 @@ def clean(table: RawTable) -> Tracks:
         "v_recorded": v[:, COLUMN["v_Vel"]] * FOOT, "a_recorded": v[:, COLUMN["v_Acc"]] * FOOT,
     }
     track, time_ms, columns, filled = _fill_gaps(track, time_ms, columns)
-    if len(track) == 0:
-        raise ValueError(f"no NGSIM rows in {', '.join(table.group_names) or 'the input'}")
     starts = np.flatnonzero(np.concatenate([[True], track[1:] != track[:-1]]))
     dt = FRAME_MS / 1000.0
     x = smooth(columns["x"], track, SMOOTHING["position"] / dt)
