@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 RAW_COLUMNS = (
     "Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X", "Global_Y",
@@ -111,7 +112,8 @@ def read_csv(path: str | Path, location: str | None = "i-80") -> RawTable:
             raise NGSIMFormatError(f"{path}:1: not the NGSIM CSV, missing columns {missing}")
         take = [header.index(_CSV_NAME.get(c, c).lower()) for c in RAW_COLUMNS]
         where = header.index("location")
-        for number, fields in enumerate(reader, start=2):
+        rows = tqdm(reader, desc=f"reading {path.name}", unit=" rows", unit_scale=True, disable=None, mininterval=1.0)
+        for number, fields in enumerate(rows, start=2):  # the full CSV has 11.8 M rows: minutes
             if not fields:
                 continue
             if len(fields) != len(header):
