@@ -66,9 +66,26 @@ def merger_batch(mergers: Sequence[Merger], lateral_reference: float, dt: float)
     return EpisodeBatch(*(torch.from_numpy(x) for x in (obs, actions, targets, mask)))
 
 
-def _rmse(err: np.ndarray, mask: np.ndarray) -> list[float]:
-    """RMSE per output over the valid frames of (E, T, 2) errors."""
-    return np.sqrt((err**2 * mask).sum((0, 1)) / np.maximum(mask.sum((0, 1)), 1)).tolist()
+def _rmse(err: np.ndarray, mask: np.ndarray) -> dict[str, float]:
+    """``rmse_lateral`` and ``rmse_longitudinal`` over the valid frames of (E, T, 2) errors."""
+    values = np.sqrt((err**2 * mask).sum((0, 1)) / np.maximum(mask.sum((0, 1)), 1))
+    return {f"rmse_{o}": float(v) for o, v in zip(OUTPUTS, values)}
+
+
+def score(model: AISModel, mergers: Sequence[Merger], batch: EpisodeBatch):
+    """The model's predictions (E, T, 2) for ``batch`` (the tensors of ``mergers``), their RMSEs
+    overall and per vehicle, and the baselines' (a zero residual: the training mean laterally,
+    constant velocity longitudinally)."""
+    with torch.no_grad():
+        predicted = predictions(model, batch).numpy()
+    targets, mask = batch.targets.numpy(), batch.mask.numpy()
+    err = predicted - targets
+    vehicles = [{"group": m.group, "ramp_id": m.ramp_id, "lead_id": m.lead_id, "lag_id": m.lag_id, "frames": len(m.time_ms),
+                 **_rmse(err[e : e + 1], mask[e : e + 1])} for e, m in enumerate(mergers)]
+    base = _rmse(targets, mask)
+    baseline = {"rmse_lateral_train_mean": base["rmse_lateral"],
+                "rmse_longitudinal_constant_velocity": base["rmse_longitudinal"]}
+    return predicted, {**_rmse(err, mask), "vehicles": vehicles}, baseline
 
 
 def validate_ngsim(paths: Sequence[str | Path], out: str | Path, epochs: int = 300, patience: int = 30, seed: int = 0,
@@ -99,24 +116,17 @@ def validate_ngsim(paths: Sequence[str | Path], out: str | Path, epochs: int = 3
     torch.manual_seed(seed)
     model, history = fit(AISModel(config), batches["train"], batches["validation"], epochs=epochs, patience=patience,
                          batch_size=8, seed=seed, progress=progress)
-    test = batches["test"]
-    with torch.no_grad():
-        predicted = predictions(model, test).numpy()
-    err, mask, targets = predicted - test.targets.numpy(), test.mask.numpy(), test.targets.numpy()
-    per_vehicle = [{"group": m.group, "ramp_id": m.ramp_id, "lead_id": m.lead_id, "lag_id": m.lag_id,
-                    "frames": len(m.time_ms), **dict(zip([f"rmse_{o}" for o in OUTPUTS], _rmse(err[e : e + 1], mask[e : e + 1])))}
-                   for e, m in enumerate(parts["test"])]
+    predicted, test, baseline = score(model, parts["test"], batches["test"])
     summary = {
         "files": [str(p) for p in paths], "location": location, "lanes": {"ramp": ramp_lane, "target": target_lane},
         "mergers": len(mergers),
         "split": {s: len(ms) for s, ms in parts.items()}, "report": {**tracks.report, **counts},
-        "test": {**dict(zip([f"rmse_{o}" for o in OUTPUTS], _rmse(err, mask))), "vehicles": per_vehicle},
-        "baseline": dict(zip(["rmse_lateral_train_mean", "rmse_longitudinal_constant_velocity"], _rmse(targets, mask))),
+        "test": test, "baseline": baseline,
         "epochs": len(history["epochs"]), "best_val_rmse": history["best_val_rmse"],
         "train_seconds": history["train_seconds"], "seed": seed, "lateral_reference_m": lateral_reference,
     }
     save_checkpoint(model, out / "model.pt", "ngsim", {k: summary[k] for k in ("mergers", "split", "seed", "lateral_reference_m")})
-    _write_mergers_csv(out / "mergers.csv", mergers, split, {id(m): v for m, v in zip(parts["test"], per_vehicle)})
+    _write_mergers_csv(out / "mergers.csv", mergers, split, {id(m): v for m, v in zip(parts["test"], test["vehicles"])})
     from evaluate.plots import save_figure
 
     save_figure(prediction_figure(parts["test"][:3], predicted[:3], lateral_reference, config.dt), out / "ngsim_predictions.png")
