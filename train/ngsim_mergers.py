@@ -65,11 +65,12 @@ def find_mergers(tracks: Tracks, ramp_lane: int = RAMP_LANE, target_lane: int = 
     first_lane = tracks.lane[tracks.start]
     last_lane = tracks.lane[tracks.stop - 1]
     candidates = np.flatnonzero((first_lane == ramp_lane) & (last_lane == target_lane))
+    in_lane = _FrameIndex(tracks, target_lane)
     found, lonely = [], 0
     for k in candidates:
         rows = tracks.rows(k)
         at = rows.start + int(np.argmax(tracks.lane[rows] == target_lane))
-        lead, lag = _neighbours(tracks, k, at, target_lane)
+        lead, lag = _neighbours(tracks, k, at, in_lane)
         if lead is None or lag is None:
             lonely += 1
             continue
@@ -82,11 +83,29 @@ def find_mergers(tracks: Tracks, ramp_lane: int = RAMP_LANE, target_lane: int = 
     return sorted(found, key=lambda m: (m.group, m.merge_time_ms, m.ramp_id))
 
 
-def _neighbours(tracks: Tracks, k: int, row: int, lane: int) -> tuple[int | None, int | None]:
-    """Tracks of the nearest ``lane`` vehicles ahead and behind track ``k`` at ``row``'s frame."""
-    here = (tracks.time_ms == tracks.time_ms[row]) & (tracks.lane == lane) & (tracks.track != k)
-    here &= tracks.group[tracks.track] == tracks.group[k]
-    others = np.flatnonzero(here)
+class _FrameIndex:
+    """The rows in one lane, sorted by (recording, Global_Time): a frame's rows in that lane are
+    found by binary search instead of a scan of every row."""
+
+    def __init__(self, tracks: Tracks, lane: int):
+        self.rows = np.flatnonzero(tracks.lane == lane)
+        key = self._key(tracks.group[tracks.track[self.rows]], tracks.time_ms[self.rows])
+        order = np.argsort(key, kind="stable")
+        self.rows, self.keys = self.rows[order], key[order]
+
+    @staticmethod
+    def _key(group, time_ms):
+        return np.asarray(group, np.int64) * 10**13 + np.asarray(time_ms, np.int64)  # Global_Time < 1e13 ms
+
+    def at(self, group: int, time_ms: int) -> np.ndarray:
+        key = self._key(group, time_ms)
+        return self.rows[np.searchsorted(self.keys, key, "left") : np.searchsorted(self.keys, key, "right")]
+
+
+def _neighbours(tracks: Tracks, k: int, row: int, in_lane: _FrameIndex) -> tuple[int | None, int | None]:
+    """Tracks of the nearest vehicles of ``in_lane``'s lane ahead of and behind track ``k`` at ``row``'s frame."""
+    others = in_lane.at(tracks.group[k], tracks.time_ms[row])
+    others = others[tracks.track[others] != k]
     gap = tracks.y[others] - tracks.y[row]
     ahead, behind = others[gap > 0], others[gap <= 0]
     lead = int(tracks.track[ahead[np.argmin(gap[gap > 0])]]) if len(ahead) else None
