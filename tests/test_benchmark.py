@@ -1,6 +1,7 @@
 """The benchmark: common episodes, resumption, worker count, and tables that match the records."""
 
 import csv
+import os
 
 import pytest
 
@@ -56,8 +57,10 @@ def test_resume_and_workers_give_the_same_table(run, tmp_path):
     benchmark(["mpc-cv", "idm"], [0.6, 1.0], episodes=130, seed=7, out=resumed, progress=False)
     assert _table(resumed / "table.csv") == _table(out / "table.csv")
     parallel = tmp_path / "parallel"
+    before = dict(os.environ)
     benchmark(["mpc-cv", "idm"], [0.6, 1.0], episodes=130, seed=7, workers=2, out=parallel, progress=False)
     assert _table(parallel / "table.csv") == _table(out / "table.csv")
+    assert dict(os.environ) == before  # the workers' single-thread settings do not leak into the caller
 
 
 def test_ipopt_loop_check_agrees_with_the_batched_path(tmp_path):
