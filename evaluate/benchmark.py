@@ -17,6 +17,8 @@ import io
 import json
 import multiprocessing
 import os
+import re
+import socket
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -194,6 +196,18 @@ def _environment(values: dict[str, str]):
                 os.environ[k] = v
 
 
+def _check_reachable(address: str | None) -> None:
+    """Fail at once, naming the address, where a ``HOST:PORT`` cluster address does not answer
+    (Ray itself retries for minutes).  ``auto`` and ``ray://`` addresses are left to Ray."""
+    match = re.fullmatch(r"([\w.\-]+):(\d+)", address or "")
+    if match is None:
+        return
+    try:
+        socket.create_connection((match.group(1), int(match.group(2))), timeout=3.0).close()
+    except OSError as err:
+        raise ValueError(f"no Ray cluster answers at --ray-address {address} ({err})") from None
+
+
 def _run_ray(todo, workers: int, address: str | None):
     """The tasks as Ray tasks; the results come back to this process, which alone writes files
     (a cluster's nodes need not share its disk, only have merge-ramp installed)."""
@@ -203,6 +217,7 @@ def _run_ray(todo, workers: int, address: str | None):
         raise ValueError("backend 'ray' needs Ray: pip install 'merge-ramp[ray]'") from None
     started = not ray.is_initialized()
     if started:
+        _check_reachable(address)
         local = {"num_cpus": max(1, workers), "include_dashboard": False} if address is None else {}
         ray.init(address=address, log_to_driver=False, runtime_env={"env_vars": ONE_THREAD}, **local)
     try:

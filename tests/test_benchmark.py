@@ -79,6 +79,17 @@ def test_ray_backend_gives_the_process_pool_table(tmp_path):
     assert (tmp_path / "ray" / "episodes.csv").read_text() == (tmp_path / "local" / "episodes.csv").read_text()
 
 
+def test_an_unreachable_ray_cluster_is_a_clear_error(tmp_path):
+    pytest.importorskip("ray")
+    import socket
+
+    with socket.socket() as s:  # a local port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(ValueError, match=f"no Ray cluster answers at --ray-address 127.0.0.1:{port}"):
+        benchmark(["idm"], [0.6], episodes=1, out=tmp_path, backend="ray", ray_address=f"127.0.0.1:{port}")
+
+
 def test_unknown_backend_is_refused(tmp_path):
     with pytest.raises(ValueError, match="unknown backend 'dask'"):
         benchmark(["idm"], [0.6], episodes=1, out=tmp_path, backend="dask")
