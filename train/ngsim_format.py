@@ -95,8 +95,8 @@ def read_raw(path: str | Path) -> RawTable:
         values = None
     if values is None or values.shape[1] != len(RAW_COLUMNS):
         _raise_first_bad_raw(path)
-    rows = np.zeros(len(values), int)
-    return _checked(path, RawTable(values, rows, [str(path)]), lambda row: _raw_line(path, row))
+    group = np.zeros(len(values), int)  # a raw file is one recording
+    return _checked(path, RawTable(values, group, [str(path)]), lambda row: _raw_line(path, row))
 
 
 def read_csv(path: str | Path, location: str | None = "i-80") -> RawTable:
@@ -113,7 +113,7 @@ def read_csv(path: str | Path, location: str | None = "i-80") -> RawTable:
         take = [header.index(_CSV_NAME.get(c, c).lower()) for c in RAW_COLUMNS]
         where = header.index("location")
         rows = tqdm(reader, desc=f"reading {path.name}", unit=" rows", unit_scale=True, disable=None, mininterval=1.0)
-        for number, fields in enumerate(rows, start=2):  # the full CSV has 11.8 M rows: minutes
+        for number, fields in enumerate(rows, start=2):  # the full CSV: about 11.8 M rows, a minute or two
             if not fields:
                 continue
             if len(fields) != len(header):
