@@ -143,6 +143,11 @@ def speeds(u, v0: float, dt: float) -> np.ndarray:
     return np.array(cav_rollout(0.0, v0, u, dt)[1])
 
 
+def speed_map(cfg: MPCConfig) -> np.ndarray:
+    """The (H, H) matrix ``M`` with speeds ``v_{1..H} = v0 + M u``: the double integrator is affine in the plan."""
+    return np.array(cav_rollout(0.0, 0.0, np.eye(cfg.horizon), cfg.dt)[1])
+
+
 def bound_violation(u, v0: float, cfg: MPCConfig) -> float:
     """Largest violation of the acceleration and speed bounds by plan ``u`` (0 when feasible)."""
     u = np.asarray(u, float)

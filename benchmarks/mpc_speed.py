@@ -2,8 +2,8 @@
 
     python benchmarks/mpc_speed.py [--instances 200]
 
-Per instance IPOPT and SQP run once from a cold guess (zeros) and once warm-started from IPOPT's
-optimum shifted by one step, as in a receding horizon.  The batched solver takes N = 1, 100 and
+IPOPT and SQP each solve every instance once from a cold guess (zeros) and once warm-started from
+IPOPT's optimum shifted by one step, as in a receding horizon.  The batched solver takes N = 1, 100 and
 1000 problems at once, from the two cold starts of the agent (hard braking, full acceleration);
 its time per problem is compared with IPOPT's time per start.  Also the iterative agent's
 decision time with the constant-velocity predictor at j_max = 3 (4 starts a solve; iterations 2
@@ -39,13 +39,18 @@ def main() -> None:
     args = parser.parse_args()
     cfg = MPCConfig()
     solvers = {name: make_solver(name, cfg) for name in ("ipopt", "sqp")}
-    times = {f"{name} {mode}": [] for name in solvers for mode in ("cold", "warm")}
-    for inst in random_instances(args.instances, cfg, seed=1):
-        opt = solvers["ipopt"].solve_from(inst, np.zeros(cfg.horizon))
-        warm = np.zeros(cfg.horizon) if opt is None else np.append(opt[1:], opt[-1])
-        for name, solver in solvers.items():
-            times[f"{name} cold"].append(timed(lambda: solver.solve_from(inst, np.zeros(cfg.horizon))))
-            times[f"{name} warm"].append(timed(lambda: solver.solve_from(inst, warm)))
+    instances = random_instances(args.instances, cfg, seed=1)
+    cold = np.zeros(cfg.horizon)
+    warm = []
+    for inst in instances:
+        found = solvers["ipopt"].solve_from(inst, cold)
+        warm.append(cold if found is None else np.append(found[0][1:], found[0][-1]))
+    times = {}
+    # One solver at a time over all instances, as an agent uses it: interleaving two solvers
+    # evicts each one's working memory from the cache and slows both.
+    for name, solver in solvers.items():
+        times[f"{name} cold"] = [timed(lambda: solver.solve_from(inst, cold)) for inst in instances]
+        times[f"{name} warm"] = [timed(lambda: solver.solve_from(inst, w)) for inst, w in zip(instances, warm)]
     batched = make_solver("batched", cfg)
     per_problem = {}
     for n in (1, 100, 1000):
@@ -60,7 +65,8 @@ def main() -> None:
     for name, t in times.items():
         print(f"{name:26s} {1e3 * np.median(t):10.3f} {1e3 * np.percentile(t, 95):8.3f} {ref / np.median(t):13.2f}")
     for n, t in per_problem.items():
-        print(f"{f'batched N={n} (per problem)':26s} {1e3 * t:10.3f} {'':8s} {ref / t:13.2f}   (2 starts a problem)")
+        print(f"{f'batched N={n} (per problem)':26s} {1e3 * t:10.3f} {'':8s} {ref / t:13.2f}"
+              f"   (2 starts a problem: {1e6 * t / 2:.0f} us a start)")
     for name, d in decisions.items():
         print(f"{f'mpc-cv j_max=3 ({name})':26s} {1e3 * np.median(d):10.3f} {1e3 * np.percentile(d, 95):8.3f}"
               f" {ref / np.median(d):13.2f}   (decision: cv solves once, 4 starts)")

@@ -101,7 +101,7 @@ def _no_start_converges(self, z0, v0, z2_hat, v2_hat, u0):
 def test_forced_solver_failure_gives_fallback_and_count(monkeypatch, solver):
     env = gym.make("MergeRamp-v0")
     agent = load_agent("mpc-cv", env=env, solver=solver)
-    monkeypatch.setattr(CasadiSolver, "solve_from", lambda self, inst, guess: None)
+    monkeypatch.setattr(CasadiSolver, "_start", lambda self, params, v0, guess: None)
     monkeypatch.setattr(BatchedSolver, "_solve_starts", _no_start_converges)
     obs, _ = env.reset(seed=0)
     action, _ = agent.predict(obs, episode_start=np.array([True]))
