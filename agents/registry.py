@@ -83,7 +83,11 @@ def _predictor(kind: str, env, scenario, mpc_cfg, model: str | None):
     if kind == "ais":
         from agents.shipped import load_ais
 
-        return predictors.AISPredictor(load_ais(model))
+        ais = load_ais(model)
+        if ais.config.horizon != mpc_cfg.horizon:
+            raise ValueError(f"the AIS model {model!r} predicts {ais.config.horizon} steps; the MPC horizon must match, "
+                             f"got horizon={mpc_cfg.horizon}")
+        return predictors.AISPredictor(ais)
     return predictors.ConstantVelocityPredictor(mpc_cfg.horizon, mpc_cfg.dt)
 
 

@@ -8,13 +8,22 @@ import numpy as np
 import torch
 
 
-def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None) -> dict[str, Any]:
+def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None, floor_samples: int = 0,
+                 progress: bool = True) -> dict[str, Any]:
     """RMSE (m) of the HDV positions predicted by ``model_ref`` (a checkpoint path or a shipped
     name) on ``dataset``'s held-out episodes: its test split if the model was trained on this
-    dataset, else every episode.  Optionally saves the Fig. 3-style figure of one episode."""
+    dataset, else every episode.
+
+    Besides the RMSE over all targets (``rmse``) it gives ``rmse_after_first_step``, without the
+    predictions made at ``t = 0``, before any action of the HDV has been seen.  With
+    ``floor_samples``, also ``rmse_floor``: the RMSE of a predictor perfect everywhere but at
+    ``t = 0``, where it is as good as the HDV's spread over its possible drivers allows (see
+    :mod:`evaluate.ais_floor`); no predictor that sees only ``y_0`` there does better.
+    Optionally saves the Fig. 3-style figure of one episode.
+    """
     from agents.shipped import ais_path
     from train.ais_model import fingerprint, load_checkpoint
-    from train.ais_training import episode_batch, rmse, split_indices
+    from train.ais_training import EpisodeBatch, episode_batch, rmse, split_indices
     from train.dataset import load_dataset
 
     path = ais_path(model_ref)
@@ -25,6 +34,16 @@ def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None) -> dic
     batch = episode_batch(data, episodes, model.config)
     out = {"model": str(path), "preset": meta["preset"], "dataset": str(dataset),
            "split": "test" if same else "all (not the training dataset)", "episodes": len(episodes), **rmse(model, batch)}
+    later = batch.mask.clone()
+    later[:, 0] = 0.0
+    out["rmse_after_first_step"] = rmse(model, EpisodeBatch(batch.obs, batch.actions, batch.targets, later))["rmse"]
+    if floor_samples:
+        from evaluate.ais_floor import first_step_floor
+
+        floor = first_step_floor(data, episodes, model.config.horizon, samples=floor_samples, progress=progress)
+        out["rmse_floor"] = float(np.sqrt(floor["sum_squared"] / out["targets"]))
+        out["first_step_spread_per_step"] = np.sqrt(floor["mse_per_step"]).tolist()
+        out["floor_samples"] = floor_samples
     if figure:
         from evaluate.plots import save_figure
 

@@ -94,7 +94,8 @@ def _train_ais(args: argparse.Namespace) -> int:
     from train.ais_training import train_from_dataset
 
     s = train_from_dataset(args.dataset, args.preset, args.out, epochs=args.epochs, seed=args.seed,
-                           condition_on_plan=args.condition_on_plan, patience=args.patience, log_dir=args.tensorboard)
+                           condition_on_plan=args.condition_on_plan, patience=args.patience, log_dir=args.tensorboard,
+                           horizon=args.horizon)
     print(f"{args.preset} AIS model ({s['parameters']} parameters) on {s['strategy']} data: {s['epochs']} epochs in "
           f"{s['train_seconds']:.0f} s; validation RMSE {s['best_val_rmse']:.4f} m, test RMSE {s['test_rmse']:.4f} m")
     print(f"checkpoint: {args.out}")
@@ -105,9 +106,12 @@ def _evaluate_ais(args: argparse.Namespace) -> int:
     from evaluate.ais_eval import evaluate_ais
     from evaluate.io import write_json
 
-    r = evaluate_ais(args.model, args.dataset, args.figure)
+    r = evaluate_ais(args.model, args.dataset, args.figure, floor_samples=args.floor_samples)
     print(f"{r['model']} ({r['preset']}) on {r['dataset']}, {r['split']}: {r['episodes']} episodes, RMSE {r['rmse']:.4f} m")
     print("  per horizon step (m): " + " ".join(f"{x:.3f}" for x in r["rmse_per_step"]))
+    print(f"  without the predictions at t = 0 (no HDV action seen yet): {r['rmse_after_first_step']:.4f} m")
+    if args.floor_samples:
+        print(f"  floor, a predictor perfect but at t = 0 ({args.floor_samples} drivers an episode): {r['rmse_floor']:.4f} m")
     if args.figure:
         print(f"figure: {args.figure}")
     if args.json:
@@ -126,12 +130,15 @@ def _add_ais(sub) -> None:
     tr.add_argument("--condition-on-plan", action="store_true",
                     help="give the decoder the CAV's H planned actions instead of its first one")
     tr.add_argument("--tensorboard", metavar="DIR", help="write TensorBoard logs to DIR (needs tensorboard)")
+    tr.add_argument("--horizon", type=int, help="predicted steps H, for an MPC of that horizon (default: the preset's 10)")
     tr.set_defaults(run=_train_ais)
     ev = sub.add_parser("evaluate-ais", help="RMSE of an AIS model's HDV predictions on held-out episodes")
     ev.add_argument("--model", required=True, help="checkpoint path, or a shipped model: safe, exploratory, safe-paper, exploratory-paper")
     ev.add_argument("--dataset", required=True, help="dataset directory")
     ev.add_argument("--figure", default="ais_predictions.png", help="Fig. 3-style figure (default: ais_predictions.png)")
     ev.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    ev.add_argument("--floor-samples", type=int, default=0, metavar="K",
+                    help="also the RMSE floor set by the first step, from K drivers an episode (0: skip; 32 is enough)")
     ev.set_defaults(run=_evaluate_ais)
 
 

@@ -54,12 +54,15 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--solver", default="auto", help="ipopt, sqp, batched, or auto (batched for a batch)")
+    parser.add_argument("--horizon", type=int, help="MPC horizon, steps (default: the paper's 10; an AIS agent needs its model's)")
     parser.add_argument("--n-envs", type=int, default=250, help="episodes stepped together")
     parser.add_argument("--json", metavar="PATH")
     args = parser.parse_args()
     results = []
     for name, rho in rows_of(args.agents, args.rho):  # every rho for the MPC agents, once for the rest
         kwargs = {} if rho is None else {"rho": rho, "solver": args.solver}
+        if rho is not None and args.horizon is not None:
+            kwargs["horizon"] = args.horizon
         results.append(evaluate_agent(name, args.episodes, args.seed, args.n_envs, **kwargs))
         r = results[-1]
         print(f"{name:12s} rho={rho!s:4s} unsafe {r['unsafe_pct']:5.1f} %  collision {r['collision_pct']:5.1f} %  "

@@ -134,3 +134,8 @@ def test_impc_ais_agent_runs_an_episode():
     agent = load_agent("impc-ais-safe", env=env)
     record = run_episode(env, agent, seed=2)
     assert agent.fallbacks == 0 and np.all((record.actions >= -3.0) & (record.actions <= 2.0))
+
+
+def test_ais_agent_refuses_a_horizon_its_model_does_not_predict():
+    with pytest.raises(ValueError, match="predicts 10 steps"):
+        load_agent("impc-ais-safe", config={}, horizon=20)

@@ -43,9 +43,11 @@ def test_generate_train_and_evaluate_ais(tmp_path, capsys):
     assert main(["train-ais", "--dataset", str(data), "--preset", "paper", "--epochs", "3", "--out", str(ckpt)]) == 0
     out = tmp_path / "e.json"
     assert main(["evaluate-ais", "--model", str(ckpt), "--dataset", str(data), "--figure", str(tmp_path / "f.png"),
-                 "--json", str(out)]) == 0
+                 "--json", str(out), "--floor-samples", "4"]) == 0
     result = json.loads(out.read_text())
     assert result["split"] == "test" and len(result["rmse_per_step"]) == 10 and result["rmse"] > 0
+    assert result["rmse_after_first_step"] > 0 and result["rmse_floor"] > 0
+    assert len(result["first_step_spread_per_step"]) == 10
     assert (tmp_path / "f.png").stat().st_size > 10_000
     assert main(["evaluate-ais", "--model", "nonexistent", "--dataset", str(data)]) == 2
     assert "unknown AIS model" in capsys.readouterr().err

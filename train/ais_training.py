@@ -192,9 +192,10 @@ def _tensorboard(log_dir: str | None):
 
 def train_from_dataset(dataset: str, preset: str, out: str, epochs: int = 300, seed: int = 0,
                        condition_on_plan: bool = False, patience: int = 30, log_dir: str | None = None,
-                       progress: bool = True) -> dict:
+                       progress: bool = True, horizon: int | None = None) -> dict:
     """Train the ``preset`` model on the dataset directory ``dataset`` and write checkpoint ``out``
-    (``condition_on_plan`` turns the option on for a preset that has it off).
+    (``condition_on_plan`` turns the option on for a preset that has it off; ``horizon``, in
+    steps, replaces the preset's H, for an MPC of that horizon).
 
     Returns the summary written into the checkpoint: training figures, the test-split RMSE and
     the dataset's fingerprint.
@@ -204,6 +205,10 @@ def train_from_dataset(dataset: str, preset: str, out: str, epochs: int = 300, s
 
     data = load_dataset(dataset)
     overrides = {"condition_on_plan": True} if condition_on_plan else {}
+    if horizon is not None:
+        if not (isinstance(horizon, int) and horizon >= 1):
+            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+        overrides["horizon"] = horizon
     config = make_config(preset, dt=float(data.manifest["env_config"]["dt"]), **overrides)
     model, history = train(data, config, epochs=epochs, patience=patience, seed=seed, log_dir=log_dir, progress=progress)
     test = rmse(model, episode_batch(data, split_indices(data, "test"), config))
