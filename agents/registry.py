@@ -57,8 +57,11 @@ def _mpc(predictor: str, default_j_max: int, default_model: str | None = None):
         from agents.solvers import make_solver
 
         scenario = config_of(env, config)
+        ais = _ais_model(predictor, model)
+        if ais is not None:  # the MPC plans over the steps the model predicts
+            mpc.setdefault("horizon", ais.config.horizon)
         mpc_cfg = MPCConfig.from_env(scenario, rho=rho, **mpc)
-        hdv = _predictor(predictor, env, scenario, mpc_cfg, model)
+        hdv = _predictor(predictor, env, scenario, mpc_cfg, ais)
         if solver == "auto":  # SQP for one episode, the batched solver for a batch of them
             return IterativeMPCAgent(scenario, hdv, mpc_cfg, make_solver("sqp", mpc_cfg), j_max=j_max,
                                      batch_solver=make_solver("batched", mpc_cfg))
@@ -67,13 +70,22 @@ def _mpc(predictor: str, default_j_max: int, default_model: str | None = None):
     return factory
 
 
-def _predictor(kind: str, env, scenario, mpc_cfg, model: str | None):
-    """The HDV predictor ``kind`` (cv, oracle, irl, ais) for an MPC agent."""
+def _ais_model(kind: str, model: str | None):
+    """The AIS model of an ``ais`` predictor (None for the other kinds, which take no model)."""
+    if kind != "ais":
+        if model is not None:
+            raise ValueError(f"model= is for the AIS agents; the {kind} predictor has no model")
+        return None
+    from agents.shipped import load_ais
+
+    return load_ais(model)
+
+
+def _predictor(kind: str, env, scenario, mpc_cfg, ais=None):
+    """The HDV predictor ``kind`` (cv, oracle, irl, ais with its model ``ais``) for an MPC agent."""
     from agents import predictors
     from merge_env.scenario import Scenario
 
-    if model is not None and kind != "ais":
-        raise ValueError(f"model= is for the AIS agents; the {kind} predictor has no model")
     if kind == "oracle":
         if env is None:
             raise ValueError("mpc-oracle needs the env it looks into: load_agent('mpc-oracle', env=env)")
@@ -81,11 +93,8 @@ def _predictor(kind: str, env, scenario, mpc_cfg, model: str | None):
     if kind == "irl":
         return predictors.IRLPredictor(Scenario(scenario))
     if kind == "ais":
-        from agents.shipped import load_ais
-
-        ais = load_ais(model)
         if ais.config.horizon != mpc_cfg.horizon:
-            raise ValueError(f"the AIS model {model!r} predicts {ais.config.horizon} steps; the MPC horizon must match, "
+            raise ValueError(f"the AIS model predicts {ais.config.horizon} steps; the MPC horizon must match, "
                              f"got horizon={mpc_cfg.horizon}")
         return predictors.AISPredictor(ais)
     return predictors.ConstantVelocityPredictor(mpc_cfg.horizon, mpc_cfg.dt)

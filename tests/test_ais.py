@@ -124,7 +124,7 @@ def test_shipped_models_load_and_predict(name):
     model = load_ais(name)
     y = torch.tensor([[10.0, 12.0, 0.0, 5.0, 9.0, 0.0]])
     z = model.positions(model.encode(model.initial_state(1), y), y, torch.zeros(1, model.config.action_dim))
-    assert z.shape == (1, 10) and torch.all(torch.isfinite(z))
+    assert z.shape == (1, model.config.horizon) and torch.all(torch.isfinite(z))
 
 
 def test_impc_ais_agent_runs_an_episode():
@@ -136,6 +136,7 @@ def test_impc_ais_agent_runs_an_episode():
     assert agent.fallbacks == 0 and np.all((record.actions >= -3.0) & (record.actions <= 2.0))
 
 
-def test_ais_agent_refuses_a_horizon_its_model_does_not_predict():
+def test_ais_agent_plans_over_its_models_horizon_and_refuses_another():
+    assert load_agent("impc-ais-safe", config={}, model="safe-h20").mpc.horizon == 20
     with pytest.raises(ValueError, match="predicts 10 steps"):
         load_agent("impc-ais-safe", config={}, horizon=20)
