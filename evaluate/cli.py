@@ -120,6 +120,8 @@ def _evaluate_ais(args: argparse.Namespace) -> int:
 
 
 def _add_ais(sub) -> None:
+    from agents.shipped import AIS_MODELS
+
     tr = sub.add_parser("train-ais", help="train the AIS world model on a generated dataset")
     tr.add_argument("--dataset", required=True, help="dataset directory (merge-ramp generate)")
     tr.add_argument("--preset", default="paper", choices=["paper", "default"], help="model sizes (default: paper)")
@@ -133,7 +135,7 @@ def _add_ais(sub) -> None:
     tr.add_argument("--horizon", type=int, help="predicted steps H, for an MPC of that horizon (default: the preset's 10)")
     tr.set_defaults(run=_train_ais)
     ev = sub.add_parser("evaluate-ais", help="RMSE of an AIS model's HDV predictions on held-out episodes")
-    ev.add_argument("--model", required=True, help="checkpoint path, or a shipped model: safe, exploratory, safe-paper, exploratory-paper")
+    ev.add_argument("--model", required=True, help=f"checkpoint path, or a shipped model: {', '.join(sorted(AIS_MODELS))}")
     ev.add_argument("--dataset", required=True, help="dataset directory")
     ev.add_argument("--figure", default="ais_predictions.png", help="Fig. 3-style figure (default: ais_predictions.png)")
     ev.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
