@@ -118,7 +118,8 @@ class CasadiSolver:
             return None
         u = np.clip(x.full().ravel(), c.u_min, c.u_max)
         v = v0 + self._speed_map @ u
-        ok = np.all(np.isfinite(u)) and max(np.max(c.v_min - v), np.max(v - c.v_max)) <= FEASIBILITY_TOL
+        # NaN fails both comparisons, so a non-finite plan is refused too.
+        ok = c.v_min - FEASIBILITY_TOL <= v.min() and v.max() <= c.v_max + FEASIBILITY_TOL
         return (u, float(f)) if ok else None
 
     def solve_batch(self, z0, v0, z2_hat, v2_hat, guesses) -> BatchSolution:

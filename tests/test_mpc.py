@@ -202,3 +202,26 @@ def test_closed_loop_reports_each_unsafe_episodes_closest_approach():
         assert u["kind"] in ("hdv_stopped", "hdv_behind", "cav_behind")
     alone = run_episode(gym.make("MergeRamp-v0"), load_agent("idm"), seed=unsafe[0]["seed"])
     assert alone.metrics["min_conflict_distance"] == pytest.approx(unsafe[0]["min_conflict_distance"], rel=1e-12)
+
+
+def test_a_non_finite_or_infeasible_casadi_answer_is_refused():
+    import casadi as ca
+
+    class Fake:
+        def __init__(self, x):
+            self.x = x
+
+        def call(self, inputs):
+            return [ca.DM(self.x), ca.DM(0.0)]
+
+        def stats(self):
+            return {"success": True}
+
+    solver = make_solver("ipopt", CFG)
+    params = ca.DM(np.zeros(2 + 2 * CFG.horizon))
+    for plan in (np.full(CFG.horizon, np.nan), np.full(CFG.horizon, 2.0)):  # NaN is refused; accelerating from rest is not
+        solver._solver = Fake(plan)
+        found = solver._start(params, 0.0, np.zeros(CFG.horizon))
+        assert (found is None) == bool(np.isnan(plan).any())
+    solver._solver = Fake(np.full(CFG.horizon, -3.0))  # braking from rest: speeds below v_min
+    assert solver._start(params, 0.0, np.zeros(CFG.horizon)) is None
