@@ -13,7 +13,7 @@ AIS_MODELS = {
     "exploratory-paper": "ais-exploratory-paper.pt",
     "safe-plan": "ais-safe-plan.pt",
     "exploratory-plan": "ais-exploratory-plan.pt",
-    # H = 20 (4 s) instead of the paper's 10, for an MPC of that horizon (README, "Unsafe episodes")
+    # H = 20 (4 s) instead of the paper's 10, for an MPC of that horizon (README, "Closed loop, and the unsafe episodes")
     "safe-h20": "ais-safe-h20.pt",
     "exploratory-h20": "ais-exploratory-h20.pt",
 }

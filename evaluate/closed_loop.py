@@ -21,7 +21,6 @@ from evaluate.rollouts import RolloutHooks, run_vectorised
 from merge_env.config import default_config
 
 
-
 class _ClosestApproach(RolloutHooks):
     """Each episode's state (z1, v1, u1, z2, v2, u2) when the pair came closest to the conflict point."""
 
