@@ -37,6 +37,7 @@ def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None, floor_
     later = batch.mask.clone()
     later[:, 0] = 0.0
     out["rmse_after_first_step"] = rmse(model, EpisodeBatch(batch.obs, batch.actions, batch.targets, later))["rmse"]
+    out["rmse_per_time"] = _rmse_per_time(model, batch)
     if floor_samples:
         from evaluate.ais_floor import first_step_floor
 
@@ -51,6 +52,18 @@ def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None, floor_
         save_figure(prediction_figure(model, batch.take([longest]), f"AIS ({meta['preset']}) on {dataset}"), figure)
         out["figure"] = figure
     return out
+
+
+def _rmse_per_time(model, batch) -> list[float]:
+    """RMSE (m) of the predictions made at each step ``t`` of the episodes (t = 0, 1, ...): how
+    fast the error falls as the HDV's driving is seen."""
+    from train.ais_training import predictions
+
+    with torch.no_grad():
+        sq = ((predictions(model, batch) - batch.targets) ** 2 * batch.mask).sum((0, 2))
+    count = batch.mask.sum((0, 2))
+    seen = count > 0
+    return (sq[seen] / count[seen]).sqrt().tolist()
 
 
 def prediction_figure(model, one, title: str, times: int = 5):

@@ -110,6 +110,7 @@ def _evaluate_ais(args: argparse.Namespace) -> int:
     print(f"{r['model']} ({r['preset']}) on {r['dataset']}, {r['split']}: {r['episodes']} episodes, RMSE {r['rmse']:.4f} m")
     print("  per horizon step (m): " + " ".join(f"{x:.3f}" for x in r["rmse_per_step"]))
     print(f"  without the predictions at t = 0 (no HDV action seen yet): {r['rmse_after_first_step']:.4f} m")
+    print("  of the predictions made at t = 0, 1, 2, ... steps (m): " + " ".join(f"{x:.3f}" for x in r["rmse_per_time"][:8]))
     if args.floor_samples:
         print(f"  floor, a predictor perfect but at t = 0 ({args.floor_samples} drivers an episode): {r['rmse_floor']:.4f} m")
     if args.figure:

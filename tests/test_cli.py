@@ -47,6 +47,7 @@ def test_generate_train_and_evaluate_ais(tmp_path, capsys):
     result = json.loads(out.read_text())
     assert result["split"] == "test" and len(result["rmse_per_step"]) == 10 and result["rmse"] > 0
     assert result["rmse_after_first_step"] > 0 and result["rmse_floor"] > 0
+    assert len(result["rmse_per_time"]) > 10 and all(x >= 0 for x in result["rmse_per_time"])
     assert len(result["first_step_spread_per_step"]) == 10
     assert (tmp_path / "f.png").stat().st_size > 10_000
     assert main(["evaluate-ais", "--model", "nonexistent", "--dataset", str(data)]) == 2
