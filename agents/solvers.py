@@ -116,7 +116,7 @@ class CasadiSolver:
             return None
         if not self._solver.stats()["success"]:
             return None
-        u = np.clip(x.full().ravel(), c.u_min, c.u_max)
+        u = np.clip(np.array(x.nonzeros()), c.u_min, c.u_max)  # a dense (H, 1) DM: its nonzeros are x
         v = v0 + self._speed_map @ u
         # NaN fails both comparisons, so a non-finite plan is refused too.
         ok = c.v_min - FEASIBILITY_TOL <= v.min() and v.max() <= c.v_max + FEASIBILITY_TOL
