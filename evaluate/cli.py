@@ -11,6 +11,18 @@ import sys
 from typing import Sequence
 
 
+def _mpc_options(args: argparse.Namespace) -> dict:
+    """The MPC agent options given on the command line (``--rho``, ``--horizon``, ``--model``)."""
+    from evaluate.benchmark import MPC_AGENTS
+
+    given = {k: v for k, v in (("rho", args.rho), ("horizon", args.horizon), ("model", args.model)) if v is not None}
+    if given and args.agent not in MPC_AGENTS:
+        raise ValueError(f"--{'/--'.join(given)}: only for the MPC agents ({', '.join(sorted(MPC_AGENTS))}), not {args.agent}")
+    if "model" in given and not args.agent.startswith("impc-ais"):
+        raise ValueError(f"--model is for the AIS agents, not {args.agent}")
+    return given
+
+
 def _simulate(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
@@ -29,7 +41,7 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.state is not None:
         options["state"] = tuple(args.state)
     env = gym.make("MergeRamp-v0")
-    agent = load_agent(args.agent, env=env)
+    agent = load_agent(args.agent, env=env, **_mpc_options(args))
     record = run_episode(env, agent, seed=args.seed, options=options or None)
     m = record.metrics
     d = record.driver
@@ -263,6 +275,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--state", nargs=4, type=float, metavar=("Z1", "V1", "Z2", "V2"),
                      help="initial state, m and m/s (default: sampled from the seed)")
     sim.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
+    sim.add_argument("--rho", type=float, help="an MPC agent's look-ahead rho, s (default: 1.0)")
+    sim.add_argument("--horizon", type=int, help="an MPC agent's horizon, steps (default: 10; an AIS agent's: its model's)")
+    sim.add_argument("--model", help="an AIS agent's model: a shipped name (e.g. safe-h20) or a checkpoint")
     sim.add_argument("--figure", default="simulate.png", help="figure path (default: simulate.png)")
     sim.add_argument("--json", metavar="PATH", help="also write the metrics as JSON")
     sim.set_defaults(run=_simulate)

@@ -32,6 +32,22 @@ def test_simulate_bad_weights_is_a_clear_error(tmp_path, capsys):
     assert not (tmp_path / "x.png").exists()
 
 
+def test_simulate_mpc_options_and_the_longer_horizon_near_miss(tmp_path, capsys):
+    # Seed 951: a conservative HDV stops short of the conflict point; at H = 10 the oracle MPC
+    # has to cross within r_safe of it, at H = 20 it holds back and the HDV goes first.
+    unsafe = {}
+    for horizon in ("10", "20"):
+        out = tmp_path / f"h{horizon}.json"
+        assert main(["simulate", "--agent", "mpc-oracle", "--seed", "951", "--horizon", horizon,
+                     "--figure", str(tmp_path / f"h{horizon}.png"), "--json", str(out)]) == 0
+        unsafe[horizon] = json.loads(out.read_text())["metrics"]["unsafe"]
+    assert unsafe == {"10": True, "20": False}
+    assert main(["simulate", "--agent", "idm", "--rho", "0.6", "--figure", str(tmp_path / "x.png")]) == 2
+    assert "only for the MPC agents" in capsys.readouterr().err
+    assert main(["simulate", "--agent", "mpc-cv", "--model", "safe", "--figure", str(tmp_path / "x.png")]) == 2
+    assert "--model is for the AIS agents" in capsys.readouterr().err
+
+
 def test_generate_train_and_evaluate_ais(tmp_path, capsys):
     data, ckpt = tmp_path / "data", tmp_path / "m.pt"
     assert main(["generate", "--strategy", "exploratory", "--episodes", "20", "--chunk-size", "10", "--out", str(data),
