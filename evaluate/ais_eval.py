@@ -23,7 +23,7 @@ def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None, floor_
     """
     from agents.shipped import ais_path
     from train.ais_model import fingerprint, load_checkpoint
-    from train.ais_training import EpisodeBatch, episode_batch, rmse, split_indices
+    from train.ais_training import episode_batch, rmse, split_indices
     from train.dataset import load_dataset
 
     path = ais_path(model_ref)
@@ -34,10 +34,7 @@ def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None, floor_
     batch = episode_batch(data, episodes, model.config)
     out = {"model": str(path), "preset": meta["preset"], "dataset": str(dataset),
            "split": "test" if same else "all (not the training dataset)", "episodes": len(episodes), **rmse(model, batch)}
-    later = batch.mask.clone()
-    later[:, 0] = 0.0
-    out["rmse_after_first_step"] = rmse(model, EpisodeBatch(batch.obs, batch.actions, batch.targets, later))["rmse"]
-    out["rmse_per_time"] = _rmse_per_time(model, batch)
+    out.update(_by_episode_step(model, batch))
     if floor_samples:
         from evaluate.ais_floor import first_step_floor
 
@@ -54,16 +51,18 @@ def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None, floor_
     return out
 
 
-def _rmse_per_time(model, batch) -> list[float]:
-    """RMSE (m) of the predictions made at each step ``t`` of the episodes (t = 0, 1, ...): how
-    fast the error falls as the HDV's driving is seen."""
+def _by_episode_step(model, batch) -> dict[str, Any]:
+    """RMSE (m) of the predictions made at each step ``t`` of the episodes (``rmse_per_time``,
+    t = 0, 1, ...: how fast the error falls as the HDV's driving is seen), and over every step
+    but ``t = 0`` (``rmse_after_first_step``)."""
     from train.ais_training import predictions
 
     with torch.no_grad():
         sq = ((predictions(model, batch) - batch.targets) ** 2 * batch.mask).sum((0, 2))
     count = batch.mask.sum((0, 2))
     seen = count > 0
-    return (sq[seen] / count[seen]).sqrt().tolist()
+    return {"rmse_after_first_step": float((sq[1:].sum() / count[1:].sum()).sqrt()),
+            "rmse_per_time": (sq[seen] / count[seen]).sqrt().tolist()}
 
 
 def prediction_figure(model, one, title: str, times: int = 5):

@@ -19,6 +19,7 @@ from evaluate.benchmark import rows_of
 from evaluate.io import write_json
 from evaluate.rollouts import RolloutHooks, run_vectorised
 from merge_env.config import default_config
+from merge_env.metrics import conflict_distance
 
 
 class _ClosestApproach(RolloutHooks):
@@ -30,7 +31,7 @@ class _ClosestApproach(RolloutHooks):
     def on_step(self, owner, observations, info) -> None:
         live = owner >= 0
         state, episode = info["state"][live], owner[live]
-        d = np.hypot(state[:, 0] - self.z_c, state[:, 3] - self.z_c)
+        d = conflict_distance(state[:, 0], state[:, 3], self.z_c)
         closer = d < self.distance[episode]
         self.distance[episode[closer]], self.state[episode[closer]] = d[closer], state[closer]
 

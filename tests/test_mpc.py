@@ -191,13 +191,14 @@ def test_vector_and_single_env_paths_give_the_same_episodes():
 def test_closed_loop_reports_each_unsafe_episodes_closest_approach():
     from evaluate.closed_loop import evaluate_agent
     from evaluate.simulate import run_episode
+    from merge_env.metrics import conflict_distance
 
     result = evaluate_agent("idm", episodes=40, n_envs=8)
     unsafe = result["unsafe_episodes"]
     assert len(unsafe) == round(result["unsafe_pct"] * 40 / 100) > 0
     for u in unsafe:
         z1, _, _, z2, _, _ = u["state"]
-        assert np.hypot(z1 - 70.0, z2 - 70.0) == pytest.approx(u["min_conflict_distance"], abs=2e-3)
+        assert conflict_distance(z1, z2, 70.0) == pytest.approx(u["min_conflict_distance"], abs=2e-3)
         assert u["min_conflict_distance"] < 10.0
         assert u["kind"] in ("hdv_stopped", "hdv_behind", "cav_behind")
     alone = run_episode(gym.make("MergeRamp-v0"), load_agent("idm"), seed=unsafe[0]["seed"])
