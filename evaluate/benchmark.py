@@ -31,7 +31,8 @@ from evaluate.io import atomic_write, write_json
 
 CHUNK = 100
 DEFAULT_AGENTS = ("impc-ais-safe", "impc-ais-exploratory", "mpc-irl", "mpc-cv", "mpc-oracle", "ppo", "sac", "idm")
-MPC_AGENTS = {"impc-ais-safe", "impc-ais-exploratory", "mpc-irl", "mpc-cv", "mpc-oracle"}
+AIS_AGENTS = {"impc-ais-safe", "impc-ais-exploratory"}  # MPC agents that take model=
+MPC_AGENTS = AIS_AGENTS | {"mpc-irl", "mpc-cv", "mpc-oracle"}
 PAPER_TABLE_I = {  # DESIGN.md section 6: safe episodes of 5000
     ("impc-ais-safe", 0.6): 4984, ("impc-ais-safe", 0.8): 4996, ("impc-ais-safe", 1.0): 5000,
     ("impc-ais-exploratory", 0.6): 4578, ("impc-ais-exploratory", 0.8): 4793, ("impc-ais-exploratory", 1.0): 4971,
@@ -281,7 +282,7 @@ def write_outputs(out: Path, table, results, rows, chunks) -> None:
                 w.writerow(row)
     atomic_write(out / "episodes.csv", lambda tmp: Path(tmp).write_text(episodes.getvalue()))
     _rho_figure(out / "safety_vs_rho.png", table)
-    agent = next((a for a, _ in rows if a.startswith("impc-ais")), rows[0][0])
+    agent = next((a for a, _ in rows if a in AIS_AGENTS), rows[0][0])
     for preset in ("aggressive", "conservative"):
         _trajectory_figure(out / f"trajectories_{preset}.png", agent, preset)
 

@@ -13,12 +13,12 @@ from typing import Sequence
 
 def _mpc_options(args: argparse.Namespace) -> dict:
     """The MPC agent options given on the command line (``--rho``, ``--horizon``, ``--model``)."""
-    from evaluate.benchmark import MPC_AGENTS
+    from evaluate.benchmark import AIS_AGENTS, MPC_AGENTS
 
     given = {k: v for k, v in (("rho", args.rho), ("horizon", args.horizon), ("model", args.model)) if v is not None}
     if given and args.agent not in MPC_AGENTS:
         raise ValueError(f"--{'/--'.join(given)}: only for the MPC agents ({', '.join(sorted(MPC_AGENTS))}), not {args.agent}")
-    if "model" in given and not args.agent.startswith("impc-ais"):
+    if "model" in given and args.agent not in AIS_AGENTS:
         raise ValueError(f"--model is for the AIS agents, not {args.agent}")
     return given
 

@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from agents import load_agent
-from evaluate.benchmark import rows_of
+from evaluate.benchmark import AIS_AGENTS, rows_of
 from evaluate.io import write_json
 from evaluate.rollouts import RolloutHooks, run_vectorised
 from merge_env.config import default_config
@@ -95,7 +95,7 @@ def main() -> None:
         kwargs = {} if rho is None else {"rho": rho, "solver": args.solver}
         if rho is not None and args.horizon is not None:
             kwargs["horizon"] = args.horizon
-        if args.model is not None and name.startswith("impc-ais"):
+        if args.model is not None and name in AIS_AGENTS:
             kwargs["model"] = args.model
         results.append(evaluate_agent(name, args.episodes, args.seed, args.n_envs, **kwargs))
         r = results[-1]
