@@ -2,8 +2,9 @@
 
     python benchmarks/mpc_speed.py [--instances 200]
 
-IPOPT and SQP each solve every instance once from a cold guess (zeros) and once warm-started from
-IPOPT's optimum shifted by one step, as in a receding horizon.  The batched solver takes N = 1, 100 and
+IPOPT and SQP each solve every instance from a cold guess (zeros) and warm-started from IPOPT's
+optimum shifted by one step, as in a receding horizon; each solver is timed on its own, after one
+untimed pass over the instances.  The batched solver takes N = 1, 100 and
 1000 problems at once, from the two cold starts of the agent (hard braking, full acceleration);
 its time per problem is compared with IPOPT's time per start.  Also the iterative agent's
 decision time with the constant-velocity predictor at j_max = 3 (4 starts a solve; iterations 2
