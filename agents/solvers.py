@@ -89,38 +89,48 @@ class CasadiSolver:
         with _native_stdout_silenced():  # qpOASES prints its licence banner on construction
             # Without timings, reading the success flag from the stats costs half as much.
             self._solver = ca.nlpsol(self.name, plugin, {"x": u, "p": p, "f": f, "g": g}, {"record_time": False, **options})
-        # Converting a numpy array to a DM costs about as much as a QP, so the bounds are DMs
-        # once, the parameters once a problem, and feasibility is checked in numpy.
-        bounds = (cfg.u_min, cfg.u_max, cfg.v_min, cfg.v_max)
-        self._fixed_inputs = [ca.DM(np.full(h, b)) for b in bounds] + [ca.DM(np.zeros(h))] * 2
+            # A buffer reads and writes numpy arrays in place.  Converting them to DMs on each call
+            # cost about as much as an SQP solve.  So a solver object serves one thread at a time.
+            self._buffer, self._run = self._solver.buffer()
+        bounds = {"lbx": cfg.u_min, "ubx": cfg.u_max, "lbg": cfg.v_min, "ubg": cfg.v_max}
+        self._args = {name: np.full(self._solver.size1_in(name), bounds.get(name, 0.0)) for name in self._solver.name_in()}
+        self._res = {name: np.zeros(self._solver.size1_out(name)) for name in ("x", "f")}
+        for i, name in enumerate(self._solver.name_in()):
+            self._buffer.set_arg(i, memoryview(self._args[name]))
+        for name, out in self._res.items():
+            self._buffer.set_res(self._solver.index_out(name), memoryview(out))
         self._speed_map = speed_map(cfg)
-        # A DM built on a given sparsity converts twice as fast as one that has to infer it.
-        self._x_pattern, self._p_pattern = ca.Sparsity.dense(h, 1), ca.Sparsity.dense(2 + 2 * h, 1)
 
     def solve_from(self, instance: MPCInstance, guess: np.ndarray) -> tuple[np.ndarray, float] | None:
         """The plan IPOPT/SQP converges to from ``guess`` and its objective, or ``None`` if the
         solve failed or its plan is infeasible."""
-        return self._start(ca.DM(self._p_pattern, instance.as_parameters()), instance.v0, guess)
+        return self._start(instance, guess)
 
     def solve(self, instance: MPCInstance, guesses: Sequence[np.ndarray]) -> Solution:
         """Best feasible plan over ``guesses``; the braking fallback if there is none."""
-        params = ca.DM(self._p_pattern, instance.as_parameters())
-        return best_of(self.cfg, instance, [self._start(params, instance.v0, g) for g in guesses])
+        return best_of(self.cfg, instance, [self._start(instance, g) for g in guesses])
 
-    def _start(self, params: ca.DM, v0: float, guess: np.ndarray) -> tuple[np.ndarray, float] | None:
+    def _evaluate(self, params: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        """One run of the compiled solver: its plan, objective and success flag."""
+        c = self.cfg
+        self._args["p"][:] = params
+        np.clip(guess, c.u_min, c.u_max, out=self._args["x0"])
+        self._run()
+        return self._res["x"].copy(), float(self._res["f"][0]), bool(self._buffer.stats()["success"])
+
+    def _start(self, instance: MPCInstance, guess: np.ndarray) -> tuple[np.ndarray, float] | None:
         c = self.cfg
         try:
-            x0 = ca.DM(self._x_pattern, np.clip(np.asarray(guess, float), c.u_min, c.u_max))
-            x, f = self._solver.call([x0, params, *self._fixed_inputs])[:2]
+            u, f, success = self._evaluate(instance.as_parameters(), np.asarray(guess, float))
         except RuntimeError:
             return None
-        if not self._solver.stats()["success"]:
+        if not success:
             return None
-        u = np.clip(np.array(x.nonzeros()), c.u_min, c.u_max)  # a dense (H, 1) DM: its nonzeros are x
-        v = v0 + self._speed_map @ u
+        u = np.clip(u, c.u_min, c.u_max)
+        v = instance.v0 + self._speed_map @ u
         # NaN fails both comparisons, so a non-finite plan is refused too.
         ok = c.v_min - FEASIBILITY_TOL <= v.min() and v.max() <= c.v_max + FEASIBILITY_TOL
-        return (u, float(f)) if ok else None
+        return (u, f) if ok else None
 
     def solve_batch(self, z0, v0, z2_hat, v2_hat, guesses) -> BatchSolution:
         """``n`` problems one after the other (arguments as :meth:`BatchedSolver.solve_batch`);
@@ -211,12 +221,12 @@ class SqpSolver(CasadiSolver):
         self._ipopt: IpoptSolver | None = None
         self.ipopt_fallbacks = 0
 
-    def _start(self, params: ca.DM, v0: float, guess: np.ndarray) -> tuple[np.ndarray, float] | None:
-        found = super()._start(params, v0, guess)
+    def _start(self, instance: MPCInstance, guess: np.ndarray) -> tuple[np.ndarray, float] | None:
+        found = super()._start(instance, guess)
         if found is None:
             self.ipopt_fallbacks += 1
             self._ipopt = self._ipopt or IpoptSolver(self.cfg)
-            found = self._ipopt._start(params, v0, guess)
+            found = self._ipopt._start(instance, guess)
         return found
 
 

@@ -11,6 +11,7 @@ from agents import load_agent
 from agents.batched_solver import BatchedSolver, batched_cholesky_solve
 from agents.mpc_problem import (
     MPCConfig,
+    MPCInstance,
     bound_violation,
     braking_plan,
     objective,
@@ -101,7 +102,7 @@ def _no_start_converges(self, z0, v0, z2_hat, v2_hat, u0):
 def test_forced_solver_failure_gives_fallback_and_count(monkeypatch, solver):
     env = gym.make("MergeRamp-v0")
     agent = load_agent("mpc-cv", env=env, solver=solver)
-    monkeypatch.setattr(CasadiSolver, "_start", lambda self, params, v0, guess: None)
+    monkeypatch.setattr(CasadiSolver, "_start", lambda self, instance, guess: None)
     monkeypatch.setattr(BatchedSolver, "_solve_starts", _no_start_converges)
     obs, _ = env.reset(seed=0)
     action, _ = agent.predict(obs, episode_start=np.array([True]))
@@ -206,23 +207,13 @@ def test_closed_loop_reports_each_unsafe_episodes_closest_approach():
 
 
 def test_a_non_finite_or_infeasible_casadi_answer_is_refused():
-    import casadi as ca
-
-    class Fake:
-        def __init__(self, x):
-            self.x = x
-
-        def call(self, inputs):
-            return [ca.DM(self.x), ca.DM(0.0)]
-
-        def stats(self):
-            return {"success": True}
-
     solver = make_solver("ipopt", CFG)
-    params = ca.DM(np.zeros(2 + 2 * CFG.horizon))
+    at_rest = MPCInstance(0.0, 0.0, np.zeros(CFG.horizon), np.zeros(CFG.horizon))
     for plan in (np.full(CFG.horizon, np.nan), np.full(CFG.horizon, 2.0)):  # NaN is refused; accelerating from rest is not
-        solver._solver = Fake(plan)
-        found = solver._start(params, 0.0, np.zeros(CFG.horizon))
+        solver._evaluate = lambda params, guess, plan=plan: (plan.copy(), 0.0, True)
+        found = solver._start(at_rest, np.zeros(CFG.horizon))
         assert (found is None) == bool(np.isnan(plan).any())
-    solver._solver = Fake(np.full(CFG.horizon, -3.0))  # braking from rest: speeds below v_min
-    assert solver._start(params, 0.0, np.zeros(CFG.horizon)) is None
+    solver._evaluate = lambda params, guess: (np.full(CFG.horizon, -3.0), 0.0, True)  # braking from rest: speeds below v_min
+    assert solver._start(at_rest, np.zeros(CFG.horizon)) is None
+    solver._evaluate = lambda params, guess: (np.zeros(CFG.horizon), 0.0, False)  # the solver's own failure flag
+    assert solver._start(at_rest, np.zeros(CFG.horizon)) is None
