@@ -1,4 +1,4 @@
-"""A vectorised barrier-Newton solver for many MPC problems at once (numpy, float64).
+"""A vectorised primal-dual interior-point solver for many MPC problems at once (numpy, float64).
 
 Every problem is the MPC of :mod:`agents.mpc_problem`; its only constraints are linear (the
 action bounds and, through the double integrator, the speed bounds), and the CAV's speeds and
@@ -6,13 +6,17 @@ conflict offsets are affine in the plan.  So each Newton step needs an ``H x H``
 problem, and all of them are solved together with a Cholesky factorisation whose batch runs
 along the last axis (one numpy operation per matrix column, for every problem at once).
 
-The method is a primal log-barrier path-following: at barrier weight ``mu`` a damped Newton step
-(fraction-to-the-boundary, Armijo backtracking) on ``f(u) - mu sum log(slack)``; once the Newton
-decrement is small, ``mu`` shrinks, down to ``mu_final``.  Iterates stay strictly feasible, so a
-converged plan satisfies the bounds exactly; its objective is within ``4 H mu_final`` of the
-local optimum.  Where the exact Hessian is not positive definite (the conflict term is concave
-close to the conflict point), that problem's step uses the Hessian with the concave curvature
-dropped, which is.  Problems are removed from the batch as they converge.
+The method follows the barrier path of ``f(u) - mu sum log(slack)`` with a multiplier estimate
+for every bound (primal-dual, as IPOPT does): each Newton system uses the multipliers' curvature
+``lambda / slack``, which extrapolates well when ``mu`` shrinks, where a purely primal step
+(curvature ``mu / slack^2``) keeps running into the bounds it should approach.  A step goes 99 %
+of the way to the nearest bound at most, then backtracks (Armijo) on the barrier function.  Once
+the Newton decrement and the complementarity ``lambda slack - mu`` are small, ``mu`` shrinks,
+down to the stopping weight.  Iterates stay strictly feasible, so a converged plan satisfies the
+bounds exactly; its objective is within ``4 H mu`` of the local optimum at the last weight ``mu``.
+Where the exact Hessian is not positive definite (the conflict term is concave close to the
+conflict point), that problem's step uses the Hessian with the concave curvature dropped, which
+is.  Problems leave the batch as they converge.
 """
 
 from __future__ import annotations
@@ -24,7 +28,6 @@ import numpy as np
 from agents.solvers import BatchSolution, Solution
 from agents.mpc_problem import (
     MPCConfig,
-    MPCInstance,
     braking_plan,
     cav_rollout,
     conflict_offset,
@@ -63,54 +66,80 @@ def batched_cholesky_solve(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np
 
 
 class _Point(NamedTuple):
-    """Iterates (H, B) with what the method needs of them: speeds, conflict offsets, slacks
-    (4, H, B) to the upper and lower action and speed bounds, cost and log-barrier (B,)."""
+    """Iterates of B problems, one column each.
 
-    u: np.ndarray
-    v: np.ndarray
+    ``x`` (2H, B) stacks the plan over its speeds, so that every bound is on one entry of ``x``;
+    ``slack`` (2, 2H, B) holds the distances to the upper and the lower bounds, ``lam`` their
+    multipliers; ``own`` (H, B) the CAV's conflict offsets; ``cost`` and ``log_barrier`` (B,)
+    the objective and ``-sum log(slack)`` (inf where a slack is not positive).
+    """
+
+    x: np.ndarray
     own: np.ndarray
     slack: np.ndarray
+    lam: np.ndarray
     cost: np.ndarray
-    log_barrier: np.ndarray  # -sum log(slack); inf where a slack is not positive
+    log_barrier: np.ndarray
 
     def take(self, idx) -> "_Point":
-        return _Point(*(x[..., idx] for x in self))
-
-    def put(self, idx, other: "_Point") -> None:
-        for mine, theirs in zip(self, other):
-            mine[..., idx] = theirs
+        return _Point(*(a[..., idx] for a in self))
 
     def value(self, mu: np.ndarray) -> np.ndarray:
         """The barrier function ``f(u) - mu sum log(slack)``."""
         return self.cost + mu * self.log_barrier
 
 
+class _Direction(NamedTuple):
+    """A Newton direction (in ``x`` and in the conflict offsets) and the multipliers' step."""
+
+    x: np.ndarray
+    own: np.ndarray
+    lam: np.ndarray
+    decrement: np.ndarray  # (B,) the Newton decrement, objective units
+
+
 class _Batch:
-    """The data of B problems (one column each) and their affine maps from plans to states."""
+    """The data of B problems (one column each): bounds, the HDV's offsets and the plan-free rollout."""
 
     def __init__(self, solver: "BatchedSolver", z0, v0, z2_hat, v2_hat):
         cfg = solver.cfg
+        h = cfg.horizon
         self.cfg, self.maps = cfg, solver
-        zeros = np.zeros((cfg.horizon, len(z0)))
-        zs, vs = (np.array(x) for x in cav_rollout(z0, v0, zeros, cfg.dt))
-        self.own0 = conflict_offset(zs, vs, cfg)  # (H, B): offsets and speeds of the plan u = 0
-        self.v_free = vs
+        zs, vs = (np.array(x) for x in cav_rollout(z0, v0, np.zeros((h, len(z0))), cfg.dt))
+        self.own0, self.v_free = conflict_offset(zs, vs, cfg), vs  # (H, B): offsets and speeds of the plan u = 0
         self.other = conflict_offset(z2_hat, v2_hat, cfg)
+        self.upper = np.repeat([[cfg.u_max], [cfg.v_max]], h, axis=0)  # (2H, 1), the bounds on x
+        self.lower = np.repeat([[cfg.u_min], [cfg.v_min]], h, axis=0)
 
     def take(self, idx: np.ndarray) -> None:
-        self.own0, self.v_free, self.other = self.own0[:, idx], self.v_free[:, idx], self.other[:, idx]
+        self.other = self.other[:, idx]
 
-    def evaluate(self, u: np.ndarray, idx=slice(None)) -> _Point:
-        """Everything about plans ``u`` (H, B) of the problems ``idx``."""
-        c = self.cfg
-        v = self.v_free[:, idx] + self.maps.speed_map @ u
-        own = self.own0[:, idx] + self.maps.offset_map @ u
-        slack = np.stack([c.u_max - u, u - c.u_min, c.v_max - v, v - c.v_min])
+    def state(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``x`` (plans ``u`` (H, B) over their speeds) and the conflict offsets ``own``."""
+        return np.concatenate([u, self.v_free + self.maps.speed_map @ u]), self.own0 + self.maps.offset_map @ u
+
+    def point(self, u: np.ndarray, mu: np.ndarray) -> _Point:
+        """The iterates at plans ``u`` strictly inside the bounds, with the multipliers ``mu / slack``
+        of the barrier path."""
+        x, own = self.state(u)
+        slack, cost, log_barrier = self.evaluate(x, own)
+        return _Point(x, own, slack, mu / slack, cost, log_barrier)
+
+    def cost(self, u: np.ndarray) -> np.ndarray:
+        """The objectives (B,) of plans ``u`` (H, B)."""
+        return self.evaluate(*self.state(u))[1]
+
+    def evaluate(self, x: np.ndarray, own: np.ndarray, idx=slice(None)):
+        """Slacks (2, 2H, B), objectives and ``-sum log(slack)`` (B,) at ``x`` and ``own`` of the problems ``idx``."""
+        h = self.cfg.horizon
+        slack = np.stack([self.upper - x, x - self.lower])
         inside = np.all(slack > 0, axis=(0, 1))
         # The product of a step's four slacks stays within float64 range (each lies in 1e-16..30),
         # and takes a quarter of the logarithms.
-        log_barrier = np.where(inside, -np.log(np.maximum(np.where(inside, slack.prod(axis=0), 1.0), _TINY)).sum(axis=0), np.inf)
-        return _Point(u, v, own, slack, stage_cost(u, v, own, self.other[:, idx], c).sum(axis=0), log_barrier)
+        pairs = slack[0] * slack[1]
+        prod = np.where(inside, pairs[:h] * pairs[h:], 1.0)
+        log_barrier = np.where(inside, -np.log(np.maximum(prod, _TINY)).sum(axis=0), np.inf)
+        return slack, stage_cost(x[:h], x[h:], own, self.other[:, idx], self.cfg).sum(axis=0), log_barrier
 
 
 class BatchedSolver:
@@ -119,11 +148,9 @@ class BatchedSolver:
     Args:
         cfg: the MPC.
         mu_initial: first barrier weight (the objective's units).
-        mu_final: last barrier weight; the objective is within ``4 H mu_final`` of the optimum.
-            The defaults (0.1 down to 1e-8, shrinking 20-fold, ``centring`` 1e3) were chosen on
-            closed-loop time: about half the time of 1.0 to 1e-9 by tenfold with ``centring``
-            10, with the same benchmark outcomes and objectives within 3e-11 relative of
-            IPOPT's on 1000 random instances.
+        mu_final: least barrier weight; the objective is within ``4 H mu`` of the optimum.
+        rel_tol: a start stops at the weight ``max(mu_final, rel_tol |f| / (4 H))``, so that its
+            objective ``f`` is within ``rel_tol`` of the local optimum, relatively.
         mu_stall: below this weight, a start whose line search can no longer make progress
             (float64 precision reached) counts as converged.
         shrink: factor on ``mu`` once a barrier problem is solved (``mu^1.5`` when smaller).
@@ -131,30 +158,38 @@ class BatchedSolver:
         interior: how far each guess is pulled towards a strictly feasible plan before the first
             step (the barrier needs a strictly feasible start; guesses often sit on a bound).
         centring: a barrier problem counts as solved, and ``mu`` shrinks, once the Newton
-            decrement (objective units) is below ``centring * mu``.  At the last weight that is
-            1e-5 against objectives of order 1e3, so the tolerance stays tight.
+            decrement (objective units) is below ``centring * mu`` and every product
+            ``lambda slack`` is within ``complementarity * mu`` of ``mu``.
+        complementarity: see ``centring``.
+        dual_spread: the multipliers are kept within ``[mu / (k slack), k mu / slack]``, ``k``
+            this factor, so that they cannot drift from the barrier path (IPOPT's safeguard).
     """
 
     name = "batched"
 
-    def __init__(self, cfg: MPCConfig, mu_initial: float = 0.1, mu_final: float = 1e-8, mu_stall: float = 1e-6,
-                 shrink: float = 0.05, max_iter: int = 100, interior: float = 1e-2, centring: float = 1e3):
+    def __init__(self, cfg: MPCConfig, mu_initial: float = 0.1, mu_final: float = 1e-8, rel_tol: float = 1e-8,
+                 mu_stall: float = 1e-6, shrink: float = 0.05, max_iter: int = 100, interior: float = 1e-2,
+                 centring: float = 1e3, complementarity: float = 10.0, dual_spread: float = 1e10):
         self.cfg = cfg
-        self.mu_initial, self.mu_final, self.mu_stall = mu_initial, mu_final, mu_stall
-        self.shrink, self.max_iter, self.interior, self.centring = shrink, max_iter, interior, centring
+        self.mu_initial, self.mu_final, self.rel_tol, self.mu_stall = mu_initial, mu_final, rel_tol, mu_stall
+        self.shrink, self.max_iter, self.interior = shrink, max_iter, interior
+        self.centring, self.complementarity, self.dual_spread = centring, complementarity, dual_spread
         h = cfg.horizon
         zs, vs = (np.array(x) for x in cav_rollout(0.0, 0.0, np.eye(h), cfg.dt))
         self.speed_map = vs  # (H, H): d v_{k+1} / d u_j, from the dynamics themselves
         self.offset_map = conflict_offset(zs, vs, cfg) - conflict_offset(0.0, 0.0, cfg)  # its linear part
-        # Outer products of the maps' rows, flattened, so that sum_k w_k m_k m_k^T is one matmul.
-        self._speed_outer = np.einsum("ki,kj->ijk", vs, vs).reshape(h * h, h)
+        # Outer products of the maps' rows, flattened, so that sum_k w_k m_k m_k^T is one matmul
+        # for the speed bounds' and the conflict term's curvature together.
+        speed_outer = np.einsum("ki,kj->ijk", vs, vs).reshape(h * h, h)
         self._offset_outer = np.einsum("ki,kj->ijk", self.offset_map, self.offset_map).reshape(h * h, h)
-        self._constant_hessian = 2 * cfg.omega1 * np.eye(h) + 2 * cfg.omega2 * vs.T @ vs
+        self._outer = np.concatenate([speed_outer, self._offset_outer], axis=1)
+        self._constant_hessian = (2 * cfg.omega1 * np.eye(h) + 2 * cfg.omega2 * vs.T @ vs).reshape(h * h, 1)
+        self._gradient_map = np.concatenate([np.eye(h), vs, self.offset_map]).T  # (H, 3H): from (x, own) to u
         self.failed_starts = 0
 
     # -- the interface shared with the CasADi solvers -------------------------------------------------
-    def solve(self, instance: MPCInstance, guesses: Sequence[np.ndarray]):
-        """Best plan over ``guesses`` for one problem."""
+    def solve(self, instance, guesses: Sequence[np.ndarray]) -> Solution:
+        """Best plan over ``guesses`` for one problem (an :class:`~agents.mpc_problem.MPCInstance`)."""
         out = self.solve_batch(np.array([instance.z0]), np.array([instance.v0]), np.asarray(instance.z2_hat)[None],
                                np.asarray(instance.v2_hat)[None], np.asarray(guesses, float)[None])
         return Solution(out.u[0], float(out.objective[0]), bool(out.success[0]), bool(out.fallback[0]),
@@ -187,9 +222,9 @@ class BatchedSolver:
     def objective(self, u, z0, v0, z2_hat, v2_hat) -> np.ndarray:
         """MPC objectives (n,) of plans ``u`` (n, H) for the problems' data."""
         batch = _Batch(self, np.asarray(z0, float), np.asarray(v0, float), np.asarray(z2_hat).T, np.asarray(v2_hat).T)
-        return batch.evaluate(np.asarray(u, float).T).cost
+        return batch.cost(np.asarray(u, float).T)
 
-    # -- the barrier method ---------------------------------------------------------------------------
+    # -- the interior-point method --------------------------------------------------------------------
     def _strictly_feasible(self, u: np.ndarray, v0: np.ndarray) -> np.ndarray:
         """Guesses clipped to the bounds, then pulled a little towards a plan strictly inside them."""
         c = self.cfg
@@ -198,73 +233,90 @@ class BatchedSolver:
         return (1 - self.interior) * feasible_plan(u, v0, c) + self.interior * centre
 
     def _solve_starts(self, z0, v0, z2_hat, v2_hat, u0):
-        """Run the barrier method on B columns; returns plans (H, B), objectives (B,), converged (B,)."""
+        """Run the method on B columns; returns plans (H, B), objectives (B,), converged (B,)."""
+        h = self.cfg.horizon
         batch = _Batch(self, z0, v0, z2_hat, v2_hat)
-        point = batch.evaluate(self._strictly_feasible(u0, v0))
-        b = point.u.shape[1]
-        out_u, converged = point.u.copy(), np.zeros(b, bool)
-        mu = np.full(b, self.mu_initial)
-        active = np.arange(b)
+        mu = np.full(len(z0), self.mu_initial)
+        point = batch.point(self._strictly_feasible(u0, v0), mu)
+        out_u, converged = point.x[:h].copy(), np.zeros(len(z0), bool)
+        active = np.arange(len(z0))
         for _ in range(self.max_iter):
-            step, decrement = self._newton_step(batch, point, mu)
-            point, moved = self._line_search(batch, point, step, mu, decrement)
-            centred = decrement <= self.centring * mu  # centring only as tight as the barrier weight warrants
+            step = self._direction(batch, point, mu)
+            point, moved = self._line_search(batch, point, step, mu)
+            complementarity = np.abs(point.lam * point.slack - mu).max(axis=(0, 1))
+            # Centring only as tight as the barrier weight warrants.
+            centred = (step.decrement <= self.centring * mu) & (complementarity <= self.complementarity * mu)
+            mu_stop = np.maximum(self.mu_final, self.rel_tol * np.abs(point.cost) / (4 * h))
             # A step that no longer decreases the barrier function at a small weight means the
             # iterate sits at the limit of float64 precision: as good as converged.
-            done = (centred & (mu <= self.mu_final)) | (~moved & (mu <= self.mu_stall))
-            failed = (~moved & ~centred & ~done) | ~np.isfinite(decrement)
-            mu = np.where(centred, np.maximum(np.minimum(mu * self.shrink, mu**1.5), self.mu_final), mu)
-            out_u[:, active[done]] = point.u[:, done]
+            done = (centred & (mu <= mu_stop)) | (~moved & (mu <= self.mu_stall))
+            failed = (~moved & ~centred & ~done) | ~np.isfinite(step.decrement)
+            mu = np.where(centred, np.maximum(np.minimum(mu * self.shrink, mu**1.5), mu_stop), mu)
+            out_u[:, active[done]] = point.x[:h, done]
             converged[active[done]] = True
             keep = ~done & ~failed
             if not keep.any():
                 break
-            active, point, mu = active[keep], point.take(keep), mu[keep]
-            batch.take(keep)
-        return out_u, _Batch(self, z0, v0, z2_hat, v2_hat).evaluate(out_u).cost, converged
+            if not keep.all():
+                active, point, mu = active[keep], point.take(keep), mu[keep]
+                batch.take(keep)
+        return out_u, _Batch(self, z0, v0, z2_hat, v2_hat).cost(out_u), converged
 
-    def _newton_step(self, batch: _Batch, p: _Point, mu: np.ndarray):
-        """Newton direction (H, B) on the barrier problems and the Newton decrement (B,)."""
-        d_u, d_v, d_own, dd_own = stage_cost_derivatives(p.u, p.v, p.own, batch.other, self.cfg)
-        inv = 1.0 / p.slack
-        grad = d_u + mu * (inv[0] - inv[1]) + self.speed_map.T @ (d_v + mu * (inv[2] - inv[3])) + self.offset_map.T @ d_own
+    def _direction(self, batch: _Batch, p: _Point, mu: np.ndarray) -> _Direction:
+        """The primal-dual Newton direction on the barrier problems."""
         h = self.cfg.horizon
-        inv2 = inv * inv
-        base = self._constant_hessian.reshape(h * h, 1) + self._speed_outer @ (mu * (inv2[2] + inv2[3]))
-        base = base.reshape(h, h, -1)
+        d_u, d_v, d_own, dd_own = stage_cost_derivatives(p.x[:h], p.x[h:], p.own, batch.other, self.cfg)
+        inv = 1.0 / p.slack
+        grad = self._gradient_map @ np.concatenate([np.concatenate([d_u, d_v]) + mu * (inv[0] - inv[1]), d_own])
+        sigma = (p.lam * inv).sum(axis=0)  # the bounds' curvature, per entry of x
+        hess = (self._constant_hessian + self._outer @ np.concatenate([sigma[h:], dd_own])).reshape(h, h, -1)
         diag = np.arange(h)
-        base[diag, diag] += mu * (inv2[0] + inv2[1])
+        hess[diag, diag] += sigma[:h]
         # A start whose system is too ill-conditioned for float64 gets a non-finite step; it is
         # then dropped as failed (the other starts and the braking fallback remain), so the
         # overflow there is expected, not an error.
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            step, ok = batched_cholesky_solve(base + (self._offset_outer @ dd_own).reshape(h, h, -1), -grad)
+            du, ok = batched_cholesky_solve(hess, -grad)
             if not ok.all():
-                convex = base[..., ~ok] + (self._offset_outer @ np.maximum(dd_own[:, ~ok], 0.0)).reshape(h, h, -1)
-                step[:, ~ok] = batched_cholesky_solve(convex, -grad[:, ~ok])[0]
-            return step, -np.einsum("kb,kb->b", grad, step)
+                concave = np.minimum(dd_own[:, ~ok], 0.0)
+                du[:, ~ok] = batched_cholesky_solve(hess[..., ~ok] - (self._offset_outer @ concave).reshape(h, h, -1), -grad[:, ~ok])[0]
+            dx = np.concatenate([du, self.speed_map @ du])
+            d_slack = np.stack([-dx, dx])
+            d_lam = mu * inv - p.lam - p.lam * inv * d_slack
+            return _Direction(dx, self.offset_map @ du, d_lam, -np.einsum("kb,kb->b", grad, du))
 
-    def _line_search(self, batch: _Batch, p: _Point, step, mu, decrement, tries: int = 30):
-        """Damped step: 99 % of the way to the nearest bound at most, then Armijo backtracking.
+    def _line_search(self, batch: _Batch, p: _Point, step: _Direction, mu, tries: int = 30):
+        """Damped step: 99 % of the way to the nearest bound at most, then Armijo backtracking on
+        the barrier function; the multipliers take their own step, 99 % of the way to zero at most.
 
         Returns the new iterates and (B,) whether each one moved.
         """
-        v_step = self.speed_map @ step
-        rate = np.stack([step, -step, v_step, -v_step])  # how fast each slack shrinks along the step
-        with np.errstate(divide="ignore", invalid="ignore"):
-            limit = np.where(rate > 0, p.slack / rate, np.inf).min(axis=(0, 1))
-        alpha = np.minimum(1.0, 0.99 * limit)
+        alpha = np.minimum(1.0, 0.99 * _step_to_boundary(p.slack, np.stack([-step.x, step.x])))
         f0 = p.value(mu)
-        todo = np.arange(p.u.shape[1])
-        out, moved = p, np.ones(len(todo), bool)  # columns still to try are never overwritten
+        todo = np.arange(len(mu))
+        new = [p.x.copy(), p.own.copy(), p.slack.copy(), p.cost.copy(), p.log_barrier.copy()]
         for _ in range(tries):
+            a = alpha[todo]
             with np.errstate(invalid="ignore", over="ignore"):  # a non-finite step never passes; it fails the start
-                trial = batch.evaluate(p.u[:, todo] + alpha[todo] * step[:, todo], todo)
-            accept = trial.value(mu[todo]) <= f0[todo] - 1e-4 * alpha[todo] * decrement[todo]
-            out.put(todo[accept], trial.take(accept))
+                x, own = p.x[:, todo] + a * step.x[:, todo], p.own[:, todo] + a * step.own[:, todo]
+                slack, cost, log_barrier = batch.evaluate(x, own, todo)
+            accept = cost + mu[todo] * log_barrier <= f0[todo] - 1e-4 * a * step.decrement[todo]
+            for mine, theirs in zip(new, (x, own, slack, cost, log_barrier)):
+                mine[..., todo[accept]] = theirs[..., accept]
             todo = todo[~accept]
             if not len(todo):
                 break
             alpha[todo] *= 0.5
+        moved = np.ones(len(mu), bool)
         moved[todo] = False
-        return out, moved
+        x, own, slack, cost, log_barrier = new
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            lam = p.lam + np.minimum(1.0, 0.99 * _step_to_boundary(p.lam, step.lam)) * step.lam
+            lam = np.clip(lam, mu / (self.dual_spread * slack), self.dual_spread * mu / slack)
+        return _Point(x, own, slack, lam, cost, log_barrier), moved
+
+
+def _step_to_boundary(value: np.ndarray, change: np.ndarray) -> np.ndarray:
+    """Per column, the largest ``t`` with ``value + t change >= 0`` everywhere (``value`` > 0)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(change < 0, value / -change, np.inf).min(axis=(0, 1))
