@@ -55,12 +55,14 @@ def main() -> None:
         times[f"{name} cold"] = [timed(lambda: solver.solve_from(inst, cold)) for inst in instances]
         times[f"{name} warm"] = [timed(lambda: solver.solve_from(inst, w)) for inst, w in zip(instances, warm)]
     batched = make_solver("batched", cfg)
-    per_problem = {}
+    per_problem, steps = {}, {}
     for n in (1, 100, 1000):
         instances = random_instances(n, cfg, seed=2)
         data = [np.array([getattr(i, f) for i in instances]) for f in ("z0", "v0", "z2_hat", "v2_hat")]
         guesses = np.array([default_guesses(cfg)] * n)
+        before = batched.newton_steps
         per_problem[n] = min(timed(lambda: batched.solve_batch(*data, guesses)) for _ in range(3)) / n
+        steps[n] = (batched.newton_steps - before) / (3 * 2 * n)
     decisions = {name: decision_times(name) for name in ("sqp", "batched")}
     amortised = batch_decision_time(256)
     ref = np.median(times["ipopt cold"])
@@ -69,7 +71,7 @@ def main() -> None:
         print(f"{name:26s} {1e3 * np.median(t):10.3f} {1e3 * np.percentile(t, 95):8.3f} {ref / np.median(t):13.2f}")
     for n, t in per_problem.items():
         print(f"{f'batched N={n} (per problem)':26s} {1e3 * t:10.3f} {'':8s} {ref / t:13.2f}"
-              f"   (2 starts a problem: {1e6 * t / 2:.0f} us a start)")
+              f"   (2 starts a problem: {1e6 * t / 2:.0f} us and {steps[n]:.1f} Newton steps a start)")
     for name, d in decisions.items():
         print(f"{f'mpc-cv j_max=3 ({name})':26s} {1e3 * np.median(d):10.3f} {1e3 * np.percentile(d, 95):8.3f}"
               f" {ref / np.median(d):13.2f}   (decision: cv solves once, 4 starts)")

@@ -54,6 +54,21 @@ def test_batched_solver_gives_each_problem_its_own_answer():
         np.testing.assert_allclose(alone.u, together.u[i], atol=1e-9)
 
 
+def test_projected_steps_cut_the_newton_steps_of_a_braking_start_at_the_same_optima():
+    instances = random_instances(200, CFG, seed=3)
+    braking = np.full((len(instances), 1, CFG.horizon), CFG.u_min)
+    results = {}
+    for projection in (None, 0.01):
+        solver = BatchedSolver(CFG, projection=projection)
+        results[projection] = solver.solve_batch(*_arrays(instances), braking), solver.newton_steps / len(instances)
+    (plain, plain_steps), (projected, projected_steps) = results[None], results[0.01]
+    assert projected.success.all() and plain.success.all()
+    assert projected_steps < 0.8 * plain_steps
+    # A local optimum each: mostly the same one, and a different one only where it is better.
+    gap = (projected.objective - plain.objective) / np.abs(plain.objective)
+    assert np.mean(np.abs(gap) <= 1e-6) >= 0.97 and gap.max() <= 1e-6
+
+
 def test_batched_cholesky_solves_and_flags_indefinite_matrices():
     rng = np.random.default_rng(0)
     a = rng.normal(size=(50, 10, 10))
