@@ -92,10 +92,11 @@ class _Point(NamedTuple):
 
 
 class _Direction(NamedTuple):
-    """A Newton direction (in ``x`` and in the conflict offsets) and the multipliers' step."""
+    """A Newton direction: in ``x``, in the conflict offsets, in the slacks, and the multipliers' step."""
 
     x: np.ndarray
     own: np.ndarray
+    slack: np.ndarray
     lam: np.ndarray
     decrement: np.ndarray  # (B,) the Newton decrement, objective units
 
@@ -114,6 +115,7 @@ class _Batch:
         self.lower = np.repeat([[cfg.u_min], [cfg.v_min]], h, axis=0)
 
     def take(self, idx: np.ndarray) -> None:
+        """Keep the problems ``idx`` of what the iterations use (the rollout serves the first point only)."""
         self.other = self.other[:, idx]
 
     def state(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -296,7 +298,7 @@ class BatchedSolver:
             dx = np.concatenate([du, self.speed_map @ du])
             d_slack = np.stack([-dx, dx])
             d_lam = mu * inv - p.lam - p.lam * inv * d_slack
-            return _Direction(dx, self.offset_map @ du, d_lam, -np.einsum("kb,kb->b", grad, du))
+            return _Direction(dx, self.offset_map @ du, d_slack, d_lam, -np.einsum("kb,kb->b", grad, du))
 
     def _line_search(self, batch: _Batch, p: _Point, step: _Direction, mu, tries: int = 30):
         """Where the bounds cut the Newton step short, first a projected step: every action takes
@@ -309,7 +311,7 @@ class BatchedSolver:
 
         Returns the new iterates and (B,) whether each one moved.
         """
-        alpha = np.minimum(1.0, 0.99 * _step_to_boundary(p.slack, np.stack([-step.x, step.x])))
+        alpha = np.minimum(1.0, 0.99 * _step_to_boundary(p.slack, step.slack))
         f0 = p.value(mu)
         new = [p.x.copy(), p.own.copy(), p.slack.copy(), p.cost.copy(), p.log_barrier.copy()]
         cut = np.flatnonzero(alpha < 1.0) if self.projection is not None else np.arange(0)
