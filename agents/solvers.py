@@ -89,17 +89,33 @@ class CasadiSolver:
         with _native_stdout_silenced():  # qpOASES prints its licence banner on construction
             # Without timings, reading the success flag from the stats costs half as much.
             self._solver = ca.nlpsol(self.name, plugin, {"x": u, "p": p, "f": f, "g": g}, {"record_time": False, **options})
-            # A buffer reads and writes numpy arrays in place.  Converting them to DMs on each call
-            # cost about as much as an SQP solve.  So a solver object serves one thread at a time.
-            self._buffer, self._run = self._solver.buffer()
         bounds = {"lbx": cfg.u_min, "ubx": cfg.u_max, "lbg": cfg.v_min, "ubg": cfg.v_max}
         self._args = {name: np.full(self._solver.size1_in(name), bounds.get(name, 0.0)) for name in self._solver.name_in()}
         self._res = {name: np.zeros(self._solver.size1_out(name)) for name in ("x", "f")}
+        self._bind()
+        self._speed_map = speed_map(cfg)
+
+    def _bind(self) -> None:
+        """Evaluate through a buffer that reads and writes ``_args`` and ``_res`` in place.
+
+        Converting numpy arrays to DMs on each call cost about as much as an SQP solve.  A
+        buffer holds one memory of the solver, so a solver object serves one thread at a time.
+        """
+        with _native_stdout_silenced():  # a new qpOASES memory prints the banner too
+            self._buffer, self._run = self._solver.buffer()
         for i, name in enumerate(self._solver.name_in()):
             self._buffer.set_arg(i, memoryview(self._args[name]))
         for name, out in self._res.items():
             self._buffer.set_res(self._solver.index_out(name), memoryview(out))
-        self._speed_map = speed_map(cfg)
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()  # the buffer cannot be pickled; a copy binds its own
+        del state["_buffer"], state["_run"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._bind()
 
     def solve_from(self, instance: MPCInstance, guess: np.ndarray) -> tuple[np.ndarray, float] | None:
         """The plan IPOPT/SQP converges to from ``guess`` and its objective, or ``None`` if the

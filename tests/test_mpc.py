@@ -221,6 +221,20 @@ def test_closed_loop_reports_each_unsafe_episodes_closest_approach():
     assert alone.metrics["min_conflict_distance"] == pytest.approx(unsafe[0]["min_conflict_distance"], rel=1e-12)
 
 
+def test_a_casadi_solver_survives_pickling_with_its_own_buffer():
+    import copy
+    import pickle
+
+    instance = random_instances(1, CFG, seed=4)[0]
+    solver = make_solver("sqp", CFG)
+    expected = solver.solve(instance, default_guesses(CFG))
+    for twin in (copy.deepcopy(solver), pickle.loads(pickle.dumps(solver))):
+        assert twin._args["p"] is not solver._args["p"]
+        found = twin.solve(instance, default_guesses(CFG))  # qpOASES starts from its own memory's last QP
+        np.testing.assert_allclose(found.u, expected.u, atol=1e-9)
+    np.testing.assert_allclose(solver.solve(instance, default_guesses(CFG)).u, expected.u, atol=1e-9)
+
+
 def test_a_non_finite_or_infeasible_casadi_answer_is_refused():
     solver = make_solver("ipopt", CFG)
     at_rest = MPCInstance(0.0, 0.0, np.zeros(CFG.horizon), np.zeros(CFG.horizon))
