@@ -230,7 +230,7 @@ def test_a_casadi_solver_survives_pickling_with_its_own_buffer():
     expected = solver.solve(instance, default_guesses(CFG))
     for twin in (copy.deepcopy(solver), pickle.loads(pickle.dumps(solver))):
         assert twin._args["p"] is not solver._args["p"]
-        found = twin.solve(instance, default_guesses(CFG))  # qpOASES starts from its own memory's last QP
+        found = twin.solve(instance, default_guesses(CFG))  # a fresh solver memory may differ from a used one in the last bits
         np.testing.assert_allclose(found.u, expected.u, atol=1e-9)
     np.testing.assert_allclose(solver.solve(instance, default_guesses(CFG)).u, expected.u, atol=1e-9)
 
