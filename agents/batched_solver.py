@@ -172,8 +172,15 @@ class BatchedSolver:
             steps.  On 1000 random problems it takes a start from hard braking from 17 Newton
             steps (mean) to 11.
 
+        patience: a start still running this many Newton steps after another start of its
+            problem converged is abandoned; ``None``: never.  The last few starts cost a whole
+            step of numpy calls each, so on 1000 problems this takes the benchmark's time a
+            problem from about 82 to 69 us.  On 2000 random problems from two starts it left
+            one more problem above IPOPT's best (2.5e-2 relative) than without: 2 instead of 1.
+
     Attributes:
-        failed_starts: starts that did not converge, over the solver's life.
+        failed_starts: starts that did not converge, over the solver's life (abandoned ones apart).
+        abandoned_starts: starts given up under ``patience``, over the solver's life.
         newton_steps: Newton steps over the solver's life, one per start per iteration.
     """
 
@@ -182,12 +189,12 @@ class BatchedSolver:
     def __init__(self, cfg: MPCConfig, mu_initial: float = 0.1, mu_final: float = 1e-8, rel_tol: float = 1e-8,
                  mu_stall: float = 1e-6, shrink: float = 0.05, max_iter: int = 100, interior: float = 1e-2,
                  centring: float = 1e3, complementarity: float = 10.0, dual_spread: float = 1e10,
-                 projection: float | None = 0.01):
+                 projection: float | None = 0.01, patience: int | None = 20):
         self.cfg = cfg
         self.mu_initial, self.mu_final, self.rel_tol, self.mu_stall = mu_initial, mu_final, rel_tol, mu_stall
         self.shrink, self.max_iter, self.interior = shrink, max_iter, interior
         self.centring, self.complementarity, self.dual_spread = centring, complementarity, dual_spread
-        self.projection = projection
+        self.projection, self.patience = projection, patience
         h = cfg.horizon
         zs, vs = (np.array(x) for x in cav_rollout(0.0, 0.0, np.eye(h), cfg.dt))
         self.speed_map = vs  # (H, H): d v_{k+1} / d u_j, from the dynamics themselves
@@ -199,7 +206,7 @@ class BatchedSolver:
         self._outer = np.concatenate([speed_outer, self._offset_outer], axis=1)
         self._constant_hessian = (2 * cfg.omega1 * np.eye(h) + 2 * cfg.omega2 * vs.T @ vs).reshape(h * h, 1)
         self._gradient_map = np.concatenate([np.eye(h), vs, self.offset_map]).T  # (H, 3H): from (x, own) to u
-        self.failed_starts = self.newton_steps = 0
+        self.failed_starts = self.abandoned_starts = self.newton_steps = 0
 
     # -- the interface shared with the CasADi solvers -------------------------------------------------
     def solve(self, instance, guesses: Sequence[np.ndarray]) -> Solution:
@@ -221,8 +228,9 @@ class BatchedSolver:
         n, g, h = np.shape(guesses)
         rep = lambda x: np.repeat(np.asarray(x, float), g, axis=0)  # noqa: E731  one column per start
         u0 = np.asarray(guesses, float).reshape(n * g, h).T
-        u, value, converged = self._solve_starts(rep(z0), rep(v0), rep(z2_hat).T, rep(v2_hat).T, u0)
-        self.failed_starts += int(np.count_nonzero(~converged))
+        abandoned = self.abandoned_starts
+        u, value, converged = self._solve_starts(rep(z0), rep(v0), rep(z2_hat).T, rep(v2_hat).T, u0, np.repeat(np.arange(n), g))
+        self.failed_starts += int(np.count_nonzero(~converged)) - (self.abandoned_starts - abandoned)
         value = np.where(converged, value, np.inf).reshape(n, g)
         best = np.argmin(value, axis=1)
         plans = u.T.reshape(n, g, h)[np.arange(n), best]
@@ -246,15 +254,21 @@ class BatchedSolver:
         centre[0] = np.clip((0.5 * (c.v_min + c.v_max) - v0) / c.dt, 0.5 * c.u_min, 0.5 * c.u_max)
         return (1 - self.interior) * feasible_plan(u, v0, c) + self.interior * centre
 
-    def _solve_starts(self, z0, v0, z2_hat, v2_hat, u0):
-        """Run the method on B columns; returns plans (H, B), objectives (B,), converged (B,)."""
+    def _solve_starts(self, z0, v0, z2_hat, v2_hat, u0, problem=None):
+        """Run the method on B columns; returns plans (H, B), objectives (B,), converged (B,).
+
+        ``problem`` (B,) says which problem each column is a start of (for ``patience``); by
+        default each column is a problem of its own.
+        """
         h = self.cfg.horizon
         batch = _Batch(self, z0, v0, z2_hat, v2_hat)
         mu = np.full(len(z0), self.mu_initial)
         point = batch.point(self._strictly_feasible(u0, v0), mu)
         out_u, converged = point.x[:h].copy(), np.zeros(len(z0), bool)
         active = np.arange(len(z0))
-        for _ in range(self.max_iter):
+        problem = active if problem is None else np.asarray(problem)
+        solved_at = np.full(problem.max(initial=0) + 1, -1)  # the step at which a problem's first start converged
+        for step_index in range(self.max_iter):
             self.newton_steps += len(active)
             step = self._direction(batch, point, mu)
             point, moved = self._line_search(batch, point, step, mu)
@@ -266,6 +280,13 @@ class BatchedSolver:
             # iterate sits at the limit of float64 precision: as good as converged.
             done = (centred & (mu <= mu_stop)) | (~moved & (mu <= self.mu_stall))
             failed = (~moved & ~centred & ~done) | ~np.isfinite(step.decrement)
+            if self.patience is not None:
+                mine = problem[active]
+                first = mine[done]
+                solved_at[first[solved_at[first] < 0]] = step_index
+                late = ~done & ~failed & (solved_at[mine] >= 0) & (step_index - solved_at[mine] >= self.patience)
+                self.abandoned_starts += int(np.count_nonzero(late))
+                failed |= late
             mu = np.where(centred, np.maximum(np.minimum(mu * self.shrink, mu**1.5), mu_stop), mu)
             out_u[:, active[done]] = point.x[:h, done]
             converged[active[done]] = True

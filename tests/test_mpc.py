@@ -69,6 +69,17 @@ def test_projected_steps_cut_the_newton_steps_of_a_braking_start_at_the_same_opt
     assert np.mean(np.abs(gap) <= 1e-6) >= 0.97 and gap.max() <= 1e-6
 
 
+def test_patience_abandons_late_starts_but_keeps_each_problem_answered():
+    instances = random_instances(100, CFG, seed=6)
+    guesses = np.array([default_guesses(CFG)] * len(instances))
+    eager = BatchedSolver(CFG, patience=0)  # the other starts go as soon as one start converges
+    out = eager.solve_batch(*_arrays(instances), guesses)
+    assert out.success.all() and eager.abandoned_starts > 0 and eager.failed_starts == 0
+    alone = [BatchedSolver(CFG, patience=None).solve_batch(*_arrays(instances), guesses[:, [k]]) for k in range(2)]
+    from_one_start = np.isclose(out.objective, alone[0].objective, rtol=1e-9) | np.isclose(out.objective, alone[1].objective, rtol=1e-9)
+    assert from_one_start.all()
+
+
 def test_batched_cholesky_solves_and_flags_indefinite_matrices():
     rng = np.random.default_rng(0)
     a = rng.normal(size=(50, 10, 10))
@@ -109,7 +120,7 @@ def test_config_validation():
         make_solver("newton", CFG)
 
 
-def _no_start_converges(self, z0, v0, z2_hat, v2_hat, u0):
+def _no_start_converges(self, z0, v0, z2_hat, v2_hat, u0, problem=None):
     return u0, np.zeros(u0.shape[1]), np.zeros(u0.shape[1], bool)
 
 
