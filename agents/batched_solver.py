@@ -12,13 +12,14 @@ for every bound (primal-dual, as IPOPT does): each Newton system uses the multip
 (curvature ``mu / slack^2``) keeps running into the bounds it should approach.  Where the bounds
 cut a Newton step short, a projected step (each action clipped short of its own bound) is tried
 first; otherwise a step goes 99 % of the way to the nearest bound at most, then backtracks
-(Armijo) on the barrier function.  Either way the barrier function decreases.  Once
-the Newton decrement and the complementarity ``lambda slack - mu`` are small, ``mu`` shrinks,
-down to the stopping weight.  Iterates stay strictly feasible, so a converged plan satisfies the
+(Armijo) on the barrier function.  Either way the barrier function decreases.  Once the
+Newton decrement and the complementarity ``lambda slack - mu`` are small, ``mu`` shrinks, down
+to the stopping weight.  Iterates stay strictly feasible, so a converged plan satisfies the
 bounds exactly; its objective is within ``4 H mu`` of the local optimum at the last weight ``mu``.
 Where the exact Hessian is not positive definite (the conflict term is concave close to the
 conflict point), that problem's step uses the Hessian with the concave curvature dropped, which
-is.  Problems leave the batch as they converge.
+is.  Starts leave the batch as they converge, or are abandoned once another start of their
+problem has converged long enough before (``patience``).
 """
 
 from __future__ import annotations
@@ -169,8 +170,8 @@ class BatchedSolver:
             this factor, so that they cannot drift from the barrier path (IPOPT's safeguard).
         projection: in a projected step, how close to its bound an action may come, as a
             fraction of its distance now (see :meth:`_line_search`); ``None``: no projected
-            steps.  On 1000 random problems it takes a start from hard braking from 17 Newton
-            steps (mean) to 11.
+            steps.  On 1000 random problems it takes a start from hard braking from 17.5 Newton
+            steps (mean) to 11.5.
 
         patience: a start still running this many Newton steps after another start of its
             problem converged is abandoned; ``None``: never.  The last few starts cost a whole
