@@ -337,14 +337,15 @@ class BatchedSolver:
         f0 = p.value(mu)
         new = [p.x.copy(), p.own.copy(), p.slack.copy(), p.cost.copy(), p.log_barrier.copy()]
         cut = np.flatnonzero(alpha < 1.0) if self.projection is not None else np.arange(0)
-        accepted = self._accept(batch, p, new, cut, *self._projected(p, step, cut), mu, f0 - 1e-4 * alpha * step.decrement)
+        accepted = self._accept(batch, p, new, cut, *self._projected(p, step, cut), mu[cut],
+                                f0[cut] - 1e-4 * alpha[cut] * step.decrement[cut])
         todo = np.setdiff1d(np.arange(len(mu)), cut[accepted], assume_unique=True)
         for _ in range(tries):
             if not len(todo):
                 break
             a = alpha[todo]
-            accepted = self._accept(batch, p, new, todo, a * step.x[:, todo], a * step.own[:, todo], mu,
-                                    f0 - 1e-4 * alpha * step.decrement)
+            accepted = self._accept(batch, p, new, todo, a * step.x[:, todo], a * step.own[:, todo], mu[todo],
+                                    f0[todo] - 1e-4 * a * step.decrement[todo])
             todo = todo[~accepted]
             alpha[todo] *= 0.5
         moved = np.ones(len(mu), bool)
@@ -365,11 +366,12 @@ class BatchedSolver:
     @staticmethod
     def _accept(batch: _Batch, p: _Point, new: list, cols: np.ndarray, dx, d_own, mu, bound) -> np.ndarray:
         """Try ``p`` moved by ``(dx, d_own)`` in the columns ``cols``; write into ``new`` those
-        whose barrier function is at most ``bound`` (B,), and return (len(cols),) which were."""
+        whose barrier function (at weights ``mu``) is at most ``bound``, both (len(cols),), and
+        return which were."""
         with np.errstate(invalid="ignore", over="ignore"):  # a non-finite step never passes; it fails the start
             x, own = p.x[:, cols] + dx, p.own[:, cols] + d_own
             slack, cost, log_barrier = batch.evaluate(x, own, cols)
-        accepted = cost + mu[cols] * log_barrier <= bound[cols]
+        accepted = cost + mu * log_barrier <= bound
         for mine, theirs in zip(new, (x, own, slack, cost, log_barrier)):
             mine[..., cols[accepted]] = theirs[..., accepted]
         return accepted
