@@ -43,28 +43,37 @@ from agents.mpc_problem import (
 _TINY = np.finfo(float).tiny
 
 
-def batched_cholesky_solve(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Solve ``a x = b`` for a batch of symmetric matrices ``a`` (n, n, B) and ``b`` (n, B).
+def batched_cholesky_solve(system: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve ``a x = b`` for a batch of symmetric matrices, given as ``system`` (n + 1, n, B):
+    rows ``0..n-1`` hold the matrices ``a`` (only their lower triangles are read), row ``n`` the
+    right-hand sides ``b``.
+
+    The right-hand side rides along as an extra row of the factorisation, so that the forward
+    substitution comes out of it as the last row of the factor; the batch runs along the last
+    axis, a few numpy operations per column of the matrix for every problem at once.
 
     Returns:
-        ``(x, ok)``: ``ok`` (B,) is False where ``a`` is not numerically positive definite
-        (``x`` is then meaningless there).
+        ``(x, ok)``: ``x`` (n, B); ``ok`` (B,) is False where ``a`` is not numerically positive
+        definite (``x`` is then meaningless there).
     """
-    n = a.shape[0]
-    low = np.zeros_like(a)
-    ok = np.ones(a.shape[2], bool)
-    for j in range(n):
-        d = a[j, j] - np.einsum("kb,kb->b", low[j, :j], low[j, :j])
-        ok &= d > 0
-        ljj = np.sqrt(np.where(ok, d, 1.0))
-        low[j, j] = ljj
-        low[j + 1 :, j] = (a[j + 1 :, j] - np.einsum("ikb,kb->ib", low[j + 1 :, :j], low[j, :j])) / ljj
-    y = np.empty_like(b)
-    for i in range(n):
-        y[i] = (b[i] - np.einsum("kb,kb->b", low[i, :i], y[:i])) / low[i, i]
-    x = np.empty_like(b)
-    for i in reversed(range(n)):
-        x[i] = (y[i] - np.einsum("kb,kb->b", low[i + 1 :, i], x[i + 1 :])) / low[i, i]
+    n = system.shape[1]
+    low = np.empty_like(system)
+    # A pivot that is not positive leaves NaN (or inf) in its own problem's column only.
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for j in range(n):
+            col = low[j:, j]
+            if j:
+                np.subtract(system[j:, j], np.einsum("ikb,kb->ib", low[j:, :j], low[j, :j]), out=col)
+            else:
+                col[...] = system[:, 0]
+            np.divide(col, np.sqrt(col[0]), out=col)
+        pivots = low[np.arange(n), np.arange(n)]
+        ok = np.all(pivots > 0, axis=0)
+        x, y = np.empty((n, system.shape[2])), low[n]
+        np.divide(y[n - 1], pivots[n - 1], out=x[n - 1])
+        for i in reversed(range(n - 1)):
+            np.subtract(y[i], np.einsum("kb,kb->b", low[i + 1 : n, i], x[i + 1 :]), out=x[i])
+            np.divide(x[i], pivots[i], out=x[i])
     return x, ok
 
 
@@ -93,11 +102,11 @@ class _Point(NamedTuple):
 
 
 class _Direction(NamedTuple):
-    """A Newton direction: in ``x``, in the conflict offsets, in the slacks, and the multipliers' step."""
+    """A Newton direction: in ``x`` (the slacks move by ``-x`` and ``x``), in the conflict offsets,
+    and the multipliers' step."""
 
     x: np.ndarray
     own: np.ndarray
-    slack: np.ndarray
     lam: np.ndarray
     decrement: np.ndarray  # (B,) the Newton decrement, objective units
 
@@ -200,13 +209,14 @@ class BatchedSolver:
         zs, vs = (np.array(x) for x in cav_rollout(0.0, 0.0, np.eye(h), cfg.dt))
         self.speed_map = vs  # (H, H): d v_{k+1} / d u_j, from the dynamics themselves
         self.offset_map = conflict_offset(zs, vs, cfg) - conflict_offset(0.0, 0.0, cfg)  # its linear part
-        # Outer products of the maps' rows, flattened, so that sum_k w_k m_k m_k^T is one matmul
-        # for the speed bounds' and the conflict term's curvature together.
-        speed_outer = np.einsum("ki,kj->ijk", vs, vs).reshape(h * h, h)
-        self._offset_outer = np.einsum("ki,kj->ijk", self.offset_map, self.offset_map).reshape(h * h, h)
-        self._outer = np.concatenate([speed_outer, self._offset_outer], axis=1)
-        self._constant_hessian = (2 * cfg.omega1 * np.eye(h) + 2 * cfg.omega2 * vs.T @ vs).reshape(h * h, 1)
-        self._gradient_map = np.concatenate([np.eye(h), vs, self.offset_map]).T  # (H, 3H): from (x, own) to u
+        # The Hessian in u, flattened, is linear in the bounds' curvature on the actions and the
+        # speeds and in the conflict term's second derivatives (sum_k w_k m_k m_k^T over the rows
+        # m_k of the maps), plus a constant: one matmul for all of it.
+        outer = lambda m: np.einsum("ki,kj->ijk", m, m).reshape(h * h, h)  # noqa: E731
+        self._offset_outer = outer(self.offset_map)
+        constant = (2 * cfg.omega1 * np.eye(h) + 2 * cfg.omega2 * vs.T @ vs).reshape(h * h, 1)
+        self._hessian_map = np.concatenate([outer(np.eye(h)), outer(vs), self._offset_outer, constant], axis=1)
+        self._descent_map = -np.concatenate([np.eye(h), vs, self.offset_map]).T  # (H, 3H): minus the chain rule from (x, own) to u
         self.failed_starts = self.abandoned_starts = self.newton_steps = 0
 
     # -- the interface shared with the CasADi solvers -------------------------------------------------
@@ -301,26 +311,28 @@ class BatchedSolver:
 
     def _direction(self, batch: _Batch, p: _Point, mu: np.ndarray) -> _Direction:
         """The primal-dual Newton direction on the barrier problems."""
-        h = self.cfg.horizon
+        h, n = self.cfg.horizon, len(mu)
         d_u, d_v, d_own, dd_own = stage_cost_derivatives(p.x[:h], p.x[h:], p.own, batch.other, self.cfg)
         inv = 1.0 / p.slack
-        grad = self._gradient_map @ np.concatenate([np.concatenate([d_u, d_v]) + mu * (inv[0] - inv[1]), d_own])
-        sigma = (p.lam * inv).sum(axis=0)  # the bounds' curvature, per entry of x
-        hess = (self._constant_hessian + self._outer @ np.concatenate([sigma[h:], dd_own])).reshape(h, h, -1)
-        diag = np.arange(h)
-        hess[diag, diag] += sigma[:h]
+        curvature = p.lam * inv  # of each bound's barrier term, lambda / slack
+        system = np.empty((h + 1, h, n))  # the Hessian over minus the gradient, for batched_cholesky_solve
+        np.matmul(self._hessian_map, np.concatenate([curvature.sum(axis=0), dd_own, np.ones((1, n))]), out=system[:h].reshape(h * h, n))
+        np.matmul(self._descent_map, np.concatenate([np.concatenate([d_u, d_v]) + mu * (inv[0] - inv[1]), d_own]), out=system[h])
         # A start whose system is too ill-conditioned for float64 gets a non-finite step; it is
         # then dropped as failed (the other starts and the braking fallback remain), so the
         # overflow there is expected, not an error.
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            du, ok = batched_cholesky_solve(hess, -grad)
+            du, ok = batched_cholesky_solve(system)
             if not ok.all():
-                concave = np.minimum(dd_own[:, ~ok], 0.0)
-                du[:, ~ok] = batched_cholesky_solve(hess[..., ~ok] - (self._offset_outer @ concave).reshape(h, h, -1), -grad[:, ~ok])[0]
+                bad = np.flatnonzero(~ok)
+                convex = system[..., bad]
+                convex[:h] -= (self._offset_outer @ np.minimum(dd_own[:, bad], 0.0)).reshape(h, h, -1)
+                du[:, bad] = batched_cholesky_solve(convex)[0]
             dx = np.concatenate([du, self.speed_map @ du])
-            d_slack = np.stack([-dx, dx])
-            d_lam = mu * inv - p.lam - p.lam * inv * d_slack
-            return _Direction(dx, self.offset_map @ du, d_slack, d_lam, -np.einsum("kb,kb->b", grad, du))
+            d_lam = mu * inv - p.lam  # then minus lambda / slack times the slacks' step, (-dx, dx)
+            d_lam[0] += curvature[0] * dx
+            d_lam[1] -= curvature[1] * dx
+            return _Direction(dx, self.offset_map @ du, d_lam, np.einsum("kb,kb->b", system[h], du))
 
     def _line_search(self, batch: _Batch, p: _Point, step: _Direction, mu, tries: int = 30):
         """Where the bounds cut the Newton step short, first a projected step: every action takes
@@ -328,19 +340,24 @@ class BatchedSolver:
         Near a bang-bang plan, that lets many actions reach their bounds in one iteration, where
         the damped step lets one at a time.  Where it fails the damped step's test, or the bounds
         do not cut the step: the damped step, 99 % of the way to the nearest bound at most, then
-        Armijo backtracking on the barrier function.  The multipliers take their own step, 99 %
-        of the way to zero at most.
+        Armijo backtracking on the barrier function, ``tries`` trial steps in all at most.  The
+        multipliers take their own step, 99 % of the way to zero at most.
 
         Returns the new iterates and (B,) whether each one moved.
         """
-        alpha = np.minimum(1.0, 0.99 * _step_to_boundary(p.slack, step.slack))
+        alpha = np.minimum(1.0, 0.99 * _step_to_bounds(p.slack, step.x))
         f0 = p.value(mu)
-        new = [p.x.copy(), p.own.copy(), p.slack.copy(), p.cost.copy(), p.log_barrier.copy()]
-        cut = np.flatnonzero(alpha < 1.0) if self.projection is not None else np.arange(0)
-        accepted = self._accept(batch, p, new, cut, *self._projected(p, step, cut), mu[cut],
-                                f0[cut] - 1e-4 * alpha[cut] * step.decrement[cut])
-        todo = np.setdiff1d(np.arange(len(mu)), cut[accepted], assume_unique=True)
-        for _ in range(tries):
+        dx, d_own = alpha * step.x, alpha * step.own
+        cut = alpha < 1.0 if self.projection is not None else np.zeros(len(mu), bool)
+        if cut.any():
+            dx[:, cut], d_own[:, cut] = self._projected(p, step, cut)
+        # Every column's first trial together, then the backtracking of those it failed.
+        with np.errstate(invalid="ignore", over="ignore"):  # a non-finite step never passes; it fails the start
+            new = [p.x + dx, p.own + d_own]
+            new += batch.evaluate(*new)
+        todo = np.flatnonzero(~(new[3] + mu * new[4] <= f0 - 1e-4 * alpha * step.decrement))
+        alpha[todo[~cut[todo]]] *= 0.5  # the damped step of a column cut short is still to try
+        for _ in range(tries - 1):
             if not len(todo):
                 break
             a = alpha[todo]
@@ -350,6 +367,8 @@ class BatchedSolver:
             alpha[todo] *= 0.5
         moved = np.ones(len(mu), bool)
         moved[todo] = False
+        for mine, before in zip(new, (p.x, p.own, p.slack, p.cost, p.log_barrier)):
+            mine[..., todo] = before[..., todo]
         x, own, slack, cost, log_barrier = new
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             lam = p.lam + np.minimum(1.0, 0.99 * _step_to_boundary(p.lam, step.lam)) * step.lam
@@ -375,6 +394,12 @@ class BatchedSolver:
         for mine, theirs in zip(new, (x, own, slack, cost, log_barrier)):
             mine[..., cols[accepted]] = theirs[..., accepted]
         return accepted
+
+
+def _step_to_bounds(slack: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """Per column, the largest ``t`` with ``x + t dx`` within the bounds, ``slack`` (2, 2H, B) away."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (np.where(dx > 0, slack[0], slack[1]) / np.abs(dx)).min(axis=0)
 
 
 def _step_to_boundary(value: np.ndarray, change: np.ndarray) -> np.ndarray:

@@ -86,7 +86,8 @@ def test_batched_cholesky_solves_and_flags_indefinite_matrices():
     a = a @ a.transpose(0, 2, 1) + np.eye(10)
     a[7] -= 100 * np.eye(10)  # not positive definite
     b = rng.normal(size=(50, 10))
-    x, ok = batched_cholesky_solve(np.ascontiguousarray(a.transpose(1, 2, 0)), b.T.copy())
+    lower = np.where(np.tril(np.ones((10, 10), bool)), a, np.nan)  # the upper triangles are never read
+    x, ok = batched_cholesky_solve(np.concatenate([lower.transpose(1, 2, 0), b.T[None]]))
     assert ok.sum() == 49 and not ok[7]
     np.testing.assert_allclose(x.T[ok], np.linalg.solve(a[ok], b[ok][..., None])[..., 0], atol=1e-10)
 
