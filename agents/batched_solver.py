@@ -10,8 +10,8 @@ The method follows the barrier path of ``f(u) - mu sum log(slack)`` with a multi
 for every bound (primal-dual, as IPOPT does): each Newton system uses the multipliers' curvature
 ``lambda / slack``, which extrapolates well when ``mu`` shrinks, where a purely primal step
 (curvature ``mu / slack^2``) keeps running into the bounds it should approach.  Where the bounds
-cut a Newton step short, a projected step (each action clipped short of its own bound) is tried
-first; otherwise a step goes 99 % of the way to the nearest bound at most, then backtracks
+cut a Newton step short, a projected step (each action in turn clipped short of its own bound
+and of its speed's) is tried first; otherwise a step goes 99 % of the way to the nearest bound at most, then backtracks
 (Armijo) on the barrier function.  Either way the barrier function decreases.  Once the
 Newton decrement and the complementarity ``lambda slack - mu`` are small, ``mu`` shrinks, down
 to the stopping weight.  Iterates stay strictly feasible, so a converged plan satisfies the
@@ -29,6 +29,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from agents.solvers import BatchSolution, Solution
+from merge_env.dynamics import feasible_interval
 from agents.mpc_problem import (
     MPCConfig,
     braking_plan,
@@ -121,12 +122,13 @@ class _Batch:
         zs, vs = (np.array(x) for x in cav_rollout(z0, v0, np.zeros((h, len(z0))), cfg.dt))
         self.own0, self.v_free = conflict_offset(zs, vs, cfg), vs  # (H, B): offsets and speeds of the plan u = 0
         self.other = conflict_offset(z2_hat, v2_hat, cfg)
+        self.v0 = v0
         self.upper = np.repeat([[cfg.u_max], [cfg.v_max]], h, axis=0)  # (2H, 1), the bounds on x
         self.lower = np.repeat([[cfg.u_min], [cfg.v_min]], h, axis=0)
 
     def take(self, idx: np.ndarray) -> None:
         """Keep the problems ``idx`` of what the iterations use (the rollout serves the first point only)."""
-        self.other = self.other[:, idx]
+        self.other, self.v0 = self.other[:, idx], self.v0[idx]
 
     def state(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``x`` (plans ``u`` (H, B) over their speeds) and the conflict offsets ``own``."""
@@ -177,10 +179,11 @@ class BatchedSolver:
         complementarity: see ``centring``.
         dual_spread: the multipliers are kept within ``[mu / (k slack), k mu / slack]``, ``k``
             this factor, so that they cannot drift from the barrier path (IPOPT's safeguard).
-        projection: in a projected step, how close to its bound an action may come, as a
-            fraction of its distance now (see :meth:`_line_search`); ``None``: no projected
-            steps.  On 1000 random problems it takes a start from hard braking from 17.5 Newton
-            steps (mean) to 11.5.
+        projection: in a projected step, how close to its bound an action or a speed may come,
+            as a fraction of its distance now (see :meth:`_line_search`); ``None``: no projected
+            steps.  On 1000 random problems (``random_instances(1000, seed=0)``) it takes a
+            start from hard braking from 17.4 Newton steps (mean) to 10.6, and one from full
+            acceleration from 6.6 to 5.9.
 
         patience: a start still running this many Newton steps after another start of its
             problem converged is abandoned; ``None``: never.  The last few starts cost a whole
@@ -327,7 +330,7 @@ class BatchedSolver:
                 bad = np.flatnonzero(~ok)
                 convex = system[..., bad]
                 convex[:h] -= (self._offset_outer @ np.minimum(dd_own[:, bad], 0.0)).reshape(h, h, -1)
-                du[:, bad] = batched_cholesky_solve(convex)[0]
+                du[:, bad] = _solve_convex(convex)
             dx = np.concatenate([du, self.speed_map @ du])
             d_lam = mu * inv - p.lam  # then minus lambda / slack times the slacks' step, (-dx, dx)
             d_lam[0] += curvature[0] * dx
@@ -336,8 +339,8 @@ class BatchedSolver:
 
     def _line_search(self, batch: _Batch, p: _Point, step: _Direction, mu, tries: int = 30):
         """Where the bounds cut the Newton step short, first a projected step: every action takes
-        its full step, clipped to ``projection`` of its distance to the bound it would cross.
-        Near a bang-bang plan, that lets many actions reach their bounds in one iteration, where
+        its full step, clipped to ``projection`` of its distance to the bound it would cross,
+        and so is the speed it leads to (see :meth:`_projected`).  Near a bang-bang plan, that lets many actions reach their bounds in one iteration, where
         the damped step lets one at a time.  Where it fails the damped step's test, or the bounds
         do not cut the step: the damped step, 99 % of the way to the nearest bound at most, then
         Armijo backtracking on the barrier function, ``tries`` trial steps in all at most.  The
@@ -350,7 +353,7 @@ class BatchedSolver:
         dx, d_own = alpha * step.x, alpha * step.own
         cut = alpha < 1.0 if self.projection is not None else np.zeros(len(mu), bool)
         if cut.any():
-            dx[:, cut], d_own[:, cut] = self._projected(p, step, cut)
+            dx[:, cut], d_own[:, cut] = self._projected(batch, p, step, cut)
         # Every column's first trial together, then the backtracking of those it failed.
         with np.errstate(invalid="ignore", over="ignore"):  # a non-finite step never passes; it fails the start
             new = [p.x + dx, p.own + d_own]
@@ -375,11 +378,20 @@ class BatchedSolver:
             lam = np.clip(lam, mu / (self.dual_spread * slack), self.dual_spread * mu / slack)
         return _Point(x, own, slack, lam, cost, log_barrier), moved
 
-    def _projected(self, p: _Point, step: _Direction, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The projected step of the columns ``cols``, in ``x`` and in the conflict offsets."""
+    def _projected(self, batch: _Batch, p: _Point, step: _Direction, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The projected step of the columns ``cols``, in ``x`` and in the conflict offsets: each
+        action in turn clipped to what keeps it and the next speed ``projection`` of their
+        distances to their bounds away from them."""
         c, h = self.cfg, self.cfg.horizon
-        u, slack = p.x[:h, cols], p.slack[:, :h, cols]
-        du = np.clip(u + step.x[:h, cols], c.u_min + self.projection * slack[1], c.u_max - self.projection * slack[0]) - u
+        slack, target = p.slack[:, :, cols], p.x[:h, cols] + step.x[:h, cols]
+        upper = batch.upper - self.projection * slack[0]
+        lower = batch.lower + self.projection * slack[1]
+        u, v = np.empty_like(target), batch.v0[cols]
+        for k in range(h):
+            lo, hi = feasible_interval(v, lower[k], upper[k], lower[h + k], upper[h + k], c.dt)
+            u[k] = np.clip(target[k], lo, hi)
+            v = v + c.dt * u[k]
+        du = u - p.x[:h, cols]
         return np.concatenate([du, self.speed_map @ du]), self.offset_map @ du
 
     @staticmethod
@@ -394,6 +406,16 @@ class BatchedSolver:
         for mine, theirs in zip(new, (x, own, slack, cost, log_barrier)):
             mine[..., cols[accepted]] = theirs[..., accepted]
         return accepted
+
+
+def _solve_convex(system: np.ndarray) -> np.ndarray:
+    """Solve the systems ``system`` (n + 1, n, B) (full matrices), positive definite by construction."""
+    if system.shape[2] <= 150:
+        try:
+            return np.linalg.solve(system[:-1].transpose(2, 0, 1), system[-1].T[..., None])[..., 0].T
+        except np.linalg.LinAlgError:
+            pass
+    return batched_cholesky_solve(system)[0]
 
 
 def _step_to_bounds(slack: np.ndarray, dx: np.ndarray) -> np.ndarray:
