@@ -29,7 +29,6 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from agents.solvers import BatchSolution, Solution
-from merge_env.dynamics import feasible_interval
 from agents.mpc_problem import (
     MPCConfig,
     braking_plan,
@@ -379,19 +378,19 @@ class BatchedSolver:
         return _Point(x, own, slack, lam, cost, log_barrier), moved
 
     def _projected(self, batch: _Batch, p: _Point, step: _Direction, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The projected step of the columns ``cols``, in ``x`` and in the conflict offsets: each
-        action in turn clipped to what keeps it and the next speed ``projection`` of their
-        distances to their bounds away from them."""
+        """The projected step of the columns ``cols``, in ``x`` and in the conflict offsets: the
+        actions clipped to ``projection`` of their distances to their bounds, then each speed in
+        turn likewise (which moves its action)."""
         c, h = self.cfg, self.cfg.horizon
-        slack, target = p.slack[:, :, cols], p.x[:h, cols] + step.x[:h, cols]
+        slack, u = p.slack[:, :, cols], p.x[:h, cols]
         upper = batch.upper - self.projection * slack[0]
         lower = batch.lower + self.projection * slack[1]
-        u, v = np.empty_like(target), batch.v0[cols]
+        increments = c.dt * np.clip(u + step.x[:h, cols], lower[:h], upper[:h])
+        speeds = np.empty((h + 1,) + u.shape[1:])
+        speeds[0] = batch.v0[cols]
         for k in range(h):
-            lo, hi = feasible_interval(v, lower[k], upper[k], lower[h + k], upper[h + k], c.dt)
-            u[k] = np.clip(target[k], lo, hi)
-            v = v + c.dt * u[k]
-        du = u - p.x[:h, cols]
+            np.clip(speeds[k] + increments[k], lower[h + k], upper[h + k], out=speeds[k + 1])
+        du = np.diff(speeds, axis=0) / c.dt - u
         return np.concatenate([du, self.speed_map @ du]), self.offset_map @ du
 
     @staticmethod
