@@ -94,7 +94,7 @@ class _Point(NamedTuple):
     log_barrier: np.ndarray
 
     def take(self, idx) -> "_Point":
-        return _Point(*(a[..., idx] for a in self))
+        return _Point(*(_columns(a, idx) for a in self))
 
     def value(self, mu: np.ndarray) -> np.ndarray:
         """The barrier function ``f(u) - mu sum log(slack)``."""
@@ -120,14 +120,14 @@ class _Batch:
         self.cfg, self.maps = cfg, solver
         zs, vs = (np.array(x) for x in cav_rollout(z0, v0, np.zeros((h, len(z0))), cfg.dt))
         self.own0, self.v_free = conflict_offset(zs, vs, cfg), vs  # (H, B): offsets and speeds of the plan u = 0
-        self.other = conflict_offset(z2_hat, v2_hat, cfg)
+        self.other = np.ascontiguousarray(conflict_offset(z2_hat, v2_hat, cfg))  # C order: see _columns
         self.v0 = v0
         self.upper = np.repeat([[cfg.u_max], [cfg.v_max]], h, axis=0)  # (2H, 1), the bounds on x
         self.lower = np.repeat([[cfg.u_min], [cfg.v_min]], h, axis=0)
 
     def take(self, idx: np.ndarray) -> None:
         """Keep the problems ``idx`` of what the iterations use (the rollout serves the first point only)."""
-        self.other, self.v0 = self.other[:, idx], self.v0[idx]
+        self.other, self.v0 = _columns(self.other, idx), self.v0[idx]
 
     def state(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``x`` (plans ``u`` (H, B) over their speeds) and the conflict offsets ``own``."""
@@ -144,7 +144,7 @@ class _Batch:
         """The objectives (B,) of plans ``u`` (H, B)."""
         return self.evaluate(*self.state(u))[1]
 
-    def evaluate(self, x: np.ndarray, own: np.ndarray, idx=slice(None)):
+    def evaluate(self, x: np.ndarray, own: np.ndarray, idx: np.ndarray | None = None):
         """Slacks (2, 2H, B), objectives and ``-sum log(slack)`` (B,) at ``x`` and ``own`` of the problems ``idx``."""
         h = self.cfg.horizon
         slack = np.stack([self.upper - x, x - self.lower])
@@ -154,7 +154,8 @@ class _Batch:
         pairs = slack[0] * slack[1]
         prod = np.where(inside, pairs[:h] * pairs[h:], 1.0)
         log_barrier = np.where(inside, -np.log(np.maximum(prod, _TINY)).sum(axis=0), np.inf)
-        return slack, stage_cost(x[:h], x[h:], own, self.other[:, idx], self.cfg).sum(axis=0), log_barrier
+        other = self.other if idx is None else _columns(self.other, idx)
+        return slack, stage_cost(x[:h], x[h:], own, other, self.cfg).sum(axis=0), log_barrier
 
 
 class BatchedSolver:
@@ -240,7 +241,7 @@ class BatchedSolver:
         z0, v0 = np.asarray(z0, float), np.asarray(v0, float)
         n, g, h = np.shape(guesses)
         rep = lambda x: np.repeat(np.asarray(x, float), g, axis=0)  # noqa: E731  one column per start
-        u0 = np.asarray(guesses, float).reshape(n * g, h).T
+        u0 = np.ascontiguousarray(np.reshape(guesses, (n * g, h)).T, dtype=float)  # C order: see _columns
         abandoned = self.abandoned_starts
         u, value, converged = self._solve_starts(rep(z0), rep(v0), rep(z2_hat).T, rep(v2_hat).T, u0, np.repeat(np.arange(n), g))
         self.failed_starts += int(np.count_nonzero(~converged)) - (self.abandoned_starts - abandoned)
@@ -327,8 +328,8 @@ class BatchedSolver:
             du, ok = batched_cholesky_solve(system)
             if not ok.all():
                 bad = np.flatnonzero(~ok)
-                convex = system[..., bad]
-                convex[:h] -= (self._offset_outer @ np.minimum(dd_own[:, bad], 0.0)).reshape(h, h, -1)
+                convex = _columns(system, bad)
+                convex[:h] -= (self._offset_outer @ np.minimum(_columns(dd_own, bad), 0.0)).reshape(h, h, -1)
                 du[:, bad] = _solve_convex(convex)
             dx = np.concatenate([du, self.speed_map @ du])
             d_lam = mu * inv - p.lam  # then minus lambda / slack times the slacks' step, (-dx, dx)
@@ -363,7 +364,7 @@ class BatchedSolver:
             if not len(todo):
                 break
             a = alpha[todo]
-            accepted = self._accept(batch, p, new, todo, a * step.x[:, todo], a * step.own[:, todo], mu[todo],
+            accepted = self._accept(batch, p, new, todo, a * _columns(step.x, todo), a * _columns(step.own, todo), mu[todo],
                                     f0[todo] - 1e-4 * a * step.decrement[todo])
             todo = todo[~accepted]
             alpha[todo] *= 0.5
@@ -382,10 +383,11 @@ class BatchedSolver:
         actions clipped to ``projection`` of their distances to their bounds, then each speed in
         turn likewise (which moves its action)."""
         c, h = self.cfg, self.cfg.horizon
-        slack, u = p.slack[:, :, cols], p.x[:h, cols]
+        slack, x = _columns(p.slack, cols), _columns(p.x, cols)
+        u = x[:h]
         upper = batch.upper - self.projection * slack[0]
         lower = batch.lower + self.projection * slack[1]
-        increments = c.dt * np.clip(u + step.x[:h, cols], lower[:h], upper[:h])
+        increments = c.dt * np.clip(u + _columns(step.x[:h], cols), lower[:h], upper[:h])
         speeds = np.empty((h + 1,) + u.shape[1:])
         speeds[0] = batch.v0[cols]
         for k in range(h):
@@ -399,12 +401,18 @@ class BatchedSolver:
         whose barrier function (at weights ``mu``) is at most ``bound``, both (len(cols),), and
         return which were."""
         with np.errstate(invalid="ignore", over="ignore"):  # a non-finite step never passes; it fails the start
-            x, own = p.x[:, cols] + dx, p.own[:, cols] + d_own
+            x, own = _columns(p.x, cols) + dx, _columns(p.own, cols) + d_own
             slack, cost, log_barrier = batch.evaluate(x, own, cols)
         accepted = cost + mu * log_barrier <= bound
         for mine, theirs in zip(new, (x, own, slack, cost, log_barrier)):
             mine[..., cols[accepted]] = theirs[..., accepted]
         return accepted
+
+
+def _columns(a: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """The columns ``cols`` (indices or a mask) of ``a``'s last axis, C-contiguous: numpy's fancy
+    indexing lays the indexed axis outermost, which slows every operation on the result."""
+    return np.compress(cols, a, axis=-1) if cols.dtype == bool else np.take(a, cols, axis=-1)
 
 
 def _solve_convex(system: np.ndarray) -> np.ndarray:
