@@ -360,14 +360,7 @@ class BatchedSolver:
             new += batch.evaluate(*new)
         todo = np.flatnonzero(~(new[3] + mu * new[4] <= f0 - 1e-4 * alpha * step.decrement))
         alpha[todo[~cut[todo]]] *= 0.5  # the damped step of a column cut short is still to try
-        for _ in range(tries - 1):
-            if not len(todo):
-                break
-            a = alpha[todo]
-            accepted = self._accept(batch, p, new, todo, a * _columns(step.x, todo), a * _columns(step.own, todo), mu[todo],
-                                    f0[todo] - 1e-4 * a * step.decrement[todo])
-            todo = todo[~accepted]
-            alpha[todo] *= 0.5
+        todo = self._backtrack(batch, p, step, mu, f0, new, todo, alpha, tries - 1)
         moved = np.ones(len(mu), bool)
         moved[todo] = False
         for mine, before in zip(new, (p.x, p.own, p.slack, p.cost, p.log_barrier)):
@@ -396,17 +389,29 @@ class BatchedSolver:
         return np.concatenate([du, self.speed_map @ du]), self.offset_map @ du
 
     @staticmethod
-    def _accept(batch: _Batch, p: _Point, new: list, cols: np.ndarray, dx, d_own, mu, bound) -> np.ndarray:
-        """Try ``p`` moved by ``(dx, d_own)`` in the columns ``cols``; write into ``new`` those
-        whose barrier function (at weights ``mu``) is at most ``bound``, both (len(cols),), and
-        return which were."""
-        with np.errstate(invalid="ignore", over="ignore"):  # a non-finite step never passes; it fails the start
-            x, own = _columns(p.x, cols) + dx, _columns(p.own, cols) + d_own
-            slack, cost, log_barrier = batch.evaluate(x, own, cols)
-        accepted = cost + mu * log_barrier <= bound
-        for mine, theirs in zip(new, (x, own, slack, cost, log_barrier)):
-            mine[..., cols[accepted]] = theirs[..., accepted]
-        return accepted
+    def _backtrack(batch: _Batch, p: _Point, step: _Direction, mu, f0, new: list, todo, alpha, tries: int) -> np.ndarray:
+        """Armijo backtracking of the columns ``todo`` from their step lengths ``alpha``, halved up
+        to ``tries`` times; the trials that pass go into ``new``; returns the columns none did.
+
+        Once few columns are left, eight halvings of each are evaluated together (numpy's
+        per-call cost would otherwise make each halving of a lone column cost a batch's); the
+        first that passes is the one halving in turn would take.
+        """
+        while len(todo) and tries > 0:
+            m = min(tries, 1 if len(todo) > 16 else 8)
+            cols = np.repeat(todo, m)
+            scale = (alpha[todo, None] * 0.5 ** np.arange(m)).ravel()
+            with np.errstate(invalid="ignore", over="ignore"):  # a non-finite step never passes; it fails the start
+                x, own = _columns(p.x, cols) + scale * _columns(step.x, cols), _columns(p.own, cols) + scale * _columns(step.own, cols)
+                slack, cost, log_barrier = batch.evaluate(x, own, cols)
+            passed = (cost + mu[cols] * log_barrier <= f0[cols] - 1e-4 * scale * step.decrement[cols]).reshape(-1, m)
+            hit = passed.any(axis=1)
+            first = (np.arange(len(todo)) * m + np.argmax(passed, axis=1))[hit]
+            for mine, theirs in zip(new, (x, own, slack, cost, log_barrier)):
+                mine[..., todo[hit]] = theirs[..., first]
+            todo, tries = todo[~hit], tries - m
+            alpha[todo] *= 0.5**m
+        return todo
 
 
 def _columns(a: np.ndarray, cols: np.ndarray) -> np.ndarray:
