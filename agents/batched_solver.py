@@ -19,7 +19,7 @@ bounds exactly; its objective is within ``4 H mu`` of the local optimum at the l
 Where the exact Hessian is not positive definite (the conflict term is concave close to the
 conflict point), that problem's step uses the Hessian with the concave curvature dropped, which
 is.  Starts leave the batch as they converge, or are abandoned once another start of their
-problem has converged long enough before (``patience``).
+problem has converged long enough before to a lower objective than theirs (``patience``).
 """
 
 from __future__ import annotations
@@ -186,10 +186,12 @@ class BatchedSolver:
             acceleration from 6.6 to 5.9.
 
         patience: a start still running this many Newton steps after another start of its
-            problem converged is abandoned; ``None``: never.  The last few starts cost a whole
-            step of numpy calls each, so on 1000 problems this takes the benchmark's time a
-            problem from about 82 to 69 us.  On 2000 random problems from two starts it left
-            one more problem above IPOPT's best (2.5e-2 relative) than without: 2 instead of 1.
+            problem converged, and whose objective is still above that start's, is abandoned;
+            ``None``: never.  The last few starts cost a whole step of numpy calls each: on the
+            benchmark's 1000 problems this cuts the loop from 42 steps to 22 and the time by
+            about a quarter.  On 3300 random problems from two starts (``random_instances``
+            with seeds 0, 2 and 11) it leaves 3 above IPOPT's best-of-starts objective (at most
+            9e-3 relative), against 2 without.
 
     Attributes:
         failed_starts: starts that did not converge, over the solver's life (abandoned ones apart).
@@ -202,7 +204,7 @@ class BatchedSolver:
     def __init__(self, cfg: MPCConfig, mu_initial: float = 0.1, mu_final: float = 1e-8, rel_tol: float = 1e-8,
                  mu_stall: float = 1e-6, shrink: float = 0.05, max_iter: int = 100, interior: float = 1e-2,
                  centring: float = 1e3, complementarity: float = 10.0, dual_spread: float = 1e10,
-                 projection: float | None = 0.01, patience: int | None = 20):
+                 projection: float | None = 0.01, patience: int | None = 5):
         self.cfg = cfg
         self.mu_initial, self.mu_final, self.rel_tol, self.mu_stall = mu_initial, mu_final, rel_tol, mu_stall
         self.shrink, self.max_iter, self.interior = shrink, max_iter, interior
@@ -282,6 +284,7 @@ class BatchedSolver:
         active = np.arange(len(z0))
         problem = active if problem is None else np.asarray(problem)
         solved_at = np.full(problem.max(initial=0) + 1, -1)  # the step at which a problem's first start converged
+        best = np.full(problem.max(initial=0) + 1, np.inf)  # and the best objective its starts converged to
         for step_index in range(self.max_iter):
             self.newton_steps += len(active)
             step = self._direction(batch, point, mu)
@@ -298,7 +301,9 @@ class BatchedSolver:
                 mine = problem[active]
                 first = mine[done]
                 solved_at[first[solved_at[first] < 0]] = step_index
-                late = ~done & ~failed & (solved_at[mine] >= 0) & (step_index - solved_at[mine] >= self.patience)
+                np.minimum.at(best, first, point.cost[done])
+                # Never true for a problem none of whose starts converged: its best is inf.
+                late = ~done & ~failed & (step_index - solved_at[mine] >= self.patience) & (point.cost > best[mine])
                 self.abandoned_starts += int(np.count_nonzero(late))
                 failed |= late
             mu = np.where(centred, np.maximum(np.minimum(mu * self.shrink, mu**1.5), mu_stop), mu)

@@ -72,12 +72,22 @@ def test_projected_steps_cut_the_newton_steps_of_a_braking_start_at_the_same_opt
 def test_patience_abandons_late_starts_but_keeps_each_problem_answered():
     instances = random_instances(100, CFG, seed=6)
     guesses = np.array([default_guesses(CFG)] * len(instances))
-    eager = BatchedSolver(CFG, patience=0)  # the other starts go as soon as one start converges
+    eager = BatchedSolver(CFG, patience=0)  # a start goes as soon as another converges below it
     out = eager.solve_batch(*_arrays(instances), guesses)
     assert out.success.all() and eager.abandoned_starts > 0 and eager.failed_starts == 0
     alone = [BatchedSolver(CFG, patience=None).solve_batch(*_arrays(instances), guesses[:, [k]]) for k in range(2)]
     from_one_start = np.isclose(out.objective, alone[0].objective, rtol=1e-9) | np.isclose(out.objective, alone[1].objective, rtol=1e-9)
     assert from_one_start.all()
+
+
+def test_patience_keeps_a_start_still_below_the_one_that_converged():
+    # Problems where the start that converges first ends above the other one: abandoning the
+    # other start as soon as one converged, whatever its objective, lost every one of them.
+    instances = [random_instances(300, CFG, seed=6)[i] for i in (15, 57, 91, 127, 289)]
+    guesses = np.array([default_guesses(CFG)] * len(instances))
+    eager = BatchedSolver(CFG, patience=0).solve_batch(*_arrays(instances), guesses)
+    alone = [BatchedSolver(CFG, patience=None).solve_batch(*_arrays(instances), guesses[:, [k]]) for k in range(2)]
+    np.testing.assert_allclose(eager.objective, np.minimum(alone[0].objective, alone[1].objective), rtol=1e-9)
 
 
 def test_batched_cholesky_solves_and_flags_indefinite_matrices():
