@@ -147,11 +147,13 @@ class _Batch:
     def evaluate(self, x: np.ndarray, own: np.ndarray, idx: np.ndarray | None = None):
         """Slacks (2, 2H, B), objectives and ``-sum log(slack)`` (B,) at ``x`` and ``own`` of the problems ``idx``."""
         h = self.cfg.horizon
-        slack = np.stack([self.upper - x, x - self.lower])
-        inside = np.all(slack > 0, axis=(0, 1))
+        slack = np.empty((2,) + x.shape)
+        np.subtract(self.upper, x, out=slack[0])
+        np.subtract(x, self.lower, out=slack[1])
+        pairs = slack[0] * slack[1]
+        inside = np.all(pairs > 0, axis=0)  # a pair's slacks cannot both be negative: upper > lower
         # The product of a step's four slacks stays within float64 range (each lies in 1e-16..30),
         # and takes a quarter of the logarithms.
-        pairs = slack[0] * slack[1]
         prod = np.where(inside, pairs[:h] * pairs[h:], 1.0)
         log_barrier = np.where(inside, -np.log(np.maximum(prod, _TINY)).sum(axis=0), np.inf)
         other = self.other if idx is None else _columns(self.other, idx)
@@ -373,7 +375,7 @@ class BatchedSolver:
         x, own, slack, cost, log_barrier = new
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             lam = p.lam + np.minimum(1.0, 0.99 * _step_to_boundary(p.lam, step.lam)) * step.lam
-            lam = np.clip(lam, mu / (self.dual_spread * slack), self.dual_spread * mu / slack)
+            lam = np.clip(lam * slack, mu / self.dual_spread, self.dual_spread * mu) / slack
         return _Point(x, own, slack, lam, cost, log_barrier), moved
 
     def _projected(self, batch: _Batch, p: _Point, step: _Direction, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
