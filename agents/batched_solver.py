@@ -428,7 +428,12 @@ def _columns(a: np.ndarray, cols: np.ndarray) -> np.ndarray:
 
 
 def _solve_convex(system: np.ndarray) -> np.ndarray:
-    """Solve the systems ``system`` (n + 1, n, B) (full matrices), positive definite by construction."""
+    """Solve the systems ``system`` (n + 1, n, B) (full matrices), positive definite by construction.
+
+    Up to about 150 systems, LAPACK one matrix at a time beats the vectorised factorisation,
+    whose cost is mostly numpy's per-call overhead there; a singular matrix (only from overflow)
+    goes to the factorisation, which leaves its column non-finite.
+    """
     if system.shape[2] <= 150:
         try:
             return np.linalg.solve(system[:-1].transpose(2, 0, 1), system[-1].T[..., None])[..., 0].T
