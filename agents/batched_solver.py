@@ -10,9 +10,9 @@ The method follows the barrier path of ``f(u) - mu sum log(slack)`` with a multi
 for every bound (primal-dual, as IPOPT does): each Newton system uses the multipliers' curvature
 ``lambda / slack``, which extrapolates well when ``mu`` shrinks, where a purely primal step
 (curvature ``mu / slack^2``) keeps running into the bounds it should approach.  Where the bounds
-cut a Newton step short, a projected step (each action in turn clipped short of its own bound
-and of its speed's) is tried first; otherwise a step goes 99 % of the way to the nearest bound at most, then backtracks
-(Armijo) on the barrier function.  Either way the barrier function decreases.  Once the
+cut a Newton step short, a projected step (each action clipped short of its own bound and of
+its speed's) is tried first; otherwise a step goes 99 % of the way to the nearest bound at most,
+then backtracks (Armijo) on the barrier function.  Either way the barrier function decreases.  Once the
 Newton decrement and the complementarity ``lambda slack - mu`` are small, ``mu`` shrinks, down
 to the stopping weight.  Iterates stay strictly feasible, so a converged plan satisfies the
 bounds exactly; its objective is within ``4 H mu`` of the local optimum at the last weight ``mu``.
@@ -225,7 +225,8 @@ class BatchedSolver:
         self._offset_outer = outer(self.offset_map)
         constant = (2 * cfg.omega1 * np.eye(h) + 2 * cfg.omega2 * vs.T @ vs).reshape(h * h, 1)
         self._hessian_map = np.concatenate([outer(np.eye(h)), outer(vs), self._offset_outer, constant], axis=1)
-        self._descent_map = -np.concatenate([np.eye(h), vs, self.offset_map]).T  # (H, 3H): minus the chain rule from (x, own) to u
+        # (H, 3H): minus the chain rule from the derivatives in (x, own) to those in u.
+        self._descent_map = -np.concatenate([np.eye(h), vs, self.offset_map]).T
         self.failed_starts = self.abandoned_starts = self.newton_steps = 0
 
     # -- the interface shared with the CasADi solvers -------------------------------------------------
@@ -328,8 +329,10 @@ class BatchedSolver:
         inv = 1.0 / p.slack
         curvature = p.lam * inv  # of each bound's barrier term, lambda / slack
         system = np.empty((h + 1, h, n))  # the Hessian over minus the gradient, for batched_cholesky_solve
-        np.matmul(self._hessian_map, np.concatenate([curvature.sum(axis=0), dd_own, np.ones((1, n))]), out=system[:h].reshape(h * h, n))
-        np.matmul(self._descent_map, np.concatenate([np.concatenate([d_u, d_v]) + mu * (inv[0] - inv[1]), d_own]), out=system[h])
+        weights = np.concatenate([curvature.sum(axis=0), dd_own, np.ones((1, n))])
+        np.matmul(self._hessian_map, weights, out=system[:h].reshape(h * h, n))
+        gradients = np.concatenate([np.concatenate([d_u, d_v]) + mu * (inv[0] - inv[1]), d_own])
+        np.matmul(self._descent_map, gradients, out=system[h])
         # A start whose system is too ill-conditioned for float64 gets a non-finite step; it is
         # then dropped as failed (the other starts and the braking fallback remain), so the
         # overflow there is expected, not an error.
@@ -349,8 +352,9 @@ class BatchedSolver:
     def _line_search(self, batch: _Batch, p: _Point, step: _Direction, mu, tries: int = 30):
         """Where the bounds cut the Newton step short, first a projected step: every action takes
         its full step, clipped to ``projection`` of its distance to the bound it would cross,
-        and so is the speed it leads to (see :meth:`_projected`).  Near a bang-bang plan, that lets many actions reach their bounds in one iteration, where
-        the damped step lets one at a time.  Where it fails the damped step's test, or the bounds
+        and so is the speed it leads to (see :meth:`_projected`).  Near a bang-bang plan, that
+        lets many actions reach their bounds in one iteration, where the damped step lets one
+        at a time.  Where it fails the damped step's test, or the bounds
         do not cut the step: the damped step, 99 % of the way to the nearest bound at most, then
         Armijo backtracking on the barrier function, ``tries`` trial steps in all at most.  The
         multipliers take their own step, 99 % of the way to zero at most.
@@ -385,8 +389,7 @@ class BatchedSolver:
         actions clipped to ``projection`` of their distances to their bounds, then each speed in
         turn likewise (which moves its action)."""
         c, h = self.cfg, self.cfg.horizon
-        slack, x = _columns(p.slack, cols), _columns(p.x, cols)
-        u = x[:h]
+        slack, u = _columns(p.slack, cols), _columns(p.x[:h], cols)
         upper = batch.upper - self.projection * slack[0]
         lower = batch.lower + self.projection * slack[1]
         increments = c.dt * np.clip(u + _columns(step.x[:h], cols), lower[:h], upper[:h])
@@ -398,7 +401,7 @@ class BatchedSolver:
         return np.concatenate([du, self.speed_map @ du]), self.offset_map @ du
 
     @staticmethod
-    def _backtrack(batch: _Batch, p: _Point, step: _Direction, mu, f0, new: list, todo, alpha, tries: int) -> np.ndarray:
+    def _backtrack(batch: _Batch, p: _Point, step: _Direction, mu, f0, new: list, todo, alpha, tries) -> np.ndarray:
         """Armijo backtracking of the columns ``todo`` from their step lengths ``alpha``, halved up
         to ``tries`` times; the trials that pass go into ``new``; returns the columns none did.
 
@@ -411,7 +414,8 @@ class BatchedSolver:
             cols = np.repeat(todo, m)
             scale = (alpha[todo, None] * 0.5 ** np.arange(m)).ravel()
             with np.errstate(invalid="ignore", over="ignore"):  # a non-finite step never passes; it fails the start
-                x, own = _columns(p.x, cols) + scale * _columns(step.x, cols), _columns(p.own, cols) + scale * _columns(step.own, cols)
+                x = _columns(p.x, cols) + scale * _columns(step.x, cols)
+                own = _columns(p.own, cols) + scale * _columns(step.own, cols)
                 slack, cost, log_barrier = batch.evaluate(x, own, cols)
             passed = (cost + mu[cols] * log_barrier <= f0[cols] - 1e-4 * scale * step.decrement[cols]).reshape(-1, m)
             hit = passed.any(axis=1)
