@@ -45,13 +45,15 @@ def test_fast_solvers_match_ipopt_on_300_instances():
 
 
 def test_batched_solver_gives_each_problem_its_own_answer():
-    instances = random_instances(6, CFG, seed=5)
+    # 50 problems: enough columns that a batch's line searches take other paths than a lone
+    # problem's (several halvings of a column evaluated together only once few are left).
+    instances = random_instances(50, CFG, seed=5)
     solver = make_solver("batched", CFG)
-    guesses = np.array([default_guesses(CFG)] * 6)
+    guesses = np.array([default_guesses(CFG)] * len(instances))
     together = solver.solve_batch(*_arrays(instances), guesses)
     for i, inst in enumerate(instances):
         alone = solver.solve(inst, list(guesses[i]))
-        np.testing.assert_allclose(alone.u, together.u[i], atol=1e-9)
+        np.testing.assert_allclose(alone.u, together.u[i], atol=1e-9)  # BLAS rounds by batch size
 
 
 def test_projected_steps_cut_the_newton_steps_of_a_braking_start_at_the_same_optima():
