@@ -24,9 +24,11 @@ problem has converged long enough before to a lower objective than theirs (``pat
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple, Sequence
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from agents.solvers import BatchSolution, Solution
 from agents.mpc_problem import (
@@ -245,6 +247,10 @@ class BatchedSolver:
             z2_hat, v2_hat: (n, H) predicted HDV positions and speeds at steps 1..H.
             guesses: (n, G, H) initial plans, m/s^2.
         """
+        with _one_blas_thread():
+            return self._solve_batch(z0, v0, z2_hat, v2_hat, guesses)
+
+    def _solve_batch(self, z0, v0, z2_hat, v2_hat, guesses) -> BatchSolution:
         z0, v0 = np.asarray(z0, float), np.asarray(v0, float)
         n, g, h = np.shape(guesses)
         rep = lambda x: np.repeat(np.asarray(x, float), g, axis=0)  # noqa: E731  one column per start
@@ -264,8 +270,9 @@ class BatchedSolver:
 
     def objective(self, u, z0, v0, z2_hat, v2_hat) -> np.ndarray:
         """MPC objectives (n,) of plans ``u`` (n, H) for the problems' data."""
-        batch = _Batch(self, np.asarray(z0, float), np.asarray(v0, float), np.asarray(z2_hat).T, np.asarray(v2_hat).T)
-        return batch.cost(np.asarray(u, float).T)
+        with _one_blas_thread():
+            batch = _Batch(self, np.asarray(z0, float), np.asarray(v0, float), np.asarray(z2_hat).T, np.asarray(v2_hat).T)
+            return batch.cost(np.asarray(u, float).T)
 
     # -- the interior-point method --------------------------------------------------------------------
     def _strictly_feasible(self, u: np.ndarray, v0: np.ndarray) -> np.ndarray:
@@ -425,6 +432,22 @@ class BatchedSolver:
             todo, tries = todo[~hit], tries - m
             alpha[todo] *= 0.5**m
         return todo
+
+
+@functools.cache
+def _blas() -> ThreadpoolController:
+    return ThreadpoolController()
+
+
+def _one_blas_thread():
+    """A context in which BLAS runs on one thread (the caller's settings come back after).
+
+    Multi-threaded BLAS splits a matrix product differently for each thread count, which changes
+    its last bits and, through the iterations, the answers at 1e-10: a dataset's bytes would then
+    depend on the machine and on the number of workers.  On these small products the threads
+    also cost more to wake than they save.
+    """
+    return _blas().limit(limits=1, user_api="blas")
 
 
 def _columns(a: np.ndarray, cols: np.ndarray) -> np.ndarray:

@@ -11,16 +11,13 @@ on ``--workers`` or on the backend: a local process pool (``process``) or Ray ta
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import json
-import multiprocessing
-import os
 import re
 import socket
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from evaluate.io import atomic_write, write_json
+from evaluate.workers import ONE_THREAD, single_threaded_pool
 
 CHUNK = 100
 DEFAULT_AGENTS = ("impc-ais-safe", "impc-ais-exploratory", "mpc-irl", "mpc-cv", "mpc-oracle", "ppo", "sac", "idm")
@@ -170,31 +168,10 @@ def _run_tasks(todo, workers: int, backend: str = "process", ray_address: str | 
         for t in todo:
             yield _task(t)
     else:
-        with _environment(ONE_THREAD):  # inherited by the workers, which start at the first submit
-            pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        with single_threaded_pool(workers) as pool:
             futures = [pool.submit(_task, t) for t in todo]
-        with pool:
             for future in as_completed(futures):
                 yield future.result()
-
-
-# Each worker runs single-threaded: with several workers, multi-threaded BLAS and torch on top of
-# the process pool oversubscribe the cores (on 2 cores, 2 workers ran slower than 1 without this).
-ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-
-
-@contextlib.contextmanager
-def _environment(values: dict[str, str]):
-    saved = {k: os.environ.get(k) for k in values}
-    os.environ.update(values)
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def _check_reachable(address: str | None) -> None:

@@ -56,6 +56,20 @@ def test_batched_solver_gives_each_problem_its_own_answer():
         np.testing.assert_allclose(alone.u, together.u[i], atol=1e-9)  # BLAS rounds by batch size
 
 
+def test_batched_answers_do_not_depend_on_the_blas_threads():
+    # Multi-threaded BLAS rounds a product by its thread count; the solver runs it on one thread,
+    # so that a dataset's bytes do not depend on the machine or the number of workers.
+    from threadpoolctl import threadpool_limits
+
+    instances = random_instances(300, CFG)
+    guesses = np.array([default_guesses(CFG)] * len(instances))
+    answers = []
+    for threads in (1, 2):
+        with threadpool_limits(threads, user_api="blas"):
+            answers.append(BatchedSolver(CFG).solve_batch(*_arrays(instances), guesses).u)
+    np.testing.assert_array_equal(answers[0], answers[1])
+
+
 def test_projected_steps_cut_the_newton_steps_of_a_braking_start_at_the_same_optima():
     instances = random_instances(200, CFG, seed=3)
     braking = np.full((len(instances), 1, CFG.horizon), CFG.u_min)

@@ -18,8 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ from tqdm import tqdm
 
 from evaluate.io import atomic_write, write_json
 from evaluate.rollouts import RolloutHooks, run_vectorised
+from evaluate.workers import single_threaded_pool
 from merge_env.config import MergeRampConfig, make_config
 from train.dataset import (
     FORMAT,
@@ -144,8 +144,7 @@ def _make_chunks(spec: GenerationSpec, out: Path, indices: list[int], workers: i
         for i in indices:
             yield i, _write_chunk(spec, out, i)
         return
-    context = multiprocessing.get_context("spawn")  # no fork of a process holding threads
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+    with single_threaded_pool(workers) as pool:
         futures = {pool.submit(_write_chunk, spec, out, i): i for i in indices}
         for future in as_completed(futures):
             yield futures[future], future.result()
