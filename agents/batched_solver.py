@@ -194,7 +194,7 @@ class BatchedSolver:
         patience: a start still running this many Newton steps after another start of its
             problem converged, and whose objective is still above that start's, is abandoned;
             ``None``: never.  The last few starts cost a whole step of numpy calls each: on the
-            benchmark's 1000 problems this cuts the loop from 42 steps to 22 and the time by
+            benchmark's 1000 problems this cuts the loop from 40 steps to 22 and the time by
             about a quarter.  On 3300 random problems from two starts (``random_instances``
             with seeds 0, 2 and 11) it leaves 3 above IPOPT's best-of-starts objective (at most
             9e-3 relative), against 2 without.
