@@ -2,9 +2,10 @@
 run single-threaded.
 
 With several workers, multi-threaded BLAS and torch inside each one oversubscribe the cores: on
-2 cores, 2 benchmark workers ran slower than 1, and 2 dataset workers spent half their time in
-the kernel, until each was limited to one thread.  The limits are environment variables, which
-BLAS reads once when a worker imports numpy; so they are set while the workers start.
+2 cores, 2 benchmark workers ran slower than 1, and 400 safe-strategy episodes on 2 workers took
+85 s instead of 72 s, until each worker was limited to one thread.  The limits are environment
+variables, which BLAS reads once when a worker imports numpy; so they are set while the workers
+start.
 """
 
 from __future__ import annotations
