@@ -25,7 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from evaluate.io import atomic_write, write_json
-from evaluate.workers import ONE_THREAD, single_threaded_pool
+from evaluate.workers import WORKER_ENVIRONMENT, single_threaded_pool
 
 CHUNK = 100
 DEFAULT_AGENTS = ("impc-ais-safe", "impc-ais-exploratory", "mpc-irl", "mpc-cv", "mpc-oracle", "ppo", "sac", "idm")
@@ -197,7 +197,7 @@ def _run_ray(todo, workers: int, address: str | None):
     if started:
         _check_reachable(address)
         local = {"num_cpus": max(1, workers), "include_dashboard": False} if address is None else {}
-        ray.init(address=address, log_to_driver=False, runtime_env={"env_vars": ONE_THREAD}, **local)
+        ray.init(address=address, log_to_driver=False, runtime_env={"env_vars": WORKER_ENVIRONMENT}, **local)
     try:
         task = ray.remote(num_cpus=1)(_task)
         pending = [task.remote(t) for t in todo]

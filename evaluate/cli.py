@@ -10,6 +10,8 @@ import argparse
 import sys
 from typing import Sequence
 
+from evaluate import allocator
+
 
 def _mpc_options(args: argparse.Namespace) -> dict:
     """The MPC agent options given on the command line (``--rho``, ``--horizon``, ``--model``)."""
@@ -292,6 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``merge-ramp`` console script."""
     args = build_parser().parse_args(argv)
+    allocator.keep_freed_memory()
     try:
         return args.run(args)
     except ValueError as err:  # invalid input named by the library: report it without a traceback

@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from agents import load_agent
+from evaluate import allocator
 from evaluate.benchmark import AIS_AGENTS, rows_of
 from evaluate.io import write_json
 from evaluate.rollouts import RolloutHooks, run_vectorised
@@ -79,6 +80,7 @@ def evaluate_agent(name: str, episodes: int, seed: int = 0, n_envs: int = 250, *
 
 
 def main() -> None:
+    allocator.keep_freed_memory()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", nargs="+", default=["mpc-cv", "mpc-oracle", "idm"])
     parser.add_argument("--rho", nargs="+", type=float, default=[0.6, 1.0])

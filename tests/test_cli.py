@@ -1,7 +1,11 @@
 """The merge-ramp command line."""
 
 import json
+import platform
 
+import pytest
+
+from evaluate import allocator
 from evaluate.cli import main
 
 
@@ -68,3 +72,9 @@ def test_generate_train_and_evaluate_ais(tmp_path, capsys):
     assert (tmp_path / "f.png").stat().st_size > 10_000
     assert main(["evaluate-ais", "--model", "nonexistent", "--dataset", str(data)]) == 2
     assert "unknown AIS model" in capsys.readouterr().err
+
+
+def test_the_long_jobs_allocator_settings_take_on_glibc():
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("mallopt is glibc's")
+    assert allocator.keep_freed_memory()
