@@ -12,9 +12,9 @@ for every bound (primal-dual, as IPOPT does): each Newton system uses the multip
 (curvature ``mu / slack^2``) keeps running into the bounds it should approach.  Where the bounds
 cut a Newton step short, a projected step (each action clipped short of its own bound and of
 its speed's) is tried first; otherwise a step goes 99 % of the way to the nearest bound at most,
-then backtracks (Armijo) on the barrier function.  Either way the barrier function decreases.  Once the
-Newton decrement and the complementarity ``lambda slack - mu`` are small, ``mu`` shrinks, down
-to the stopping weight.  Iterates stay strictly feasible, so a converged plan satisfies the
+then backtracks (Armijo) on the barrier function.  Either way the barrier function decreases.
+Once the Newton decrement and the complementarity ``lambda slack - mu`` are small, ``mu``
+shrinks, down to the stopping weight.  Iterates stay strictly feasible, so a converged plan satisfies the
 bounds exactly; its objective is within ``4 H mu`` of the local optimum at the last weight ``mu``.
 Where the exact Hessian is not positive definite (the conflict term is concave close to the
 conflict point), that problem's step uses the Hessian with the concave curvature dropped, which
