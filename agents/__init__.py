@@ -2,6 +2,17 @@
 
 from agents.base import Agent
 from agents.baselines import ConstantSpeedAgent, IDMAgent, IDMParams
-from agents.registry import available_agents, load_agent, register_agent
+from agents.registry import AgentSpec, agent_spec, available_agents, benchmark_agents, load_agent, register_agent
 
-__all__ = ["Agent", "ConstantSpeedAgent", "IDMAgent", "IDMParams", "available_agents", "load_agent", "register_agent"]
+__all__ = [
+    "Agent",
+    "AgentSpec",
+    "ConstantSpeedAgent",
+    "IDMAgent",
+    "IDMParams",
+    "agent_spec",
+    "available_agents",
+    "benchmark_agents",
+    "load_agent",
+    "register_agent",
+]

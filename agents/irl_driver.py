@@ -22,9 +22,7 @@ class IRLDriverAgent(Agent):
     def __init__(self, config: MergeRampConfig, distribution: DriverDistribution | None = None, seed: int | None = None):
         super().__init__(config)
         self.distribution = distribution or config.driver_distribution
-        self.model = DriverModel(dt=config.dt, z_c=config.conflict_point, eps=config.eps,
-                                 u_min=config.cav_accel[0], u_max=config.cav_accel[1],
-                                 v_min=config.cav_speed[0], v_max=config.cav_speed[1])
+        self.model = DriverModel.for_cav(config)
         self._rng = np.random.default_rng(seed)
         self.drivers = np.zeros((4, 0))  # (w1, w2, w3, v_ref) of each episode slot
         self._preset = np.zeros(0, bool)

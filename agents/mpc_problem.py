@@ -18,37 +18,46 @@ from typing import NamedTuple
 
 import numpy as np
 
-from merge_env.config import MergeRampConfig
+from merge_env.config import MergeRampConfig, default_config
 from merge_env.dynamics import feasible_interval, integrate
+
+
+RHO_RANGE = (0.0, 5.0)
+"""Allowed look-ahead rho, s: how far ahead, at each vehicle's speed, the conflict term looks."""
 
 
 @dataclass(frozen=True)
 class MPCConfig:
-    """Parameters of the MPC (DESIGN.md section 3; SI units).
+    """Parameters of the MPC (docs/mpc.md; SI units).
+
+    The scenario's fields (step, conflict point, bounds, the cost's speed and effort weights) have
+    no defaults here: :meth:`from_env` takes them from a :class:`~merge_env.config.MergeRampConfig`,
+    their one home.
 
     Attributes:
-        horizon: H, steps of ``dt``.
         dt: step, s.
-        omega1, omega2, omega3: weights of the acceleration, speed and conflict terms.
-        rho: look-ahead of the conflict term, s (the paper uses 0.6, 0.8, 1.0).
-        eps: regulariser in the log, m^2.
         z_c: conflict point, m.
         u_min, u_max: CAV acceleration bounds, m/s^2.
         v_min, v_max: CAV speed bounds, m/s; ``v_max`` is also the speed the cost tracks.
+        omega1, omega2: weights of the acceleration and speed terms (the reward's).
+        eps: regulariser in the log, m^2.
+        horizon: H, steps of ``dt``.
+        omega3: weight of the conflict term.
+        rho: look-ahead of the conflict term, s (the paper uses 0.6, 0.8, 1.0).
     """
 
+    dt: float
+    z_c: float
+    u_min: float
+    u_max: float
+    v_min: float
+    v_max: float
+    omega1: float
+    omega2: float
+    eps: float
     horizon: int = 10
-    dt: float = 0.2
-    omega1: float = 1.0
-    omega2: float = 10.0
     omega3: float = 1e3
     rho: float = 1.0
-    eps: float = 1e-3
-    z_c: float = 70.0
-    u_min: float = -3.0
-    u_max: float = 2.0
-    v_min: float = 0.0
-    v_max: float = 14.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and self.horizon >= 1):
@@ -56,22 +65,28 @@ class MPCConfig:
         for name in ("dt", "omega3", "eps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"MPCConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("omega1", "omega2", "rho"):
+        for name in ("omega1", "omega2"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"MPCConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        if not RHO_RANGE[0] <= self.rho <= RHO_RANGE[1]:
+            raise ValueError(f"MPCConfig.rho must be in [{RHO_RANGE[0]:g}, {RHO_RANGE[1]:g}] s, got {self.rho!r}")
         if not (self.u_min < 0 < self.u_max and 0 <= self.v_min < self.v_max):
             raise ValueError(f"MPCConfig bounds are inconsistent: u in [{self.u_min}, {self.u_max}], v in [{self.v_min}, {self.v_max}]")
 
     @classmethod
-    def from_env(cls, env_config: MergeRampConfig, **overrides) -> "MPCConfig":
-        """The MPC for a scenario: its step, conflict point and CAV bounds, plus ``overrides``."""
+    def from_env(cls, env_config: MergeRampConfig | None = None, **overrides) -> "MPCConfig":
+        """The MPC for a scenario (the default one if ``None``), with ``overrides`` of any field."""
+        c = default_config() if env_config is None else env_config
         base = dict(
-            dt=env_config.dt,
-            z_c=env_config.conflict_point,
-            u_min=env_config.cav_accel[0],
-            u_max=env_config.cav_accel[1],
-            v_min=env_config.cav_speed[0],
-            v_max=env_config.cav_speed[1],
+            dt=c.dt,
+            z_c=c.conflict_point,
+            u_min=c.cav_accel[0],
+            u_max=c.cav_accel[1],
+            v_min=c.cav_speed[0],
+            v_max=c.cav_speed[1],
+            omega1=c.reward.omega1,
+            omega2=c.reward.omega2,
+            eps=c.eps,
         )
         return cls(**{**base, **overrides})
 

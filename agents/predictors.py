@@ -14,7 +14,12 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from agents.env_view import EnvView
+from agents.irl import MaxEntIRL, OnlineIRL
+from agents.mpc_problem import MPCConfig
 from merge_env.backend import NUMPY
+from merge_env.config import MergeRampConfig
+from merge_env.scenario import Scenario
 
 
 class Predictor(Protocol):
@@ -47,19 +52,19 @@ class ConstantVelocityPredictor:
 class OraclePredictor:
     """The env's own HDV drivers rolled out against the plans: privileged, an upper bound.
 
-    It steps the env's :class:`~merge_env.scenario.Scenario` from the env's exact float64 state
-    with each episode's true driver, so its prediction is what the env will do if the CAV
-    follows the plan.
+    It steps the scenario from the env's exact float64 state with each episode's true driver, so
+    its prediction is what the env will do if the CAV follows the plan.
 
     Args:
-        env: the MergeRamp-v0 env (wrapped or not) or :class:`~merge_env.vector_env.MergeRampVectorEnv`
-            whose episodes are being controlled.
+        env: the env whose episodes are being controlled: any env :class:`~agents.env_view.EnvView`
+            reads (a single or vector MergeRamp-v0 env, or a gymnasium or SB3 vector env of them).
     """
 
     def __init__(self, env: Any):
-        self._env = getattr(env, "unwrapped", env)
-        if not all(hasattr(type(self._env), a) for a in ("state", "driver_parameters")):
-            raise ValueError("the oracle predictor needs a MergeRamp-v0 env or MergeRampVectorEnv (env=...)")
+        if env is None:
+            raise ValueError("the oracle predictor reads the env's true state: pass env=")
+        self._view = EnvView(env)
+        self._scenario = Scenario(self._view.config)
 
     def reset(self, observations: np.ndarray, mask: np.ndarray) -> None:
         pass
@@ -68,11 +73,10 @@ class OraclePredictor:
         pass
 
     def predict(self, observations: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        env = self._env
-        state = np.asarray(env.state, float).reshape(-1, 6)
+        state = self._view.states()
         if len(state) != len(plans):
             raise ValueError(f"the oracle's env runs {len(state)} episodes but {len(plans)} plans were given")
-        return rollout_hdv(env.scenario, state, np.asarray(env.driver_parameters, float).reshape(4, -1), plans)
+        return rollout_hdv(self._scenario, state, self._view.drivers(), plans)
 
 
 class IRLPredictor:
@@ -85,15 +89,11 @@ class IRLPredictor:
     """
 
     def __init__(self, scenario: Any, window: int = 20, newton_steps: int = 2):
-        from train.irl import MaxEntIRL  # the estimator lives with the training code
-
         self.scenario, self.window, self.newton_steps = scenario, window, newton_steps
-        self._irl = MaxEntIRL(scenario.hdv)
+        self._irl = MaxEntIRL.for_hdv(scenario.config)
         self.online = None
 
     def reset(self, observations: np.ndarray, mask: np.ndarray) -> None:
-        from train.irl import OnlineIRL
-
         if self.online is None or len(self.online.lam) != len(observations):
             self.online = OnlineIRL(self._irl, len(observations), self.window, self.newton_steps)
         self.online.reset(mask)
@@ -122,7 +122,7 @@ class AISPredictor:
     positions for the plan; speeds are the positions' central differences.
 
     Args:
-        model: a trained :class:`~train.ais_model.AISModel`.
+        model: a trained :class:`~agents.ais_model.AISModel`.
     """
 
     def __init__(self, model: Any):
@@ -153,3 +153,27 @@ class AISPredictor:
         path = np.concatenate([np.asarray(observations, float)[:, 3:4], z], axis=1)
         v = np.gradient(path, cfg.dt, axis=1)[:, 1:]
         return z, np.maximum(v, 0.0)
+
+
+PREDICTORS = ("cv", "oracle", "irl", "ais")
+
+
+def make_predictor(kind: str, env: Any, scenario: MergeRampConfig, mpc: MPCConfig, ais: Any = None) -> Predictor:
+    """The HDV predictor ``kind`` for an MPC agent of ``mpc`` in ``scenario``.
+
+    Args:
+        kind: ``cv``, ``oracle`` (reads ``env``), ``irl`` or ``ais`` (with the model ``ais``).
+        env: the env the agent controls (only the oracle reads it).
+    """
+    if kind == "oracle":
+        return OraclePredictor(env)
+    if kind == "irl":
+        return IRLPredictor(Scenario(scenario))
+    if kind == "ais":
+        if ais.config.horizon != mpc.horizon:
+            raise ValueError(f"the AIS model predicts {ais.config.horizon} steps; the MPC horizon must match, "
+                             f"got horizon={mpc.horizon}")
+        return AISPredictor(ais)
+    if kind == "cv":
+        return ConstantVelocityPredictor(mpc.horizon, mpc.dt)
+    raise ValueError(f"unknown predictor {kind!r}; choose one of {list(PREDICTORS)}")

@@ -1,38 +1,95 @@
-"""Agents by name: ``load_agent("idm")``; later modules add their names with :func:`register_agent`."""
+"""Agents by name: ``load_agent("idm")``, and what each one takes (:class:`AgentSpec`).
+
+The command line, the benchmark and the closed-loop tool read the specs instead of keeping lists
+of their own: which agents are MPC agents (they take ``rho``), which take an AIS ``model``, which
+look into the env (privileged), and which are rows of the default benchmark.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Callable
 
-from agents.base import Agent, config_of
+from agents.base import Agent
 from agents.baselines import ConstantSpeedAgent, IDMAgent, IDMParams
+from agents.env_view import config_of
+from agents.impc import IterativeMPCAgent
+from agents.irl_driver import IRLDriverAgent
+from agents.mpc_problem import MPCConfig
+from agents.predictors import make_predictor
+from agents.sb3_policy import load_sb3_agent
+from agents.shipped import load_ais, sb3_policy_dir
+from agents.solvers import make_solver
 
-_REGISTRY: dict[str, Callable[..., Agent]] = {}
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """A registered agent and the options it takes.
+
+    Attributes:
+        name: the name ``load_agent`` takes.
+        factory: ``factory(env=None, config=None, **options) -> Agent``.
+        description: one line for listings.
+        takes_rho: an MPC agent: it takes ``rho`` (s), ``horizon`` (steps), ``solver`` and ``j_max``.
+        takes_model: it takes ``model=`` (a shipped AIS model name or a checkpoint path).
+        takes_path: it takes ``path=`` (a trained policy directory).
+        privileged: it reads the env's true state and driver, so it needs ``env=``.
+        in_benchmark: a row of ``merge-ramp benchmark`` by default.
+        default_model: the shipped AIS model it loads without ``model=``.
+    """
+
+    name: str
+    factory: Callable[..., Agent]
+    description: str
+    takes_rho: bool = False
+    takes_model: bool = False
+    takes_path: bool = False
+    privileged: bool = False
+    in_benchmark: bool = True
+    default_model: str | None = None
 
 
-def register_agent(name: str, factory: Callable[..., Agent]) -> None:
-    """Make ``factory(**kwargs)`` available as ``load_agent(name, **kwargs)``."""
+_REGISTRY: dict[str, AgentSpec] = {}
+
+
+def register_agent(name: str, factory: Callable[..., Agent], description: str = "", **options: Any) -> AgentSpec:
+    """Make ``factory(**kwargs)`` available as ``load_agent(name, **kwargs)``; ``options`` are the
+    :class:`AgentSpec` flags."""
     if name in _REGISTRY:
         raise ValueError(f"agent {name!r} is already registered")
-    _REGISTRY[name] = factory
+    spec = AgentSpec(name, factory, description, **options)
+    _REGISTRY[name] = spec
+    return spec
 
 
 def available_agents() -> list[str]:
-    """Names accepted by :func:`load_agent`."""
+    """Names accepted by :func:`load_agent`, sorted."""
     return sorted(_REGISTRY)
+
+
+def agent_spec(name: str) -> AgentSpec:
+    """The spec of the agent registered as ``name``."""
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"unknown agent {name!r}; available: {available_agents()}") from None
+
+
+def benchmark_agents() -> list[str]:
+    """The default rows of the benchmark, in registration order."""
+    return [name for name, spec in _REGISTRY.items() if spec.in_benchmark]
 
 
 def load_agent(name: str, **kwargs: Any) -> Agent:
     """The agent registered as ``name``.
 
-    Every agent accepts ``env=`` (whose ``unwrapped.config`` it plans with) or ``config=``; the
-    rest of ``kwargs`` go to the agent's own constructor.
+    Every agent accepts ``env=`` (the env it will control, whose config it plans with) or
+    ``config=``; the rest of ``kwargs`` go to the agent's own constructor.
     """
-    try:
-        factory = _REGISTRY[name]
-    except KeyError:
-        raise ValueError(f"unknown agent {name!r}; available: {available_agents()}") from None
-    return factory(**kwargs)
+    spec = agent_spec(name)
+    if spec.privileged and kwargs.get("env") is None:
+        raise ValueError(f"{name} needs the env whose true state it reads: load_agent({name!r}, env=env)")
+    return spec.factory(**kwargs)
 
 
 def _constant_speed(env=None, config=None) -> Agent:
@@ -44,24 +101,20 @@ def _idm(env=None, config=None, **params) -> Agent:
 
 
 def _irl_driver(env=None, config=None, seed: int | None = None) -> Agent:
-    from agents.irl_driver import IRLDriverAgent
-
     return IRLDriverAgent(config_of(env, config), seed=seed)
 
 
 def _mpc(predictor: str, default_j_max: int, default_model: str | None = None):
     def factory(env=None, config=None, rho: float = 1.0, solver: str = "auto", j_max: int = default_j_max,
-                model: str | None = default_model, **mpc):
-        from agents.impc import IterativeMPCAgent
-        from agents.mpc_problem import MPCConfig
-        from agents.solvers import make_solver
-
+                model: str | None = default_model, **mpc) -> Agent:
+        if model is not None and predictor != "ais":
+            raise ValueError(f"model= is for the AIS agents; the {predictor} predictor has no model")
         scenario = config_of(env, config)
-        ais = _ais_model(predictor, model)
+        ais = load_ais(model) if predictor == "ais" else None
         if ais is not None:  # the MPC plans over the steps the model predicts
             mpc.setdefault("horizon", ais.config.horizon)
         mpc_cfg = MPCConfig.from_env(scenario, rho=rho, **mpc)
-        hdv = _predictor(predictor, env, scenario, mpc_cfg, ais)
+        hdv = make_predictor(predictor, env, scenario, mpc_cfg, ais)
         if solver == "auto":  # SQP for one episode, the batched solver for a batch of them
             return IterativeMPCAgent(scenario, hdv, mpc_cfg, make_solver("sqp", mpc_cfg), j_max=j_max,
                                      batch_solver=make_solver("batched", mpc_cfg))
@@ -70,54 +123,32 @@ def _mpc(predictor: str, default_j_max: int, default_model: str | None = None):
     return factory
 
 
-def _ais_model(kind: str, model: str | None):
-    """The AIS model of an ``ais`` predictor (None for the other kinds, which take no model)."""
-    if kind != "ais":
-        if model is not None:
-            raise ValueError(f"model= is for the AIS agents; the {kind} predictor has no model")
-        return None
-    from agents.shipped import load_ais
-
-    return load_ais(model)
-
-
-def _predictor(kind: str, env, scenario, mpc_cfg, ais=None):
-    """The HDV predictor ``kind`` (cv, oracle, irl, ais with its model ``ais``) for an MPC agent."""
-    from agents import predictors
-    from merge_env.scenario import Scenario
-
-    if kind == "oracle":
-        if env is None:
-            raise ValueError("mpc-oracle needs the env it looks into: load_agent('mpc-oracle', env=env)")
-        return predictors.OraclePredictor(env)
-    if kind == "irl":
-        return predictors.IRLPredictor(Scenario(scenario))
-    if kind == "ais":
-        if ais.config.horizon != mpc_cfg.horizon:
-            raise ValueError(f"the AIS model predicts {ais.config.horizon} steps; the MPC horizon must match, "
-                             f"got horizon={mpc_cfg.horizon}")
-        return predictors.AISPredictor(ais)
-    return predictors.ConstantVelocityPredictor(mpc_cfg.horizon, mpc_cfg.dt)
-
-
 def _sb3(name: str):
-    def factory(env=None, config=None, path: str | None = None) -> Agent:
-        from agents.shipped import load_sb3
-        from train.sb3_training import load_sb3_agent
-
-        scenario = config_of(env, config)
-        return load_sb3_agent(path, scenario) if path else load_sb3(name, scenario)
+    def factory(env=None, config=None, path: str | None = None, trust_pickle: bool = False) -> Agent:
+        directory = sb3_policy_dir(name) if path is None else path
+        return load_sb3_agent(directory, config_of(env, config), trust_pickle=trust_pickle)
 
     return factory
 
 
-register_agent("constant-speed", _constant_speed)
-register_agent("idm", _idm)
-register_agent("mpc-cv", _mpc("cv", default_j_max=1))
-register_agent("mpc-oracle", _mpc("oracle", default_j_max=3))
-register_agent("mpc-irl", _mpc("irl", default_j_max=3))
-register_agent("irl-driver", _irl_driver)
-register_agent("ppo", _sb3("ppo"))
-register_agent("sac", _sb3("sac"))
-register_agent("impc-ais-safe", _mpc("ais", default_j_max=3, default_model="safe"))
-register_agent("impc-ais-exploratory", _mpc("ais", default_j_max=3, default_model="exploratory"))
+def _register_mpc(name: str, predictor: str, j_max: int, description: str, model: str | None = None,
+                  **flags: Any) -> None:
+    register_agent(name, _mpc(predictor, j_max, model), description, takes_rho=True,
+                   takes_model=predictor == "ais", default_model=model, **flags)
+
+
+# Registration order is the benchmark's row order.
+_register_mpc("impc-ais-safe", "ais", 3, "the paper's agent: iterative MPC with the AIS model of the safe dataset",
+              model="safe")
+_register_mpc("impc-ais-exploratory", "ais", 3, "the same with the model of the exploratory dataset",
+              model="exploratory")
+_register_mpc("mpc-irl", "irl", 3, "iterative MPC against an online IRL estimate of the HDV (the safe strategy)")
+_register_mpc("mpc-cv", "cv", 1, "MPC with a constant-velocity HDV")
+_register_mpc("mpc-oracle", "oracle", 3, "iterative MPC with the env's true driver (privileged, an upper bound)",
+              privileged=True)
+register_agent("ppo", _sb3("ppo"), "stable-baselines3 PPO (shipped; path= loads another)", takes_path=True)
+register_agent("sac", _sb3("sac"), "stable-baselines3 SAC (shipped; path= loads another)", takes_path=True)
+register_agent("idm", _idm, "IDM car-following with the HDV as virtual leader")
+register_agent("constant-speed", _constant_speed, "zero acceleration", in_benchmark=False)
+register_agent("irl-driver", _irl_driver, "the human driver model with roles swapped (the exploratory CAV)",
+               in_benchmark=False)

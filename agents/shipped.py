@@ -1,4 +1,4 @@
-"""The models shipped inside the package, loaded by name with no training and no network."""
+"""The models shipped inside the package, found by name with no training and no network."""
 
 from __future__ import annotations
 
@@ -13,13 +13,11 @@ AIS_MODELS = {
     "exploratory-paper": "ais-exploratory-paper.pt",
     "safe-plan": "ais-safe-plan.pt",
     "exploratory-plan": "ais-exploratory-plan.pt",
-    # H = 20 (4 s) instead of the paper's 10, for an MPC of that horizon (README, "Closed loop, and the unsafe episodes")
+    # H = 20 (4 s) instead of the paper's 10, for an MPC of that horizon (docs/ais.md)
     "safe-h20": "ais-safe-h20.pt",
     "exploratory-h20": "ais-exploratory-h20.pt",
 }
-
-
-SB3_MODELS = {"ppo": "ppo", "sac": "sac"}  # directories written by merge-ramp train-sb3
+SB3_MODELS = ("ppo", "sac")  # policy directories written by merge-ramp train-sb3
 
 
 def ais_path(name_or_path: str) -> Path:
@@ -27,22 +25,20 @@ def ais_path(name_or_path: str) -> Path:
     if name_or_path in AIS_MODELS:
         return MODELS_DIR / AIS_MODELS[name_or_path]
     path = Path(name_or_path)
-    if not path.exists():
+    if not str(name_or_path) or not path.is_file():
         raise ValueError(f"unknown AIS model {name_or_path!r}: not a file, nor one of the shipped {sorted(AIS_MODELS)}")
     return path
 
 
 def load_ais(name_or_path: str) -> Any:
     """A shipped AIS model by name (``safe``, ``exploratory``, ``safe-paper``, ...) or a checkpoint path."""
-    from train.ais_model import load_checkpoint
+    from agents.ais_model import load_checkpoint  # torch: imported when a model is needed
 
     return load_checkpoint(ais_path(name_or_path))[0]
 
 
-def load_sb3(name: str, config: Any = None) -> Any:
-    """The shipped PPO or SAC agent (``ppo``, ``sac``)."""
-    from train.sb3_training import load_sb3_agent
-
+def sb3_policy_dir(name: str) -> Path:
+    """The directory of the shipped PPO or SAC policy (``ppo``, ``sac``)."""
     if name not in SB3_MODELS:
-        raise ValueError(f"unknown SB3 model {name!r}; shipped: {sorted(SB3_MODELS)}")
-    return load_sb3_agent(MODELS_DIR / SB3_MODELS[name], config)
+        raise ValueError(f"unknown SB3 model {name!r}; shipped: {list(SB3_MODELS)}")
+    return MODELS_DIR / name

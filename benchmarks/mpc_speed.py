@@ -38,7 +38,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--instances", type=int, default=200)
     args = parser.parse_args()
-    cfg = MPCConfig()
+    cfg = MPCConfig.from_env()
     solvers = {name: make_solver(name, cfg) for name in ("ipopt", "sqp")}
     instances = random_instances(args.instances, cfg, seed=1)
     cold = np.zeros(cfg.horizon)

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from train.ngsim_fixture import fixture_files
-from train.ngsim_format import COLUMN, format_csv, format_raw, read_csv, read_raw
-from train.ngsim_mergers import find_mergers
-from train.ngsim_tracks import load_tracks
+from train.ngsim.fixture import fixture_files
+from train.ngsim.format import COLUMN, format_csv, format_raw, read_csv, read_raw
+from train.ngsim.mergers import find_mergers
+from train.ngsim.tracks import load_tracks
 
 
 def timed(fn) -> tuple[float, object]:

@@ -6,6 +6,15 @@ from typing import Any
 
 import numpy as np
 import torch
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from agents.ais_model import load_checkpoint
+from agents.shipped import ais_path
+from evaluate.ais_floor import first_step_floor
+from train.ais_training import episode_batch, predictions, rmse, split_indices
+from train.dataset import fingerprint, load_dataset
+from train.jobs.files import save_figure
 
 
 def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None, floor_samples: int = 0,
@@ -21,11 +30,6 @@ def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None, floor_
     :mod:`evaluate.ais_floor`); no predictor that sees only ``y_0`` there does better.
     Optionally saves the Fig. 3-style figure of one episode.
     """
-    from agents.shipped import ais_path
-    from train.ais_model import fingerprint, load_checkpoint
-    from train.ais_training import episode_batch, rmse, split_indices
-    from train.dataset import load_dataset
-
     path = ais_path(model_ref)
     model, meta = load_checkpoint(path)
     data = load_dataset(dataset)
@@ -36,15 +40,11 @@ def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None, floor_
            "split": "test" if same else "all (not the training dataset)", "episodes": len(episodes), **rmse(model, batch)}
     out.update(_by_episode_step(model, batch))
     if floor_samples:
-        from evaluate.ais_floor import first_step_floor
-
         floor = first_step_floor(data, episodes, model.config.horizon, samples=floor_samples, progress=progress)
         out["rmse_floor"] = float(np.sqrt(floor["sum_squared"] / out["targets"]))
         out["first_step_spread_per_step"] = np.sqrt(floor["mse_per_step"]).tolist()
         out["floor_samples"] = floor_samples
     if figure:
-        from evaluate.plots import save_figure
-
         longest = int(batch.mask[..., 0].sum(1).argmax())
         save_figure(prediction_figure(model, batch.take([longest]), f"AIS ({meta['preset']}) on {dataset}"), figure)
         out["figure"] = figure
@@ -55,8 +55,6 @@ def _by_episode_step(model, batch) -> dict[str, Any]:
     """RMSE (m) of the predictions made at each step ``t`` of the episodes (``rmse_per_time``,
     t = 0, 1, ...: how fast the error falls as the HDV's driving is seen), and over every step
     but ``t = 0`` (``rmse_after_first_step``)."""
-    from train.ais_training import predictions
-
     with torch.no_grad():
         sq = ((predictions(model, batch) - batch.targets) ** 2 * batch.mask).sum((0, 2))
     count = batch.mask.sum((0, 2))
@@ -65,31 +63,33 @@ def _by_episode_step(model, batch) -> dict[str, Any]:
             "rmse_per_time": (sq[seen] / count[seen]).sqrt().tolist()}
 
 
-def prediction_figure(model, one, title: str, times: int = 5):
+def prediction_figure(model, one, title: str, times: int = 5) -> Figure:
     """Predicted (dashed) and reference (solid) HDV positions over the horizon from several times
-    of one episode (``one``: an :class:`~train.ais_training.EpisodeBatch` of one episode)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from train.ais_training import predictions
-
+    of one episode (``one``: an :class:`~train.ais_training.EpisodeBatch` of one episode), and below
+    them each prediction's error, which is too small to see on the positions' scale."""
     cfg = model.config
     with torch.no_grad():
         residual = predictions(model, one)[0].numpy()
     obs = one.obs[0].numpy()
-    length = int(one.mask[0, :, 0].sum())
+    targets, mask = one.targets[0].numpy(), one.mask[0].numpy() > 0
+    length = int(mask[:, 0].sum())
     k_dt = cfg.dt * np.arange(1, cfg.horizon + 1)
-    fig = Figure(figsize=(7, 4))
+    fig = Figure(figsize=(7, 6.5), constrained_layout=True)
     FigureCanvasAgg(fig)
-    ax = fig.subplots()
+    ax, err = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [2, 1]})
     ax.plot(np.arange(length + 1) * cfg.dt, obs[: length + 1, 3], color="0.3", label="HDV (reference)")
     for i, t in enumerate(np.linspace(0, max(length - cfg.horizon, 0), times).astype(int)):
         cv = obs[t, 3] + k_dt * obs[t, 4]
         ax.plot(t * cfg.dt + k_dt, cv + residual[t], "--", color=f"C{i}", label=f"predicted from t = {t * cfg.dt:.1f} s")
         ax.plot(t * cfg.dt, obs[t, 3], "o", color=f"C{i}")
-    ax.set_xlabel("time (s)")
+        valid = mask[t]
+        err.plot(t * cfg.dt + k_dt[valid], (residual[t] - targets[t])[valid], "-o", ms=3, color=f"C{i}")
+    err.axhline(0.0, color="0.3", lw=1)
     ax.set_ylabel("HDV position z2 (m)")
+    err.set_ylabel("prediction error (m)")
+    err.set_xlabel("time (s)")
+    for a in (ax, err):
+        a.grid(alpha=0.3)
     ax.set_title(title)
     ax.legend(fontsize=8)
-    fig.tight_layout()
     return fig

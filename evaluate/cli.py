@@ -1,26 +1,100 @@
 """The ``merge-ramp`` command line.
 
 Every sub-command prints a human-readable summary and, with ``--json PATH``, writes the same
-figures as JSON (atomically).
+figures as JSON (atomically).  Outputs are checked before any work starts; an error is one line
+on stderr with exit status 2 (``--debug`` shows the traceback); Ctrl-C or SIGTERM stops a long
+job at once, keeps what it finished, and exits with status 130.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+import traceback
+from pathlib import Path
 from typing import Sequence
 
-from evaluate import allocator
+from agents import agent_spec, available_agents, benchmark_agents, load_agent
+from agents.mpc_problem import RHO_RANGE
+from agents.shipped import AIS_MODELS
+from evaluate.benchmark import benchmark
+from evaluate.closed_loop import closed_loop
+from evaluate.report import markdown_table
+from merge_env import __version__
+from merge_env.driver import PRESETS, W3, preset
+from train.generate import DEFAULT_SEED, STRATEGIES, GenerationSpec, generate
+from train.jobs import allocator
+from train.jobs.executor import BACKENDS, stop_on_signals
+from train.jobs.files import write_json
+from train.jobs.outputs import OutputDir, check_output_file
+
+INTERRUPTED = 130
+RHO_HELP = (f"the MPC's look-ahead rho, s, in [{RHO_RANGE[0]:g}, {RHO_RANGE[1]:g}]: its conflict term measures each "
+            "vehicle's distance to the conflict point rho seconds ahead at its current speed")
 
 
+# -- argument types: each refuses a bad value with one line -------------------------------------
+def positive_int(text: str) -> int:
+    value = _int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    value = _int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text}")
+    return value
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+
+
+def finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text}")
+    return value
+
+
+def rho_value(text: str) -> float:
+    value = finite_float(text)
+    if not RHO_RANGE[0] <= value <= RHO_RANGE[1]:
+        raise argparse.ArgumentTypeError(f"must be in [{RHO_RANGE[0]:g}, {RHO_RANGE[1]:g}] s, got {text}")
+    return value
+
+
+def non_empty(text: str) -> str:
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must not be empty")
+    return text
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (its default prints the usage first)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+# -- simulate ------------------------------------------------------------------------------------
 def _mpc_options(args: argparse.Namespace) -> dict:
     """The MPC agent options given on the command line (``--rho``, ``--horizon``, ``--model``)."""
-    from evaluate.benchmark import AIS_AGENTS, MPC_AGENTS
-
     given = {k: v for k, v in (("rho", args.rho), ("horizon", args.horizon), ("model", args.model)) if v is not None}
-    if given and args.agent not in MPC_AGENTS:
-        raise ValueError(f"--{'/--'.join(given)}: only for the MPC agents ({', '.join(sorted(MPC_AGENTS))}), not {args.agent}")
-    if "model" in given and args.agent not in AIS_AGENTS:
+    spec = agent_spec(args.agent)
+    if given and not spec.takes_rho:
+        mpc = ", ".join(a for a in available_agents() if agent_spec(a).takes_rho)
+        raise ValueError(f"--{'/--'.join(given)}: only for the MPC agents ({mpc}), not {args.agent}")
+    if "model" in given and not spec.takes_model:
         raise ValueError(f"--model is for the AIS agents, not {args.agent}")
     return given
 
@@ -28,43 +102,61 @@ def _mpc_options(args: argparse.Namespace) -> dict:
 def _simulate(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
-    import merge_env  # noqa: F401
-    from agents import load_agent
-    from evaluate.io import write_json
-    from evaluate.plots import episode_figure, save_figure
-    from evaluate.simulate import run_episode
+    from evaluate.plots import episode_figure
+    from train.jobs.files import save_figure
+    from train.rollouts import run_episode
 
     options = {}
     if args.weights is not None:
         w1, w2, v_ref = args.weights
-        options["driver"] = {"w1": w1, "w2": w2, "w3": 1e3, "v_ref": v_ref}
+        options["driver"] = {"w1": w1, "w2": w2, "w3": W3, "v_ref": v_ref}
     elif args.driver is not None:
-        options["driver"] = merge_env.preset(args.driver).to_dict()
+        options["driver"] = preset(args.driver).to_dict()
     if args.state is not None:
         options["state"] = tuple(args.state)
+    figure = check_output_file(args.figure or Path(args.out) / f"{args.agent}_seed{args.seed}.png", "--figure")
+    if args.json:
+        check_output_file(args.json, "--json")
     env = gym.make("MergeRamp-v0")
     agent = load_agent(args.agent, env=env, **_mpc_options(args))
     record = run_episode(env, agent, seed=args.seed, options=options or None)
-    m = record.metrics
-    d = record.driver
+    m, d = record.metrics, record.driver
     print(f"agent {args.agent}, seed {args.seed}, driver w1={d['w1']:.3g} w2={d['w2']:.3g} "
           f"w3={d['w3']:.3g} v_ref={d['v_ref']:.2f} m/s, {len(record.actions)} steps")
     for name, value in m.items():
         print(f"  {name:22s} {value:.4g}" if isinstance(value, float) else f"  {name:22s} {value}")
     title = f"{args.agent} vs driver w1={d['w1']:.3g}, w2={d['w2']:.3g}, v_ref={d['v_ref']:.1f} (seed {args.seed})"
-    save_figure(episode_figure(record, env.unwrapped.config, title), args.figure)
-    print(f"figure: {args.figure}")
+    save_figure(episode_figure(record, env.unwrapped.config, title), figure)
+    print(f"figure: {figure}")
     if args.json:
-        write_json(args.json, {"agent": args.agent, "seed": args.seed, "driver": d,
-                               "steps": len(record.actions), "metrics": m})
+        write_json(args.json, {"agent": args.agent, "seed": args.seed, "driver": d, "steps": len(record.actions),
+                               "metrics": m})
         print(f"json: {args.json}")
     return 0
 
 
-def _generate(args: argparse.Namespace) -> int:
-    from evaluate.io import write_json
-    from train.generate import GenerationSpec, generate
+def _add_simulate(sub) -> None:
+    sim = sub.add_parser("simulate", help="run one episode and plot it (the paper's Fig. 4-5 style)")
+    sim.add_argument("--agent", default="idm", choices=available_agents(), help="CAV policy (default: idm)")
+    group = sim.add_mutually_exclusive_group()
+    group.add_argument("--driver", choices=sorted(PRESETS), help="HDV driver preset (default: sampled from the seed)")
+    group.add_argument("--weights", nargs=3, type=finite_float, metavar=("W1", "W2", "V_REF"),
+                       help=f"HDV driver weights and desired speed (m/s); w3 = {W3:g}")
+    sim.add_argument("--state", nargs=4, type=finite_float, metavar=("Z1", "V1", "Z2", "V2"),
+                     help="initial state, m and m/s (default: sampled from the seed)")
+    sim.add_argument("--seed", type=non_negative_int, default=0, help="episode seed (default: 0)")
+    sim.add_argument("--rho", type=rho_value, help=RHO_HELP + " (default: 1.0)")
+    sim.add_argument("--horizon", type=positive_int,
+                     help="an MPC agent's horizon, steps (default: 10; an AIS agent's: its model's)")
+    sim.add_argument("--model", type=non_empty, help="an AIS agent's model: a shipped name (e.g. safe-h20) or a checkpoint")
+    sim.add_argument("--out", default="simulate", help="directory of the figure AGENT_seedSEED.png (default: simulate)")
+    sim.add_argument("--figure", help="figure path instead (the format follows its suffix)")
+    sim.add_argument("--json", metavar="PATH", help="also write the metrics as JSON")
+    sim.set_defaults(run=_simulate)
 
+
+# -- generate ------------------------------------------------------------------------------------
+def _generate(args: argparse.Namespace) -> int:
     config: dict = {}
     for name in ("init_z1", "init_v1", "init_z2", "init_v2"):
         if getattr(args, name) is not None:
@@ -72,44 +164,63 @@ def _generate(args: argparse.Namespace) -> int:
     distribution = {k: tuple(getattr(args, k)) for k in ("log10_w1", "log10_w2", "v_ref") if getattr(args, k) is not None}
     if distribution:
         config["driver_distribution"] = distribution
-    spec = GenerationSpec(args.strategy, args.episodes, seed=args.seed, chunk_size=args.chunk_size, rho=args.rho, config=config)
-    summary = generate(spec, args.out, workers=args.workers)
-    print(f"{summary['strategy']} dataset {summary['path']}: {summary['episodes']} episodes, {summary['steps']} steps, "
-          f"unsafe {summary['unsafe_pct']:.1f} %, collision {summary['collision_pct']:.1f} %, "
-          f"mean travel time {summary['mean_travel_time']:.2f} s")
+    _check_backend(args)
     if args.json:
-        write_json(args.json, summary)
+        check_output_file(args.json, "--json")
+    spec = GenerationSpec(args.strategy, args.episodes, seed=args.seed, chunk_size=args.chunk_size, rho=args.rho,
+                          config=config)
+    s = generate(spec, args.out, workers=args.workers, backend=args.backend, ray_address=args.ray_address)
+    print(f"{s['strategy']} dataset {s['path']}: {s['episodes']} episodes, {s['steps']} steps, "
+          f"unsafe {s['unsafe_pct']:.1f} %, collision {s['collision_pct']:.1f} %, "
+          f"mean travel time {s['mean_travel_time']:.2f} s")
+    if args.json:
+        write_json(args.json, s)
     return 0
 
 
-def _add_generate(sub) -> None:
-    from train.generate import DEFAULT_SEED
+def _add_parallel(parser) -> None:
+    parser.add_argument("--workers", type=positive_int, default=1,
+                        help="processes, or CPUs of a local Ray instance; the result does not depend on it (default: 1)")
+    parser.add_argument("--backend", choices=BACKENDS, default="process",
+                        help="a local process pool or Ray tasks (the ray extra); the same result (default: process)")
+    parser.add_argument("--ray-address", metavar="ADDRESS",
+                        help="with --backend ray, a running Ray cluster (e.g. auto, or ray://HOST:10001)")
 
+
+def _check_backend(args: argparse.Namespace) -> None:
+    if args.ray_address is not None and args.backend != "ray":
+        raise ValueError("--ray-address is for --backend ray")
+
+
+def _add_generate(sub) -> None:
     gen = sub.add_parser("generate", help="generate a dataset of episodes for the AIS model (resumable)")
-    gen.add_argument("--strategy", required=True, choices=["safe", "exploratory"],
+    gen.add_argument("--strategy", required=True, choices=STRATEGIES,
                      help="safe: MPC against an online IRL estimate; exploratory: the CAV as a random IRL driver")
-    gen.add_argument("--episodes", type=int, default=2000, help="number of episodes (default: 2000)")
-    gen.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"episode e is reset(seed=SEED + e) (default: {DEFAULT_SEED})")
-    gen.add_argument("--workers", type=int, default=1, help="processes; the result does not depend on it (default: 1)")
+    gen.add_argument("--episodes", type=positive_int, default=2000, help="number of episodes (default: 2000)")
+    gen.add_argument("--seed", type=non_negative_int, default=DEFAULT_SEED,
+                     help=f"episode e is reset(seed=SEED + e) (default: {DEFAULT_SEED})")
+    _add_parallel(gen)
     gen.add_argument("--out", required=True, help="dataset directory; an unfinished one with the same options resumes")
-    gen.add_argument("--chunk-size", type=int, default=100, help="episodes per chunk file (default: 100)")
-    gen.add_argument("--rho", type=float, default=1.0, help="look-ahead of the safe strategy's MPC, s (default: 1.0)")
+    gen.add_argument("--chunk-size", type=positive_int, default=100, help="episodes per chunk file (default: 100)")
+    gen.add_argument("--rho", type=rho_value, default=1.0, help="the safe strategy's " + RHO_HELP + " (default: 1.0)")
     for name, unit in (("log10-w1", ""), ("log10-w2", ""), ("v-ref", " (m/s)")):
-        gen.add_argument(f"--{name}", nargs=2, type=float, metavar=("LOW", "HIGH"),
+        gen.add_argument(f"--{name}", nargs=2, type=finite_float, metavar=("LOW", "HIGH"),
                          help=f"range of the HDV drivers' {name.replace('-', '_')}{unit}")
     for name, unit in (("z1", "m"), ("v1", "m/s"), ("z2", "m"), ("v2", "m/s")):
-        gen.add_argument(f"--{name}", dest=f"init_{name}", nargs=2, type=float, metavar=("LOW", "HIGH"),
+        gen.add_argument(f"--{name}", dest=f"init_{name}", nargs=2, type=finite_float, metavar=("LOW", "HIGH"),
                          help=f"range of the initial {name} ({unit})")
     gen.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
     gen.set_defaults(run=_generate)
 
 
+# -- the AIS model -------------------------------------------------------------------------------
 def _train_ais(args: argparse.Namespace) -> int:
-    from train.ais_training import train_from_dataset
+    from train.ais_training import check_checkpoint_path, train_from_dataset
 
+    check_checkpoint_path(args.out)
     s = train_from_dataset(args.dataset, args.preset, args.out, epochs=args.epochs, seed=args.seed,
-                           condition_on_plan=args.condition_on_plan, patience=args.patience, log_dir=args.tensorboard,
-                           horizon=args.horizon)
+                           condition_on_plan=args.condition_on_plan, patience=args.patience,
+                           log_dir=args.tensorboard, horizon=args.horizon)
     print(f"{args.preset} AIS model ({s['parameters']} parameters) on {s['strategy']} data: {s['epochs']} epochs in "
           f"{s['train_seconds']:.0f} s; validation RMSE {s['best_val_rmse']:.4f} m, test RMSE {s['test_rmse']:.4f} m")
     print(f"checkpoint: {args.out}")
@@ -118,47 +229,56 @@ def _train_ais(args: argparse.Namespace) -> int:
 
 def _evaluate_ais(args: argparse.Namespace) -> int:
     from evaluate.ais_eval import evaluate_ais
-    from evaluate.io import write_json
 
-    r = evaluate_ais(args.model, args.dataset, args.figure, floor_samples=args.floor_samples)
-    print(f"{r['model']} ({r['preset']}) on {r['dataset']}, {r['split']}: {r['episodes']} episodes, RMSE {r['rmse']:.4f} m")
+    name = Path(args.model).stem if args.model not in AIS_MODELS else args.model
+    figure = check_output_file(args.figure or Path(args.out) / f"{name}_on_{Path(args.dataset).name}.png", "--figure")
+    if args.json:
+        check_output_file(args.json, "--json")
+    r = evaluate_ais(args.model, args.dataset, figure, floor_samples=args.floor_samples)
+    print(f"{r['model']} ({r['preset']}) on {r['dataset']}, {r['split']}: {r['episodes']} episodes, "
+          f"RMSE {r['rmse']:.4f} m")
     print("  per horizon step (m): " + " ".join(f"{x:.3f}" for x in r["rmse_per_step"]))
     print(f"  without the predictions at t = 0 (no HDV action seen yet): {r['rmse_after_first_step']:.4f} m")
-    print("  of the predictions made at t = 0, 1, 2, ... steps (m): " + " ".join(f"{x:.3f}" for x in r["rmse_per_time"][:8]))
+    print("  of the predictions made at t = 0, 1, 2, ... steps (m): "
+          + " ".join(f"{x:.3f}" for x in r["rmse_per_time"][:8]))
     if args.floor_samples:
-        print(f"  floor, a predictor perfect but at t = 0 ({args.floor_samples} drivers an episode): {r['rmse_floor']:.4f} m")
-    if args.figure:
-        print(f"figure: {args.figure}")
+        print(f"  floor, a predictor perfect but at t = 0 ({args.floor_samples} drivers an episode): "
+              f"{r['rmse_floor']:.4f} m")
+    print(f"figure: {figure}")
     if args.json:
         write_json(args.json, r)
     return 0
 
 
 def _add_ais(sub) -> None:
-    from agents.shipped import AIS_MODELS
-
     tr = sub.add_parser("train-ais", help="train the AIS world model on a generated dataset")
     tr.add_argument("--dataset", required=True, help="dataset directory (merge-ramp generate)")
     tr.add_argument("--preset", default="paper", choices=["paper", "default"], help="model sizes (default: paper)")
     tr.add_argument("--out", required=True, help="checkpoint path (.pt)")
-    tr.add_argument("--epochs", type=int, default=300, help="most epochs; early stopping on validation RMSE (default: 300)")
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--patience", type=int, default=30, help="epochs without a better validation RMSE before stopping (default: 30)")
+    tr.add_argument("--epochs", type=positive_int, default=300,
+                    help="most epochs; early stopping on validation RMSE (default: 300)")
+    tr.add_argument("--seed", type=non_negative_int, default=0)
+    tr.add_argument("--patience", type=positive_int, default=30,
+                    help="epochs without a better validation RMSE before stopping (default: 30)")
     tr.add_argument("--condition-on-plan", action="store_true",
                     help="give the decoder the CAV's H planned actions instead of its first one")
     tr.add_argument("--tensorboard", metavar="DIR", help="write TensorBoard logs to DIR (needs tensorboard)")
-    tr.add_argument("--horizon", type=int, help="predicted steps H, for an MPC of that horizon (default: the preset's 10)")
+    tr.add_argument("--horizon", type=positive_int,
+                    help="predicted steps H, for an MPC of that horizon (default: the preset's 10)")
     tr.set_defaults(run=_train_ais)
     ev = sub.add_parser("evaluate-ais", help="RMSE of an AIS model's HDV predictions on held-out episodes")
-    ev.add_argument("--model", required=True, help=f"checkpoint path, or a shipped model: {', '.join(sorted(AIS_MODELS))}")
+    ev.add_argument("--model", required=True, type=non_empty,
+                    help=f"checkpoint path, or a shipped model: {', '.join(sorted(AIS_MODELS))}")
     ev.add_argument("--dataset", required=True, help="dataset directory")
-    ev.add_argument("--figure", default="ais_predictions.png", help="Fig. 3-style figure (default: ais_predictions.png)")
+    ev.add_argument("--out", default="ais-eval", help="directory of the Fig. 3-style figure (default: ais-eval)")
+    ev.add_argument("--figure", help="figure path instead")
     ev.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
-    ev.add_argument("--floor-samples", type=int, default=0, metavar="K",
+    ev.add_argument("--floor-samples", type=non_negative_int, default=0, metavar="K",
                     help="also the RMSE floor set by the first step, from K drivers an episode (0: skip; 32 is enough)")
     ev.set_defaults(run=_evaluate_ais)
 
 
+# -- stable-baselines3 ---------------------------------------------------------------------------
 def _train_sb3(args: argparse.Namespace) -> int:
     from train.sb3_training import train_sb3
 
@@ -167,33 +287,35 @@ def _train_sb3(args: argparse.Namespace) -> int:
     last = s["curve"][-1] if s["curve"] else {}
     print(f"{args.algo.upper()}: {args.timesteps} steps in {s['train_seconds']:.0f} s; last evaluation: "
           f"return {last.get('mean_return', float('nan')):.1f}, unsafe {last.get('unsafe_pct', float('nan')):.0f} %")
-    print(f"model: {args.out}/model.zip, learning curve: {args.out}/curve.png")
+    print(f"policy: {args.out}/policy.safetensors, learning curve: {args.out}/curve.png")
     return 0
 
 
 def _add_sb3(sub) -> None:
     sb = sub.add_parser("train-sb3", help="train a stable-baselines3 PPO or SAC baseline on MergeRamp-v0")
     sb.add_argument("--algo", required=True, choices=["ppo", "sac"])
-    sb.add_argument("--timesteps", type=int, default=300_000, help="env steps (default: 300000)")
-    sb.add_argument("--n-envs", type=int, default=8, help="parallel envs (default: 8)")
-    sb.add_argument("--seed", type=int, default=0)
-    sb.add_argument("--out", required=True, help="output directory (model.zip, vecnormalize.pkl, curve.png, checkpoints)")
-    sb.add_argument("--eval-every", type=int, default=20_000, help="steps between evaluations and checkpoints")
+    sb.add_argument("--timesteps", type=positive_int, default=300_000, help="env steps (default: 300000)")
+    sb.add_argument("--n-envs", type=positive_int, default=8, help="parallel envs (default: 8)")
+    sb.add_argument("--seed", type=non_negative_int, default=0)
+    sb.add_argument("--out", required=True, help="output directory (the policy, curve.png, SB3 checkpoints)")
+    sb.add_argument("--eval-every", type=positive_int, default=20_000, help="steps between evaluations and checkpoints")
     sb.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs under OUT/tb (needs tensorboard)")
     sb.set_defaults(run=_train_sb3)
 
 
+# -- benchmark and closed loop -------------------------------------------------------------------
 def _benchmark(args: argparse.Namespace) -> int:
-    from evaluate.benchmark import benchmark, markdown_table
-    from evaluate.io import write_json
-
-    summary = benchmark(args.agents, args.rho, args.episodes, args.seed, args.workers, args.out, check_ipopt=args.check_ipopt,
-                        backend=args.backend, ray_address=args.ray_address)
+    _check_backend(args)
+    if args.json:
+        check_output_file(args.json, "--json")
+    summary = benchmark(args.agents, args.rho, args.episodes, args.seed, args.workers, args.out,
+                        check_ipopt=args.check_ipopt, backend=args.backend, ray_address=args.ray_address)
     print(markdown_table(summary["rows"]))
     check = summary.get("ipopt_check")
     if check and "skipped" not in check:
         print(f"IPOPT loop on {check['episodes']} episodes of {check['agent']} rho={check['rho']}: "
-              f"{check['same_outcomes']}/{check['episodes']} same outcomes, {check['speed_ratio']:.1f}x slower than the batched path")
+              f"{check['same_outcomes']}/{check['episodes']} same outcomes, "
+              f"{check['speed_ratio']:.1f}x slower than the batched path")
     print(f"{args.episodes} episodes a row in {summary['seconds']:.0f} s; table, records and figures in {args.out}/")
     if args.json:
         write_json(args.json, summary)
@@ -201,42 +323,69 @@ def _benchmark(args: argparse.Namespace) -> int:
 
 
 def _add_benchmark(sub) -> None:
-    from evaluate.benchmark import DEFAULT_AGENTS
-
     b = sub.add_parser("benchmark", help="every agent on common episodes: the paper's Table I and more")
-    b.add_argument("--agents", nargs="+", default=list(DEFAULT_AGENTS), help="registered agents (default: all rows)")
-    b.add_argument("--rho", nargs="+", type=float, default=[0.6, 0.8, 1.0], help="rho of the MPC agents (default: 0.6 0.8 1.0)")
-    b.add_argument("--episodes", type=int, default=100, help="episodes a row (default: 100; the paper used 5000)")
-    b.add_argument("--seed", type=int, default=0, help="episode i is reset(seed=SEED + i) (default: 0)")
-    b.add_argument("--workers", type=int, default=1,
-                   help="processes, or CPUs of a local Ray instance; the table does not depend on it (default: 1)")
-    b.add_argument("--backend", choices=["process", "ray"], default="process",
-                   help="run chunks in a local process pool or as Ray tasks (the ray extra); same table (default: process)")
-    b.add_argument("--ray-address", metavar="ADDRESS",
-                   help="with --backend ray, a running Ray cluster (e.g. auto, or ray://HOST:10001); default: start a local one")
+    b.add_argument("--agents", nargs="+", choices=available_agents(), default=benchmark_agents(), metavar="AGENT",
+                   help=f"registered agents (default: {' '.join(benchmark_agents())})")
+    b.add_argument("--rho", nargs="+", type=rho_value, default=[0.6, 0.8, 1.0],
+                   help=RHO_HELP + "; a row per value for the MPC agents (default: 0.6 0.8 1.0)")
+    b.add_argument("--episodes", type=positive_int, default=100, help="episodes a row (default: 100; the paper used 5000)")
+    b.add_argument("--seed", type=non_negative_int, default=0, help="episode i is reset(seed=SEED + i) (default: 0)")
+    _add_parallel(b)
     b.add_argument("--out", default="benchmark", help="output directory; a rerun resumes it (default: benchmark)")
-    b.add_argument("--check-ipopt", type=int, default=0, metavar="N",
+    b.add_argument("--check-ipopt", type=non_negative_int, default=0, metavar="N",
                    help="also run N episodes of the first MPC row through the per-episode IPOPT loop and compare")
     b.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
     b.set_defaults(run=_benchmark)
 
 
-def _ngsim(args: argparse.Namespace) -> int:
-    from evaluate.io import write_json
-    from evaluate.ngsim_validation import validate_ngsim
-    from train.ngsim_fixture import fixture_files
+def _closed_loop(args: argparse.Namespace) -> int:
+    if args.json:
+        check_output_file(args.json, "--json")
+    if args.model is not None and not any(agent_spec(a).takes_model for a in args.agents):
+        raise ValueError("--model is for the AIS agents, and none is among --agents")
+    result = closed_loop(args.agents, args.rho, args.episodes, args.seed, args.solver, args.horizon, args.model,
+                         args.n_envs, report=lambda line: print(line, flush=True))
+    if args.json:
+        write_json(args.json, result)
+    return 0
 
-    args.data = args.data or fixture_files()
-    s = validate_ngsim(args.data, args.out, epochs=args.epochs, patience=args.patience, seed=args.seed,
+
+def _add_closed_loop(sub) -> None:
+    c = sub.add_parser("closed-loop", help="agents on the same seeded episodes, with each unsafe episode's closest approach")
+    c.add_argument("--agents", nargs="+", choices=available_agents(), default=["mpc-cv", "mpc-oracle", "idm"],
+                   metavar="AGENT", help="registered agents (default: mpc-cv mpc-oracle idm)")
+    c.add_argument("--rho", nargs="+", type=rho_value, default=[0.6, 1.0], help=RHO_HELP + " (default: 0.6 1.0)")
+    c.add_argument("--episodes", type=positive_int, default=1000, help="episodes a row (default: 1000)")
+    c.add_argument("--seed", type=non_negative_int, default=0, help="episode i is reset(seed=SEED + i) (default: 0)")
+    c.add_argument("--solver", default="auto", choices=["auto", "ipopt", "sqp", "batched"],
+                   help="the MPC solver (auto: SQP for one episode, batched for a batch)")
+    c.add_argument("--horizon", type=positive_int,
+                   help="the MPC horizon, steps (default: the paper's 10; an AIS agent's: its model's)")
+    c.add_argument("--model", type=non_empty, help="the AIS agents' model: a shipped name (e.g. safe-h20) or a checkpoint")
+    c.add_argument("--n-envs", type=positive_int, default=250, help="episodes stepped together (default: 250)")
+    c.add_argument("--json", metavar="PATH", help="also write the results as JSON")
+    c.set_defaults(run=_closed_loop)
+
+
+# -- NGSIM ---------------------------------------------------------------------------------------
+def _ngsim(args: argparse.Namespace) -> int:
+    from evaluate.ngsim_validation import validate_ngsim
+    from train.ngsim.fixture import fixture_files
+
+    OutputDir(args.out, "ngsim")  # checked before the data is read
+    if args.json:
+        check_output_file(args.json, "--json")
+    data = args.data or fixture_files()
+    s = validate_ngsim(data, args.out, epochs=args.epochs, patience=args.patience, seed=args.seed,
                        location=None if args.location == "all" else args.location, ramp_lane=args.ramp_lane,
                        target_lane=args.target_lane)
-    t, b = s["test"], s["baseline"]
-    r = s["report"]
-    print(f"{s['mergers']} mergers in {len(args.data)} file(s) ({r['rows_read']} rows, {r['duplicates_dropped']} duplicates "
-          f"dropped; of {r['candidates']} tracks from the ramp lane to the target lane, {r['without_neighbours']} had no lead "
-          f"or lag and {r['too_short']} too few common frames); split {s['split']}")
+    t, b, r = s["test"], s["baseline"], s["report"]
+    print(f"{s['mergers']} mergers in {len(data)} file(s) ({r['rows_read']} rows, {r['duplicates_dropped']} duplicates "
+          f"dropped; of {r['candidates']} tracks from the ramp lane to the target lane, {r['without_neighbours']} had no "
+          f"lead or lag and {r['too_short']} too few common frames); split {s['split']}")
     print(f"test RMSE: lateral {t['rmse_lateral']:.3f} m (train-mean baseline {b['rmse_lateral_train_mean']:.3f}), "
-          f"longitudinal {t['rmse_longitudinal']:.3f} m (constant velocity {b['rmse_longitudinal_constant_velocity']:.3f})")
+          f"longitudinal {t['rmse_longitudinal']:.3f} m "
+          f"(constant velocity {b['rmse_longitudinal_constant_velocity']:.3f})")
     for v in t["vehicles"]:
         print(f"  vehicle {v['ramp_id']} ({v['frames']} frames): lateral {v['rmse_lateral']:.3f} m, "
               f"longitudinal {v['rmse_longitudinal']:.3f} m")
@@ -255,39 +404,22 @@ def _add_ngsim(sub) -> None:
     n.add_argument("--location", default="i-80", help="CSV rows of this Location only, or 'all' (default: i-80)")
     n.add_argument("--ramp-lane", type=int, default=7, help="Lane_ID of the on-ramp (default: 7, I-80's)")
     n.add_argument("--target-lane", type=int, default=6, help="Lane_ID the ramp merges into (default: 6, I-80's)")
-    n.add_argument("--epochs", type=int, default=300, help="most epochs; early stopping on validation RMSE (default: 300)")
-    n.add_argument("--patience", type=int, default=30, help="epochs without a better validation RMSE before stopping (default: 30)")
-    n.add_argument("--seed", type=int, default=0, help="the vehicle split and the training (default: 0)")
+    n.add_argument("--epochs", type=positive_int, default=300,
+                   help="most epochs; early stopping on validation RMSE (default: 300)")
+    n.add_argument("--patience", type=positive_int, default=30,
+                   help="epochs without a better validation RMSE before stopping (default: 30)")
+    n.add_argument("--seed", type=non_negative_int, default=0, help="the vehicle split and the training (default: 0)")
     n.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
     n.set_defaults(run=_ngsim)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from agents import available_agents
-    from merge_env.driver import PRESETS
-
-    parser = argparse.ArgumentParser(prog="merge-ramp", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    sim = sub.add_parser("simulate", help="run one episode and plot it (the paper's Fig. 4-5 style)")
-    sim.add_argument("--agent", default="idm", choices=available_agents(), help="CAV policy (default: idm)")
-    group = sim.add_mutually_exclusive_group()
-    group.add_argument("--driver", choices=sorted(PRESETS), help="HDV driver preset (default: sampled from the seed)")
-    group.add_argument("--weights", nargs=3, type=float, metavar=("W1", "W2", "V_REF"),
-                       help="HDV driver weights and desired speed (m/s); w3 = 1e3")
-    sim.add_argument("--state", nargs=4, type=float, metavar=("Z1", "V1", "Z2", "V2"),
-                     help="initial state, m and m/s (default: sampled from the seed)")
-    sim.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
-    sim.add_argument("--rho", type=float, help="an MPC agent's look-ahead rho, s (default: 1.0)")
-    sim.add_argument("--horizon", type=int, help="an MPC agent's horizon, steps (default: 10; an AIS agent's: its model's)")
-    sim.add_argument("--model", help="an AIS agent's model: a shipped name (e.g. safe-h20) or a checkpoint")
-    sim.add_argument("--figure", default="simulate.png", help="figure path (default: simulate.png)")
-    sim.add_argument("--json", metavar="PATH", help="also write the metrics as JSON")
-    sim.set_defaults(run=_simulate)
-    _add_generate(sub)
-    _add_ais(sub)
-    _add_sb3(sub)
-    _add_benchmark(sub)
-    _add_ngsim(sub)
+    parser = _Parser(prog="merge-ramp", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"merge-ramp {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for add in (_add_simulate, _add_generate, _add_ais, _add_sb3, _add_benchmark, _add_closed_loop, _add_ngsim):
+        add(sub)
     return parser
 
 
@@ -295,10 +427,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``merge-ramp`` console script."""
     args = build_parser().parse_args(argv)
     allocator.keep_freed_memory()
+    prog = f"merge-ramp {args.command}"
     try:
-        return args.run(args)
-    except ValueError as err:  # invalid input named by the library: report it without a traceback
-        print(f"merge-ramp {args.command}: error: {err}", file=sys.stderr)
+        with stop_on_signals():
+            return args.run(args)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; rerun the same command to resume", file=sys.stderr)
+        return INTERRUPTED
+    except Exception as err:  # one line for the user; --debug for the traceback
+        if args.debug:
+            traceback.print_exc()
+        named = isinstance(err, ValueError)  # the library's errors name what is wrong
+        text = str(err) if named else f"{type(err).__name__}: {err}"
+        hint = "" if args.debug or named else " (rerun with --debug for the traceback)"
+        print(f"{prog}: error: {text.splitlines()[0] if text else type(err).__name__}{hint}", file=sys.stderr)
         return 2
 
 

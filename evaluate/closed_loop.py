@@ -1,6 +1,5 @@
-"""Closed-loop figures: agents side by side on the same seeded episodes.
-
-    python -m evaluate.closed_loop --agents mpc-cv mpc-oracle idm --rho 0.6 1.0 --episodes 1000 --json out.json
+"""Closed-loop figures: agents side by side on the same seeded episodes, with every unsafe
+episode's closest approach (``merge-ramp closed-loop``).
 
 Episode ``i`` is ``reset(seed=seed + i)`` for every agent and every rho, so rows differ only by
 the controller (common random numbers).  Episodes run in a vector env, ``--n-envs`` at a time;
@@ -9,16 +8,13 @@ the results do not depend on that number.
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 
-from agents import load_agent
-from evaluate import allocator
-from evaluate.benchmark import AIS_AGENTS, rows_of
-from evaluate.io import write_json
-from evaluate.rollouts import RolloutHooks, run_vectorised
+from agents import agent_spec, load_agent
+from evaluate.benchmark import rows_of
+from train.rollouts import RolloutHooks, run_vectorised
 from merge_env.config import default_config
 from merge_env.metrics import conflict_distance
 
@@ -79,38 +75,29 @@ def evaluate_agent(name: str, episodes: int, seed: int = 0, n_envs: int = 250, *
     }
 
 
-def main() -> None:
-    allocator.keep_freed_memory()
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--agents", nargs="+", default=["mpc-cv", "mpc-oracle", "idm"])
-    parser.add_argument("--rho", nargs="+", type=float, default=[0.6, 1.0])
-    parser.add_argument("--episodes", type=int, default=1000)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--solver", default="auto", help="ipopt, sqp, batched, or auto (batched for a batch)")
-    parser.add_argument("--horizon", type=int, help="MPC horizon, steps (default: the paper's 10; an AIS agent's: its model's)")
-    parser.add_argument("--model", help="the AIS agents' model: a shipped name (e.g. safe-h20) or a checkpoint")
-    parser.add_argument("--n-envs", type=int, default=250, help="episodes stepped together")
-    parser.add_argument("--json", metavar="PATH")
-    args = parser.parse_args()
+def closed_loop(agents, rhos, episodes: int = 1000, seed: int = 0, solver: str = "auto", horizon: int | None = None,
+                model: str | None = None, n_envs: int = 250, report=print) -> dict:
+    """:func:`evaluate_agent` for every (agent, rho) row; ``report(line)`` receives a line per row
+    and per kind of unsafe episode as each row finishes.
+
+    Args:
+        horizon: the MPC agents' horizon, steps (``None``: the default, or an AIS agent's model's).
+        model: the AIS agents' model (a shipped name or a checkpoint).
+    """
     results = []
-    for name, rho in rows_of(args.agents, args.rho):  # every rho for the MPC agents, once for the rest
-        kwargs = {} if rho is None else {"rho": rho, "solver": args.solver}
-        if rho is not None and args.horizon is not None:
-            kwargs["horizon"] = args.horizon
-        if args.model is not None and name in AIS_AGENTS:
-            kwargs["model"] = args.model
-        results.append(evaluate_agent(name, args.episodes, args.seed, args.n_envs, **kwargs))
-        r = results[-1]
-        print(f"{name:12s} rho={rho!s:4s} unsafe {r['unsafe_pct']:5.1f} %  collision {r['collision_pct']:5.1f} %  "
-              f"travel {r['mean_travel_time']:6.2f} s  energy {r['mean_energy']:6.2f}  fallbacks {r['fallbacks']}  "
-              f"({r['seconds']:.0f} s)", flush=True)
+    for name, rho in rows_of(agents, rhos):
+        kwargs = {} if rho is None else {"rho": rho, "solver": solver}
+        if rho is not None and horizon is not None:
+            kwargs["horizon"] = horizon
+        if model is not None and agent_spec(name).takes_model:
+            kwargs["model"] = model
+        r = evaluate_agent(name, episodes, seed, n_envs, **kwargs)
+        results.append(r)
+        report(f"{name:12s} rho={rho!s:4s} unsafe {r['unsafe_pct']:5.1f} %  collision {r['collision_pct']:5.1f} %  "
+               f"travel {r['mean_travel_time']:6.2f} s  energy {r['mean_energy']:6.2f}  fallbacks {r['fallbacks']}  "
+               f"({r['seconds']:.0f} s)")
         for kind in ("hdv_stopped", "hdv_behind", "cav_behind"):
             seeds = [u["seed"] for u in r["unsafe_episodes"] if u["kind"] == kind]
             if seeds:
-                print(f"    unsafe, {kind}: seeds {seeds}")
-    if args.json:
-        write_json(args.json, {"seed": args.seed, "episodes": args.episodes, "results": results})
-
-
-if __name__ == "__main__":
-    main()
+                report(f"    unsafe, {kind}: seeds {seeds}")
+    return {"seed": seed, "episodes": episodes, "results": results}

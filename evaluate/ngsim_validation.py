@@ -20,11 +20,12 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from evaluate.io import atomic_write, write_json
-from train.ais_model import AISModel, make_config, save_checkpoint
-from train.ais_training import EpisodeBatch, fit, predictions
-from train.ngsim_mergers import RAMP_LANE, TARGET_LANE, Merger, find_mergers
-from train.ngsim_tracks import load_tracks
+from train.jobs.files import atomic_write, save_figure, write_json
+from train.jobs.outputs import OutputDir
+from agents.ais_model import AISModel, make_config
+from train.ais_training import EpisodeBatch, fit, predictions, save_checkpoint
+from train.ngsim.mergers import RAMP_LANE, TARGET_LANE, Merger, find_mergers
+from train.ngsim.tracks import load_tracks
 
 OUTPUTS = ("lateral", "longitudinal")
 TEST_FRACTION, VALIDATION_FRACTION = 0.2, 0.1
@@ -104,7 +105,11 @@ def validate_ngsim(paths: Sequence[str | Path], out: str | Path, epochs: int = 3
         The summary: ``mergers`` found, the cleaning ``report``, ``test`` RMSEs overall and per
         vehicle (m), the ``baseline`` RMSEs and the training figures.
     """
-    out = Path(out)
+    with OutputDir(out, "ngsim") as out:
+        return _validate(paths, out, epochs, patience, seed, location, ramp_lane, target_lane, progress)
+
+
+def _validate(paths, out: Path, epochs, patience, seed, location, ramp_lane, target_lane, progress) -> dict[str, Any]:
     tracks = load_tracks(paths, location)
     counts: dict = {}
     mergers = find_mergers(tracks, ramp_lane, target_lane, counts=counts)
@@ -127,8 +132,6 @@ def validate_ngsim(paths: Sequence[str | Path], out: str | Path, epochs: int = 3
     }
     save_checkpoint(model, out / "model.pt", "ngsim", {k: summary[k] for k in ("mergers", "split", "seed", "lateral_reference_m")})
     _write_mergers_csv(out / "mergers.csv", mergers, split, {id(m): v for m, v in zip(parts["test"], test["vehicles"])})
-    from evaluate.plots import save_figure
-
     save_figure(prediction_figure(parts["test"][:3], predicted[:3], lateral_reference, config.dt), out / "ngsim_predictions.png")
     write_json(out / "summary.json", summary)
     return summary

@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from evaluate.io import atomic_write
-from evaluate.simulate import EpisodeRecord
+from train.rollouts import EpisodeRecord
 from merge_env.config import MergeRampConfig
 from merge_env.metrics import conflict_distance
 
@@ -41,9 +37,3 @@ def episode_figure(record: EpisodeRecord, config: MergeRampConfig, title: str = 
     if title:
         fig.suptitle(title, fontsize=10)
     return fig
-
-
-def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = 120) -> Path:
-    """Save ``fig`` atomically; the format follows the file name's suffix."""
-    fmt = Path(path).suffix.lstrip(".") or "png"
-    return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt))

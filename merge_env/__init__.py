@@ -1,19 +1,21 @@
 """merge_env: the on-ramp merging scenario and the ``MergeRamp-v0`` Gymnasium environment.
 
-Importing the package registers ``MergeRamp-v0``; the ``gymnasium.envs`` entry point registers it
-too, so ``gymnasium.make("MergeRamp-v0")`` works in a fresh process (a spawned worker, say).
+``import merge_env`` registers ``MergeRamp-v0``.  A process that has not imported it (a spawned
+worker, say) gets the env with ``gymnasium.make("merge_env:MergeRamp-v0")``, which imports the
+module first; ``gymnasium.register_envs(merge_env)`` marks the import as used for linters.
 """
 
 from __future__ import annotations
 
 from merge_env.config import ConfigError, MergeRampConfig, RewardConfig, default_config, make_config
 from merge_env.driver import PRESETS, Driver, DriverDistribution, DriverModel, preset
+from merge_env.env import MergeRampEnv
 from merge_env.registration import ENV_ID, register_envs
+from merge_env.vector_env import MergeRampVectorEnv
+
+__version__ = "0.2.0"
 
 register_envs()
-
-from merge_env.env import MergeRampEnv  # noqa: E402
-from merge_env.vector_env import MergeRampVectorEnv  # noqa: E402
 
 __all__ = [
     "ENV_ID",
@@ -26,6 +28,7 @@ __all__ = [
     "MergeRampVectorEnv",
     "PRESETS",
     "RewardConfig",
+    "__version__",
     "default_config",
     "make_config",
     "preset",

@@ -16,13 +16,21 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Mapping
+from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
 from merge_env.backend import NUMPY
 from merge_env.cubic import extreme_real_roots
 from merge_env.dynamics import feasible_interval
+
+if TYPE_CHECKING:  # config.py imports this module
+    from merge_env.config import MergeRampConfig
+
+
+W3 = 1e3
+"""The conflict weight ``w3`` that normalises the other two: a driver's style is its ``w1``, ``w2``
+and ``v_ref`` at this ``w3``."""
 
 
 @dataclass(frozen=True)
@@ -32,14 +40,14 @@ class Driver:
     Attributes:
         w1: weight of the acceleration feature, (s^2/m)^2 scale, > 0.
         w2: weight of the speed-tracking feature, > 0.
-        w3: weight of the conflict-distance (log) feature; the model is normalised by w3 = 1e3.
+        w3: weight of the conflict-distance (log) feature (:data:`W3` normalises the model).
         v_ref: desired speed, m/s, >= 0.
     """
 
     w1: float
     w2: float
     v_ref: float
-    w3: float = 1e3
+    w3: float = W3
 
     def __post_init__(self) -> None:
         for name in ("w1", "w2", "w3", "v_ref"):
@@ -100,7 +108,7 @@ class DriverDistribution:
     log10_w1: tuple[float, float] = (-2.0, 2.0)
     log10_w2: tuple[float, float] = (-2.0, 2.0)
     v_ref: tuple[float, float] = (10.0, 16.0)
-    w3: float = 1e3
+    w3: float = W3
 
     @property
     def lows(self) -> tuple[float, float, float]:
@@ -123,6 +131,9 @@ class DriverDistribution:
 class DriverModel:
     """The feature model and its exact minimiser for one kind of vehicle.
 
+    Build it from a scenario with :meth:`for_hdv` (the ramp's human driver) or :meth:`for_cav`
+    (the exploratory CAV); the scenario's config is the one home of these values.
+
     Attributes:
         dt: time step, s.
         z_c: conflict point on both roads, m.
@@ -131,13 +142,25 @@ class DriverModel:
         v_min, v_max: speed bounds of the driven vehicle, m/s (``v_max`` may be ``inf``).
     """
 
-    dt: float = 0.2
-    z_c: float = 70.0
-    eps: float = 1e-3
-    u_min: float = -5.0
-    u_max: float = 3.0
-    v_min: float = 0.0
+    dt: float
+    z_c: float
+    eps: float
+    u_min: float
+    u_max: float
+    v_min: float
     v_max: float = math.inf
+
+    @classmethod
+    def for_hdv(cls, config: MergeRampConfig) -> "DriverModel":
+        """The ramp HDV's model in ``config``: its acceleration bounds, no upper speed bound."""
+        return cls(dt=config.dt, z_c=config.conflict_point, eps=config.eps, u_min=config.hdv_accel[0],
+                   u_max=config.hdv_accel[1], v_min=config.hdv_min_speed)
+
+    @classmethod
+    def for_cav(cls, config: MergeRampConfig) -> "DriverModel":
+        """The model of a CAV that drives like a human (roles swapped), within the CAV's bounds."""
+        return cls(dt=config.dt, z_c=config.conflict_point, eps=config.eps, u_min=config.cav_accel[0],
+                   u_max=config.cav_accel[1], v_min=config.cav_speed[0], v_max=config.cav_speed[1])
 
     def features(self, u, z, v, z_other, v_other, v_ref, xp=NUMPY):
         """``(phi1, phi2, phi3)`` of acceleration ``u`` (m/s^2) in the given state."""

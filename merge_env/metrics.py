@@ -11,6 +11,9 @@ from typing import NamedTuple
 
 from merge_env.backend import NUMPY
 
+METRIC_NAMES = ("min_conflict_distance", "unsafe", "collision", "travel_time", "energy", "jerk_rms", "pet", "order")
+"""The keys of :func:`episode_metrics`, in its order."""
+
 ORDER_NAMES = ("none", "cav_first", "hdv_first")
 """``order`` codes: 0 neither vehicle crossed the conflict point, 1 the CAV first, 2 the HDV first."""
 

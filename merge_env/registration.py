@@ -1,19 +1,21 @@
-"""Registration of MergeRamp-v0 with Gymnasium."""
+"""Registration of MergeRamp-v0 with Gymnasium (done by ``import merge_env``)."""
 
 from __future__ import annotations
 
 import gymnasium as gym
 
+from merge_env.config import default_config
+
 ENV_ID = "MergeRamp-v0"
 
 
 def register_envs() -> None:
-    """Register ``MergeRamp-v0`` (idempotent: also called by the ``gymnasium.envs`` entry point)."""
+    """Register ``MergeRamp-v0`` and its vector env; idempotent."""
     if ENV_ID in gym.registry:
         return
     gym.register(
         id=ENV_ID,
         entry_point="merge_env.env:MergeRampEnv",
         vector_entry_point="merge_env.vector_env:MergeRampVectorEnv",
-        max_episode_steps=200,
+        max_episode_steps=default_config().max_episode_steps,
     )

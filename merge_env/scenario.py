@@ -41,14 +41,7 @@ class Scenario:
 
     def __init__(self, config: MergeRampConfig):
         self.config = config
-        self.hdv = DriverModel(
-            dt=config.dt,
-            z_c=config.conflict_point,
-            eps=config.eps,
-            u_min=config.hdv_accel[0],
-            u_max=config.hdv_accel[1],
-            v_min=config.hdv_min_speed,
-        )
+        self.hdv = DriverModel.for_hdv(config)
         c = config
         d = c.driver_distribution
         self._lows = np.array([c.init_z1[0], c.init_v1[0], c.init_z2[0], c.init_v2[0], *d.lows])

@@ -69,7 +69,7 @@ def test_irl_driver_draws_weights_per_episode_and_accepts_given_ones():
 
 
 def test_mpc_irl_runs_an_episode():
-    from evaluate.simulate import run_episode
+    from train.rollouts import run_episode
 
     env = gym.make("MergeRamp-v0")
     agent = load_agent("mpc-irl", env=env)

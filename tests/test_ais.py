@@ -7,9 +7,10 @@ import torch
 
 from agents import load_agent
 from agents.shipped import AIS_MODELS, load_ais
-from train.ais_model import AISModel, CheckpointError, load_checkpoint, make_config, mmd_surrogate, save_checkpoint
+from agents.ais_model import AISModel, CheckpointError, load_checkpoint, make_config
+from train.ais_training import mmd_surrogate, save_checkpoint
 from train.ais_training import episode_batch, rmse, split_indices, train
-from train.ais_wrapper import AISWorldModelWrapper
+from agents.ais_wrapper import AISWorldModelWrapper
 from train.dataset import load_dataset
 from train.generate import GenerationSpec, generate
 
@@ -128,7 +129,7 @@ def test_shipped_models_load_and_predict(name):
 
 
 def test_impc_ais_agent_runs_an_episode():
-    from evaluate.simulate import run_episode
+    from train.rollouts import run_episode
 
     env = gym.make("MergeRamp-v0")
     agent = load_agent("impc-ais-safe", env=env)

@@ -5,7 +5,7 @@ import platform
 
 import pytest
 
-from evaluate import allocator
+from train.jobs import allocator
 from evaluate.cli import main
 
 

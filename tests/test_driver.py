@@ -7,9 +7,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from merge_env.backend import SCALAR
+from merge_env.config import default_config
 from merge_env.driver import PRESETS, Driver, DriverDistribution, DriverModel, preset
 
-MODEL = DriverModel()
+MODEL = DriverModel.for_hdv(default_config())
 
 
 def cost_derivative(u, z, v, zo, vo, w1, w2, w3, v_ref, m=MODEL):

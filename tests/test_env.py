@@ -47,10 +47,20 @@ def test_both_ids_make_the_env():
         assert env.spec.max_episode_steps == 200
 
 
-def test_fresh_interpreter_finds_the_id_without_importing_merge_env():
-    code = "import gymnasium as gym; e = gym.make('MergeRamp-v0'); print(type(e.unwrapped).__name__)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "MergeRampEnv"
+def _fresh(code: str) -> str:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+
+
+def test_a_fresh_interpreter_gets_the_env_by_module_id_and_no_import_hook_runs():
+    code = ("import gymnasium as gym; print('MergeRamp-v0' in gym.registry); "
+            "e = gym.make('merge_env:MergeRamp-v0'); print(type(e.unwrapped).__name__)")
+    assert _fresh(code).split() == ["False", "MergeRampEnv"]
+
+
+def test_importing_merge_env_registers_and_register_envs_accepts_it():
+    code = ("import gymnasium as gym, merge_env; gym.register_envs(merge_env); "
+            "print(type(gym.make('MergeRamp-v0').unwrapped).__name__, type(gym.make_vec('MergeRamp-v0', 2)).__name__)")
+    assert _fresh(code) == "MergeRampEnv MergeRampVectorEnv"
 
 
 @pytest.mark.parametrize("method", ["spawn", "forkserver"])
@@ -60,7 +70,8 @@ def test_subproc_vec_env_workers(method):
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
-    venv = make_vec_env("MergeRamp-v0", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv,
+    # Spawned workers import nothing of ours: the module-qualified id imports merge_env there.
+    venv = make_vec_env("merge_env:MergeRamp-v0", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv,
                         vec_env_kwargs={"start_method": method})
     try:
         obs = venv.reset()

@@ -6,10 +6,10 @@ from scipy.integrate import quad
 
 from merge_env.scenario import Scenario
 from merge_env.config import default_config
-from train.irl import MaxEntIRL, OnlineIRL, Transitions, driver_to_lam
+from agents.irl import MaxEntIRL, OnlineIRL, Transitions, driver_to_lam
 from train.irl_recovery import observe_drivers
 
-IRL = MaxEntIRL(Scenario(default_config()).hdv)
+IRL = MaxEntIRL.for_hdv(default_config())
 
 
 def _random_steps(n: int, seed: int) -> Transitions:

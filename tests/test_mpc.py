@@ -21,7 +21,7 @@ from agents.mpc_problem import (
 )
 from agents.solvers import CasadiSolver, default_guesses, make_solver
 
-CFG = MPCConfig()
+CFG = MPCConfig.from_env()
 
 
 def _arrays(instances):
@@ -140,9 +140,9 @@ def test_braking_fallback_stays_within_bounds():
 
 def test_config_validation():
     with pytest.raises(ValueError, match="horizon"):
-        MPCConfig(horizon=0)
+        MPCConfig.from_env(horizon=0)
     with pytest.raises(ValueError, match="rho"):
-        MPCConfig(rho=-1.0)
+        MPCConfig.from_env(rho=-1.0)
     with pytest.raises(ValueError, match="unknown MPC solver"):
         make_solver("newton", CFG)
 
@@ -216,7 +216,7 @@ def test_oracle_predictor_is_exact():
 
 
 def test_closed_loop_oracle_has_no_collision():
-    from evaluate.rollouts import run_vectorised
+    from train.rollouts import run_vectorised
     from merge_env.config import default_config
 
     agents = []
@@ -231,7 +231,7 @@ def test_closed_loop_oracle_has_no_collision():
 
 
 def test_vector_and_single_env_paths_give_the_same_episodes():
-    from evaluate.rollouts import run_sequential, run_vectorised
+    from train.rollouts import run_sequential, run_vectorised
     from merge_env.config import default_config
 
     seeds = range(20, 26)
@@ -244,7 +244,7 @@ def test_vector_and_single_env_paths_give_the_same_episodes():
 
 def test_closed_loop_reports_each_unsafe_episodes_closest_approach():
     from evaluate.closed_loop import evaluate_agent
-    from evaluate.simulate import run_episode
+    from train.rollouts import run_episode
     from merge_env.metrics import conflict_distance
 
     result = evaluate_agent("idm", episodes=40, n_envs=8)

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from evaluate.cli import main
-from train.ngsim_fixture import FIXTURE_DIR, fixture_files, generate_fixture
-from train.ngsim_format import COLUMN, NGSIMFormatError, format_csv, format_raw, read_csv, read_ngsim, read_raw
-from train.ngsim_mergers import find_mergers
-from train.ngsim_tracks import FOOT, central_difference, load_tracks, smooth
+from train.ngsim.fixture import FIXTURE_DIR, fixture_files, generate_fixture
+from train.ngsim.format import COLUMN, NGSIMFormatError, format_csv, format_raw, read_csv, read_ngsim, read_raw
+from train.ngsim.mergers import find_mergers
+from train.ngsim.tracks import FOOT, central_difference, load_tracks, smooth
 
 MANIFEST = json.loads((FIXTURE_DIR / "fixture.json").read_text())
 
@@ -142,7 +142,7 @@ def test_the_pipeline_trains_and_reports_finite_rmses(tmp_path):
     assert len(values) == 8 and all(np.isfinite(values))
     for name in ("model.pt", "mergers.csv", "ngsim_predictions.png", "summary.json"):
         assert (out / name).stat().st_size > 0
-    from train.ais_model import load_checkpoint
+    from agents.ais_model import load_checkpoint
 
     model, meta = load_checkpoint(out / "model.pt")
     assert meta["preset"] == "ngsim" and model.config.state_dim == 24 and model.config.outputs == 2

@@ -12,14 +12,17 @@ from __future__ import annotations
 import copy
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from train.ais_model import AISConfig, AISModel, mmd_surrogate
-from train.dataset import Dataset
+from agents.ais_model import AISConfig, AISModel, CheckpointError, checkpoint_bytes, load_checkpoint, make_config
+from train.dataset import Dataset, fingerprint, load_dataset
+from train.jobs.files import atomic_write
+from train.jobs.outputs import OutputError, check_output_file
 
 SPLITS = {"test": 8, "validation": 9}
 
@@ -37,6 +40,32 @@ class EpisodeBatch:
 
     def take(self, idx) -> "EpisodeBatch":
         return EpisodeBatch(self.obs[idx], self.actions[idx], self.targets[idx], self.mask[idx])
+
+
+def mmd_surrogate(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """The loss of eq. 10: ``mean of (x_hat - 2 x_ref) . x_hat``, which is the MSE minus ``mean x_ref^2``."""
+    terms = (prediction - 2.0 * target) * prediction
+    if mask is None:
+        return terms.mean()
+    return (terms * mask).sum() / mask.sum().clamp(min=1)
+
+
+def save_checkpoint(model: AISModel, path: str | Path, preset: str, extra: dict[str, Any]) -> Path:
+    """Write ``model``'s checkpoint (:func:`agents.ais_model.checkpoint_bytes`) atomically."""
+    data = checkpoint_bytes(model, preset, extra)
+    return atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
+
+
+def check_checkpoint_path(path: str | Path) -> Path:
+    """Refuse, before training, a checkpoint path that cannot be written or that would replace a
+    file other than an AIS checkpoint."""
+    path = check_output_file(path, "--out")
+    if path.exists():
+        try:
+            load_checkpoint(path)
+        except CheckpointError:
+            raise OutputError(f"--out {path} exists and is not an AIS checkpoint; choose another path") from None
+    return path
 
 
 def split_indices(data: Dataset, split: str) -> np.ndarray:
@@ -200,9 +229,7 @@ def train_from_dataset(dataset: str, preset: str, out: str, epochs: int = 300, s
     Returns the summary written into the checkpoint: training figures, the test-split RMSE and
     the dataset's fingerprint.
     """
-    from train.ais_model import fingerprint, make_config, save_checkpoint
-    from train.dataset import load_dataset
-
+    check_checkpoint_path(out)
     data = load_dataset(dataset)
     overrides = {"condition_on_plan": True} if condition_on_plan else {}
     if horizon is not None:

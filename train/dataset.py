@@ -158,3 +158,9 @@ def load_dataset(path: str | Path, allow_partial: bool = False) -> Dataset:
     episodes = {k: np.concatenate([p[k] for p in parts]) for k in episode_keys}
     lengths = np.concatenate([np.diff(p["offsets"]) for p in parts])
     return Dataset(manifest, steps, episodes, np.concatenate([[0], np.cumsum(lengths)]))
+
+
+def fingerprint(manifest: dict[str, Any]) -> str:
+    """A dataset's identity: the hash of its spec and chunk checksums."""
+    text = repr((manifest.get("spec"), sorted(manifest.get("chunks", {}).items())))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]

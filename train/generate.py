@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from concurrent.futures import as_completed
+import contextlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,9 +26,10 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from evaluate.io import atomic_write, write_json
-from evaluate.rollouts import RolloutHooks, run_vectorised
-from evaluate.workers import single_threaded_pool
+from train.jobs.files import atomic_write, write_json
+from train.rollouts import RolloutHooks, run_vectorised
+from train.jobs.executor import run_tasks
+from train.jobs.outputs import OutputDir
 from merge_env.config import MergeRampConfig, make_config
 from train.dataset import (
     FORMAT,
@@ -94,26 +95,30 @@ class GenerationInterrupted(RuntimeError):
 
 
 def generate(spec: GenerationSpec, out: str | Path, workers: int = 1, progress: bool = True,
-             stop_after: int | None = None) -> dict[str, Any]:
+             stop_after: int | None = None, backend: str = "process", ray_address: str | None = None) -> dict[str, Any]:
     """Generate (or finish generating) the dataset ``spec`` in directory ``out``; returns its summary.
 
     Args:
-        workers: processes making chunks in parallel (results do not depend on it).
+        workers: processes (or local Ray CPUs) making chunks in parallel; the bytes do not depend on it.
         stop_after: stop with :class:`GenerationInterrupted` after this many new chunks.
+        backend, ray_address: as :func:`train.jobs.executor.run_tasks`.
     """
-    out = Path(out)
-    manifest = _start_manifest(spec, out)
-    todo = [i for i in range(spec.num_chunks) if chunk_name(i) not in manifest["chunks"]]
-    made = 0
-    with tqdm(total=spec.episodes, initial=spec.episodes - sum(len(spec.chunk_episodes(i)) for i in todo),
-              disable=not progress, desc=f"{spec.strategy} episodes") as bar:
-        for index, digest in _make_chunks(spec, out, todo, workers):
-            manifest["chunks"][chunk_name(index)] = digest
-            write_json(out / MANIFEST, manifest)
-            bar.update(len(spec.chunk_episodes(index)))
-            made += 1
-            if stop_after is not None and made >= stop_after and len(manifest["chunks"]) < spec.num_chunks:
-                raise GenerationInterrupted(f"stopped after {made} chunks")
+    with OutputDir(out, "generate") as out:
+        manifest = _start_manifest(spec, out)
+        todo = [i for i in range(spec.num_chunks) if chunk_name(i) not in manifest["chunks"]]
+        done = spec.episodes - sum(len(spec.chunk_episodes(i)) for i in todo)
+        made = 0
+        with tqdm(total=spec.episodes, initial=done, disable=not progress, desc=f"{spec.strategy} episodes") as bar, \
+                contextlib.closing(run_tasks(chunk_data, [(spec, i) for i in todo], workers, backend, ray_address)) as results:
+            for k, data in results:
+                index = todo[k]
+                atomic_write(out / chunk_name(index), lambda tmp: Path(tmp).write_bytes(data))
+                manifest["chunks"][chunk_name(index)] = sha256(data)
+                write_json(out / MANIFEST, manifest)
+                bar.update(len(spec.chunk_episodes(index)))
+                made += 1
+                if stop_after is not None and made >= stop_after and len(manifest["chunks"]) < spec.num_chunks:
+                    raise GenerationInterrupted(f"stopped after {made} chunks")
     return summarize(out)
 
 
@@ -138,22 +143,10 @@ def _start_manifest(spec: GenerationSpec, out: Path) -> dict[str, Any]:
     return {**fresh, "chunks": kept}
 
 
-def _make_chunks(spec: GenerationSpec, out: Path, indices: list[int], workers: int):
-    """Yield ``(index, sha256)`` as chunks are written, in any order."""
-    if workers <= 1 or len(indices) <= 1:
-        for i in indices:
-            yield i, _write_chunk(spec, out, i)
-        return
-    with single_threaded_pool(workers) as pool:
-        futures = {pool.submit(_write_chunk, spec, out, i): i for i in indices}
-        for future in as_completed(futures):
-            yield futures[future], future.result()
-
-
-def _write_chunk(spec: GenerationSpec, out: Path, index: int) -> str:
-    data = chunk_bytes(make_chunk(spec, index))
-    atomic_write(out / chunk_name(index), lambda tmp: Path(tmp).write_bytes(data))
-    return sha256(data)
+def chunk_data(task: tuple[GenerationSpec, int]) -> bytes:
+    """The file bytes of chunk ``index`` of ``spec`` (``task = (spec, index)``)."""
+    spec, index = task
+    return chunk_bytes(make_chunk(spec, index))
 
 
 CAV_PARAMS = {"safe": ["rho", "j_max"], "exploratory": ["w1", "w2", "w3", "v_ref"]}

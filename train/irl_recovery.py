@@ -19,11 +19,11 @@ import time
 import numpy as np
 
 from agents import load_agent
-from evaluate.io import write_json
+from train.jobs.files import write_json
 from merge_env.config import make_config
 from merge_env.scenario import Scenario
 from merge_env.vector_env import MergeRampVectorEnv
-from train.irl import MaxEntIRL, Transitions
+from agents.irl import MaxEntIRL, Transitions
 
 
 def observe_drivers(n: int, seed: int, steps: int = 200):
@@ -45,7 +45,7 @@ def observe_drivers(n: int, seed: int, steps: int = 200):
 def recovery(n: int = 100, seed: int = 0) -> dict:
     """The recovery figures for ``n`` drivers (see the module's docstring)."""
     states, valid, truth, scenario = observe_drivers(n, seed)
-    irl = MaxEntIRL(scenario.hdv)
+    irl = MaxEntIRL.for_hdv(scenario.config)
     start = time.perf_counter()
     est = irl.fit(Transitions.from_states(states, valid))
     seconds = time.perf_counter() - start

@@ -1,16 +1,19 @@
-"""Training stable-baselines3 PPO and SAC on MergeRamp-v0, and loading them as merge-ramp agents.
+"""Training stable-baselines3 PPO and SAC on MergeRamp-v0.
 
 The env is wrapped in ``RescaleAction`` to [-1, 1] and a ``Monitor``; observations are
 normalised by ``VecNormalize`` (positions reach 100 m while accelerations stay within a few
-m/s^2), whose statistics are saved beside the model and restored by :class:`SB3Agent`.  Vector
+m/s^2), whose statistics are saved beside the policy and restored by
+:class:`agents.sb3_policy.SB3Agent`.  Vector
 envs are ``DummyVecEnv``: one MergeRamp-v0 step costs microseconds, less than a message to a
 subprocess, so subprocess workers do not pay here.
 
-The training reward is the env's (DESIGN.md section 2.3) with heavier safety terms,
-:data:`TRAINING_REWARD`: with the default collision penalty (-100) a collision ends an episode for
-less than the speed costs of driving it through safely (measured on the 50 evaluation episodes: a
-PPO policy that collides in 28 % of them scores -33, ``mpc-cv`` with no collision -139), so a
-return-maximising agent learns to crash.
+The training reward is the env's with heavier safety terms, :data:`TRAINING_REWARD`: with the
+default collision penalty (-100) a collision ends an episode for less than the speed costs of
+driving it through safely, so a return-maximising agent learns to crash (docs/agents.md).
+
+What a run writes is a pickle-free policy directory (:mod:`agents.sb3_policy`): the policy's
+tensors as safetensors and the observation normalisation as JSON.  The periodic checkpoints under
+``OUT/checkpoints`` are SB3's own archives, for resuming training in SB3; they are pickles.
 
 Hyperparameters (non-default ones, and why):
 
@@ -25,7 +28,7 @@ Hyperparameters (non-default ones, and why):
 
 from __future__ import annotations
 
-import json
+import hashlib
 import time
 from pathlib import Path
 from typing import Any
@@ -34,7 +37,11 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from agents.base import Agent, config_of
+from agents.base import Agent
+from agents.sb3_policy import METADATA, WEIGHTS, SB3Agent, policy_metadata
+from merge_env.config import default_config
+from train.jobs.files import atomic_write, save_figure, write_json
+from train.jobs.outputs import OutputDir
 
 ALGOS = ("ppo", "sac")
 HYPERPARAMETERS: dict[str, dict[str, Any]] = {
@@ -68,29 +75,34 @@ def make_training_env(n_envs: int, seed: int, norm_reward: bool):
 
 def train_sb3(algo: str, timesteps: int, n_envs: int, seed: int, out: str | Path, progress: bool = True,
               tensorboard: bool = False, eval_every: int = 20_000) -> dict[str, Any]:
-    """Train ``algo`` for ``timesteps`` env steps; writes ``model.zip``, ``vecnormalize.pkl``,
-    ``curve.json``, ``curve.png`` and checkpoints under ``out``; returns the summary."""
-    from stable_baselines3 import PPO, SAC
-
+    """Train ``algo`` for ``timesteps`` env steps; writes the policy (``policy.json``,
+    ``policy.safetensors``), ``curve.json``, ``curve.png`` and SB3 checkpoints under ``out``;
+    returns the summary."""
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    with OutputDir(out, "train-sb3") as out:
+        return _train(cls_of(algo), algo, timesteps, n_envs, seed, out, progress, tensorboard, eval_every)
+
+
+def cls_of(algo: str):
+    """The SB3 algorithm class of ``algo``."""
+    from stable_baselines3 import PPO, SAC
+
+    return PPO if algo == "ppo" else SAC
+
+
+def _train(cls, algo, timesteps, n_envs, seed, out: Path, progress, tensorboard, eval_every) -> dict[str, Any]:
     venv = make_training_env(n_envs, seed, norm_reward=(algo == "ppo"))
-    cls = PPO if algo == "ppo" else SAC
     model = cls("MlpPolicy", venv, seed=seed, verbose=0, tensorboard_log=str(out / "tb") if tensorboard else None,
                 **HYPERPARAMETERS[algo])
     curve = _CurveCallback(venv, eval_every, out, progress, timesteps)
     start = time.perf_counter()
     model.learn(total_timesteps=timesteps, callback=curve)
     seconds = time.perf_counter() - start
-    model.save(out / "model.zip")
-    venv.save(str(out / "vecnormalize.pkl"))
+    export_policy(model, venv, algo, out)
     summary = {"algo": algo, "timesteps": timesteps, "n_envs": n_envs, "seed": seed, "train_seconds": seconds,
                "hyperparameters": {k: v for k, v in HYPERPARAMETERS[algo].items() if k != "policy_kwargs"},
                "curve": curve.points}
-    from evaluate.io import write_json
-
     write_json(out / "curve.json", summary)
     _curve_figure(curve.points, out / "curve.png", algo)
     return summary
@@ -114,19 +126,38 @@ class _CurveCallback(BaseCallback):
         self._bar.refresh()
         if self.num_timesteps >= self._next:
             self._next += self.every
-            agent = SB3Agent(self.model, self.venv, config_of(None, None))
-            self.points.append({"timesteps": self.num_timesteps, **evaluate_fixed(agent)})
-            self._bar.set_postfix(ret=f"{self.points[-1]['mean_return']:.1f}", unsafe=f"{self.points[-1]['unsafe_pct']:.0f}%")
-            self.model.save(self.out / f"checkpoint-{self.num_timesteps}.zip")
+            self.points.append({"timesteps": self.num_timesteps, **evaluate_fixed(training_agent(self.model, self.venv))})
+            point = self.points[-1]
+            self._bar.set_postfix(ret=f"{point['mean_return']:.1f}", unsafe=f"{point['unsafe_pct']:.0f}%")
+            self.model.save(self.out / "checkpoints" / f"checkpoint-{self.num_timesteps}.zip")
         return True
 
     def _on_training_end(self) -> None:
         self._bar.close()
 
 
+def training_agent(model, venv) -> SB3Agent:
+    """The agent of an SB3 model and its ``VecNormalize`` as they stand."""
+    rms = venv.obs_rms
+    return SB3Agent(model.policy, rms.mean, rms.var, venv.clip_obs, venv.epsilon, default_config())
+
+
+def export_policy(model, venv, algo: str, out: Path) -> None:
+    """Write the pickle-free policy directory of :mod:`agents.sb3_policy` into ``out``."""
+    from safetensors.torch import save
+
+    state = {k: v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()}
+    data = save(state)
+    net_arch = HYPERPARAMETERS[algo]["policy_kwargs"]["net_arch"]
+    meta = policy_metadata(algo, net_arch, venv.observation_space, venv.obs_rms, venv.clip_obs, venv.epsilon,
+                           hashlib.sha256(data).hexdigest())
+    atomic_write(out / WEIGHTS, lambda tmp: Path(tmp).write_bytes(data))
+    write_json(out / METADATA, meta)
+
+
 def evaluate_fixed(agent: Agent, seeds=EVAL_SEEDS) -> dict[str, float]:
     """Mean return (training reward) and unsafe % of ``agent`` on the fixed evaluation episodes."""
-    from evaluate.simulate import run_episode
+    from train.rollouts import run_episode
 
     env = gym.make("MergeRamp-v0", reward=TRAINING_REWARD)
     records = [run_episode(env, agent, seed=s) for s in seeds]
@@ -137,8 +168,6 @@ def evaluate_fixed(agent: Agent, seeds=EVAL_SEEDS) -> dict[str, float]:
 def _curve_figure(points, path: Path, algo: str) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-
-    from evaluate.plots import save_figure
 
     fig = Figure(figsize=(9, 3.2))
     FigureCanvasAgg(fig)
@@ -153,34 +182,3 @@ def _curve_figure(points, path: Path, algo: str) -> None:
     fig.suptitle(f"{algo.upper()} on MergeRamp-v0 ({len(EVAL_SEEDS)} fixed evaluation episodes)")
     fig.tight_layout()
     save_figure(fig, path)
-
-
-class SB3Agent(Agent):
-    """A trained SB3 policy behind merge-ramp's agent protocol: normalises observations with the
-    saved ``VecNormalize`` statistics and maps actions from [-1, 1] back to m/s^2."""
-
-    def __init__(self, model, vecnormalize, config):
-        super().__init__(config)
-        self.model, self.vecnormalize = model, vecnormalize
-
-    def act(self, observations: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
-        obs = self.vecnormalize.normalize_obs(observations.astype(np.float32))
-        scaled, _ = self.model.predict(obs, deterministic=True)
-        lo, hi = self.config.cav_accel
-        return lo + (np.asarray(scaled, float).reshape(-1) + 1.0) * 0.5 * (hi - lo)
-
-
-def load_sb3_agent(directory: str | Path, config=None) -> SB3Agent:
-    """The agent saved by :func:`train_sb3` in ``directory`` (``model.zip``, ``vecnormalize.pkl``)."""
-    from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-
-    directory = Path(directory)
-    algo = json.loads((directory / "curve.json").read_text())["algo"] if (directory / "curve.json").exists() else None
-    cls = {"ppo": PPO, "sac": SAC}.get(algo)
-    if cls is None:
-        raise ValueError(f"{directory}: not a train-sb3 output (no curve.json naming ppo or sac)")
-    model = cls.load(directory / "model.zip", device="cpu")
-    stats = VecNormalize.load(str(directory / "vecnormalize.pkl"), DummyVecEnv([_single_env]))
-    stats.training = False
-    return SB3Agent(model, stats, config_of(None, config))

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from train.ais_model import AISModel
+from agents.ais_model import AISModel
 
 
 class AISWorldModelWrapper(gym.Wrapper):
@@ -21,7 +21,7 @@ class AISWorldModelWrapper(gym.Wrapper):
 
     Args:
         env: a MergeRamp-v0 env.
-        model: a trained :class:`~train.ais_model.AISModel`.
+        model: a trained :class:`~agents.ais_model.AISModel`.
         record: keep the episodes' data.
     """
 

@@ -1,4 +1,4 @@
-"""Many seeded episodes of one agent, in a vector env or one env after another.
+"""Running agents: one episode with its trajectory, or many seeded episodes in a vector env.
 
 Episode ``seed`` is the episode a single ``MergeRamp-v0`` gives after ``reset(seed=seed)``,
 whichever path runs it: the vector env reproduces single envs bit for bit, so results do not
@@ -7,6 +7,7 @@ depend on how many episodes run side by side.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 import gymnasium as gym
@@ -15,9 +16,54 @@ from gymnasium.vector import AutoresetMode
 from tqdm import tqdm
 
 from agents.base import Agent
-from evaluate.simulate import run_episode
 from merge_env.config import MergeRampConfig
 from merge_env.vector_env import MergeRampVectorEnv
+
+
+@dataclass
+class EpisodeRecord:
+    """One episode: ``states`` (T+1, 6) at float64, ``actions`` (T,) applied by the env, per-step
+    ``rewards`` (T,), the episode ``metrics`` and the HDV's ``driver``."""
+
+    dt: float
+    states: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    metrics: dict[str, Any]
+    driver: dict[str, float]
+    infos: list[dict] = field(default_factory=list, repr=False)
+
+    @property
+    def times(self) -> np.ndarray:
+        """Time of each state, s."""
+        return np.arange(len(self.states)) * self.dt
+
+
+def run_episode(env: gym.Env, agent: Agent, seed: int | None = None, options: dict | None = None) -> EpisodeRecord:
+    """Roll ``agent`` out in ``env`` from ``reset(seed=seed, options=options)`` to the episode's end."""
+    obs, info = env.reset(seed=seed, options=options)
+    states, actions, rewards, infos = [info["state"]], [], [], []
+    agent_state, start = None, np.array([True])
+    while True:
+        action, agent_state = agent.predict(obs, state=agent_state, episode_start=start, deterministic=True)
+        obs, reward, terminated, truncated, info = env.step(action)
+        start = np.array([False])
+        states.append(info["state"])
+        actions.append(info["state"][2])
+        rewards.append(reward)
+        infos.append(info)
+        if terminated or truncated:
+            break
+    metrics = env.unwrapped.episode_metrics()
+    return EpisodeRecord(
+        dt=env.unwrapped.config.dt,
+        states=np.array(states),
+        actions=np.array(actions),
+        rewards=np.array(rewards),
+        metrics=metrics,
+        driver=info["driver"],
+        infos=infos,
+    )
 
 
 class RolloutHooks:

@@ -21,7 +21,7 @@ from typing import Sequence
 
 import numpy as np
 
-from train.ngsim_format import COLUMN, RawTable, read_ngsim
+from train.ngsim.format import COLUMN, RawTable, read_ngsim
 
 FOOT = 0.3048  # m
 FRAME_MS = 100  # NGSIM's 10 Hz
@@ -69,7 +69,7 @@ class Tracks:
 
 
 def load_tracks(paths: Sequence[str | Path], location: str | None = "i-80") -> Tracks:
-    """Read NGSIM files of either form (see :func:`train.ngsim_format.read_ngsim`) and clean them."""
+    """Read NGSIM files of either form (see :func:`train.ngsim.format.read_ngsim`) and clean them."""
     if not paths:
         raise ValueError("no NGSIM files given")
     return clean(RawTable.concatenate([read_ngsim(p, location) for p in paths]))

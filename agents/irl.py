@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from merge_env.config import MergeRampConfig
 from merge_env.driver import DriverModel
 from merge_env.dynamics import integrate
 
@@ -85,9 +86,14 @@ class MaxEntIRL:
             reported as not identifiable.
     """
 
-    model: DriverModel = DriverModel()
-    w3: float = 1e3
+    model: DriverModel
+    w3: float
     max_stderr: tuple[float, float, float] = (0.3, 0.3, 1.0)
+
+    @classmethod
+    def for_hdv(cls, config: MergeRampConfig, **options) -> "MaxEntIRL":
+        """The estimator of ``config``'s ramp drivers, at its distribution's ``w3``."""
+        return cls(DriverModel.for_hdv(config), w3=config.driver_distribution.w3, **options)
 
     # -- the likelihood -----------------------------------------------------------------------
     def features(self, u, t: Transitions) -> np.ndarray:

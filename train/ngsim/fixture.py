@@ -20,7 +20,7 @@ data.  Outputs: the two raw files, the CSV with both periods (rows shuffled, a f
 and some rows of another location, as in the public CSV) and ``fixture.json``, the mergers the
 extraction must find.
 
-Regenerate with ``python -m train.ngsim_fixture`` (the shipped files come from its defaults).
+Regenerate with ``python -m train.ngsim.fixture`` (the shipped files come from its defaults).
 """
 
 from __future__ import annotations
@@ -31,11 +31,11 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from evaluate.io import atomic_write, write_json
-from train.ngsim_format import COLUMN, RAW_COLUMNS, format_csv, format_raw
-from train.ngsim_tracks import FOOT, FRAME_MS
+from train.jobs.files import atomic_write, write_json
+from train.ngsim.format import COLUMN, RAW_COLUMNS, format_csv, format_raw
+from train.ngsim.tracks import FOOT, FRAME_MS
 
-FIXTURE_DIR = Path(__file__).parent / "data" / "ngsim_fixture"
+FIXTURE_DIR = Path(__file__).parent / "data"
 PERIODS = (("trajectories-0400-0415.txt", 1113433135300), ("trajectories-0500-0515.txt", 1113436735300))
 CONFLICT_Y = 600 * FOOT  # Local_Y of the scenario's conflict point, m
 LANE_WIDTH = 12 * FOOT
@@ -58,14 +58,14 @@ def generate_fixture(out: str | Path = FIXTURE_DIR, mergers_per_period: int = 8,
     """Write the fixture into ``out`` and return its manifest (also ``out/fixture.json``)."""
     import merge_env  # noqa: F401
     from agents import load_agent
-    from evaluate.simulate import run_episode
+    from train.rollouts import run_episode
 
     out = Path(out)
     rng = np.random.default_rng(seed)
     env = gym.make("MergeRamp-v0", dt=FRAME_MS / 1000.0, max_episode_steps=400)
     cav = load_agent("idm", env=env)
     z_c = env.unwrapped.config.conflict_point
-    manifest = {"seed": seed, "periods": [], "mergers": [], "command": "python -m train.ngsim_fixture"}
+    manifest = {"seed": seed, "periods": [], "mergers": [], "command": "python -m train.ngsim.fixture"}
     tables, episode_seed = [], 0
     for name, t0 in PERIODS:
         vehicles, slot, start, next_id = [], 0, 10, 1

@@ -7,7 +7,7 @@
   location and period together, so Vehicle_IDs repeat.
 
 Both readers return a :class:`RawTable` in the files' own units (feet, seconds, milliseconds); the
-conversion to SI and the cleaning live in :mod:`train.ngsim_tracks`.  A malformed row raises
+conversion to SI and the cleaning live in :mod:`train.ngsim.tracks`.  A malformed row raises
 :class:`NGSIMFormatError` naming the file, the line and what is wrong.
 """
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from train.ngsim_tracks import FRAME_MS, Tracks
+from train.ngsim.tracks import FRAME_MS, Tracks
 
 RAMP_LANE = 7
 TARGET_LANE = 6

@@ -1,4 +1,4 @@
-"""The approximate-information-state (AIS) world model (DESIGN.md section 5), and its checkpoints.
+"""The approximate-information-state (AIS) world model (docs/ais.md), and its checkpoints.
 
 The encoder ``psi`` (fully connected layers, then a GRU cell) updates the information state
 ``s_t = psi(s_{t-1}, y_t)``; the decoder ``phi(s_t, u)`` predicts the HDV's positions at steps
@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 CHECKPOINT_FORMAT = "merge-ramp-ais"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -134,36 +134,37 @@ class AISModel(nn.Module):
         return cv + self.decode(state, action)[..., : self.config.horizon] * self.target_std[: self.config.horizon]
 
 
-def mmd_surrogate(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-    """The loss of eq. 10: ``mean of (x_hat - 2 x_ref) . x_hat``, which is the MSE minus ``mean x_ref^2``."""
-    terms = (prediction - 2.0 * target) * prediction
-    if mask is None:
-        return terms.mean()
-    return (terms * mask).sum() / mask.sum().clamp(min=1)
-
-
 # -- checkpoints ---------------------------------------------------------------------------------
 class CheckpointError(ValueError):
     """A checkpoint is corrupt, not an AIS checkpoint, or does not match this code."""
 
 
-def save_checkpoint(model: AISModel, path: str | Path, preset: str, extra: dict[str, Any]) -> Path:
-    """Write the model, its preset and config, normalisation and ``extra`` (e.g. the dataset
-    fingerprint and training figures) atomically."""
-    from evaluate.io import atomic_write
-
+def checkpoint_bytes(model: AISModel, preset: str, extra: dict[str, Any]) -> bytes:
+    """The checkpoint of ``model``: its preset and config, weights and normalisation, a SHA-256 of
+    its tensors, and ``extra`` (e.g. the dataset fingerprint and training figures)."""
+    state = model.state_dict()
     payload = {
         "format": CHECKPOINT_FORMAT,
         "version": CHECKPOINT_VERSION,
         "preset": preset,
         "config": dataclasses.asdict(model.config),
-        "state_dict": model.state_dict(),
+        "state_dict": state,
+        "tensors_sha256": tensors_sha256(state),
         "extra": extra,
     }
     buffer = io.BytesIO()
     torch.save(payload, buffer)
-    data = buffer.getvalue()
-    return atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
+    return buffer.getvalue()
+
+
+def tensors_sha256(state: dict[str, torch.Tensor]) -> str:
+    """SHA-256 over every tensor's name, dtype, shape and bytes, in name order."""
+    digest = hashlib.sha256()
+    for name in sorted(state):
+        tensor = state[name].detach().cpu().contiguous()
+        digest.update(f"{name}:{tensor.dtype}:{tuple(tensor.shape)};".encode())
+        digest.update(tensor.numpy().tobytes())
+    return digest.hexdigest()
 
 
 def load_checkpoint(path: str | Path) -> tuple[AISModel, dict[str, Any]]:
@@ -178,24 +179,22 @@ def load_checkpoint(path: str | Path) -> tuple[AISModel, dict[str, Any]]:
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no such checkpoint") from None
     except Exception as err:  # torch raises many kinds for a damaged file
-        raise CheckpointError(f"{path}: unreadable checkpoint ({type(err).__name__}: {err})") from None
+        # Only the error's kind: torch's message advises weights_only=False, which would run code.
+        raise CheckpointError(f"{path}: unreadable or not a checkpoint ({type(err).__name__})") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: not a merge-ramp AIS checkpoint")
     if payload.get("version") != CHECKPOINT_VERSION:
         raise CheckpointError(f"{path}: checkpoint version {payload.get('version')!r}; this code reads {CHECKPOINT_VERSION}")
+    state = payload.get("state_dict")
+    if not isinstance(state, dict) or payload.get("tensors_sha256") != tensors_sha256(state):
+        raise CheckpointError(f"{path}: checksum mismatch (a weight was altered or the file is damaged)")
     try:
         cfg = dict(payload["config"])
         for name in ("encoder", "decoder"):
             cfg[name] = tuple(cfg[name])
         model = AISModel(AISConfig(**cfg))
-        model.load_state_dict(payload["state_dict"])
-    except (TypeError, KeyError, RuntimeError) as err:
+        model.load_state_dict(state)
+    except (TypeError, KeyError, RuntimeError, ValueError) as err:
         raise CheckpointError(f"{path}: checkpoint does not match the model code ({err})") from None
     model.eval()
     return model, {k: payload[k] for k in ("preset", "config", "extra")}
-
-
-def fingerprint(manifest: dict[str, Any]) -> str:
-    """A dataset's identity: the hash of its spec and chunk checksums."""
-    text = repr((manifest.get("spec"), sorted(manifest.get("chunks", {}).items())))
-    return hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -1,9 +1,8 @@
 """glibc's allocator, set for numpy's large temporaries in the long jobs.
 
 By default glibc maps every allocation above 128 KB afresh and hands freed memory straight back,
-so each large numpy temporary costs page faults.  One chunk of 50 safe-strategy episodes (the
-IRL predictor's quadrature) took 2.7 million of them and spent 40 % of its time in the kernel:
-14 s, against 8 s with these settings, at the same peak memory (81 MB).
+so each large numpy temporary costs page faults; keeping freed memory avoids them at the same peak
+memory (the figures are in docs/performance.md).
 
 The settings are process-wide, so only the command-line entry points take them, and pass them
 on to their workers; code that imports the library can set the same environment variables.

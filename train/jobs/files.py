@@ -1,4 +1,7 @@
-"""Atomic file output: a reader never sees a half-written file, and a crash leaves the old one."""
+"""Atomic file output: a reader never sees a half-written file, and a crash leaves the old one.
+
+JSON, figures and raw bytes all go through :func:`atomic_write`.
+"""
 
 from __future__ import annotations
 
@@ -30,11 +33,13 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
 
 
 def to_jsonable(value: Any) -> Any:
-    """Plain JSON types from numpy scalars and arrays; NaN and infinities become ``None``."""
+    """Plain JSON types from numpy scalars and arrays and paths; NaN and infinities become ``None``."""
     if isinstance(value, dict):
         return {str(k): to_jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [to_jsonable(v) for v in value]
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
     if hasattr(value, "tolist"):
         return to_jsonable(value.tolist())
     if isinstance(value, float) and not math.isfinite(value):
@@ -46,3 +51,9 @@ def write_json(path: str | os.PathLike, data: Any) -> Path:
     """Write ``data`` as indented JSON, atomically."""
     text = json.dumps(to_jsonable(data), indent=2, sort_keys=True) + "\n"
     return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+
+
+def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> Path:
+    """Save ``fig`` atomically; the format follows the file name's suffix."""
+    fmt = Path(path).suffix.lstrip(".") or "png"
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt))

@@ -1,0 +1,137 @@
+"""The benchmark's report: its table (Markdown and CSV), the per-episode CSV, and its figures."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from agents import agent_spec, load_agent
+from evaluate.plots import episode_figure
+from merge_env.driver import preset as driver_preset
+from merge_env.metrics import METRIC_NAMES
+from train.jobs.files import atomic_write, save_figure
+from train.rollouts import run_episode
+
+COLUMNS = ("agent", "rho", "episodes", "safe", "safe_pct", "collision_pct", "mean_travel_time", "mean_energy",
+           "rms_jerk", "median_pet", "decision_ms_median", "decision_ms_p95")
+EPISODE_COLUMNS = ("agent", "rho", *METRIC_NAMES, "seed")
+PAPER_TABLE_I = {  # the paper's safe episodes of 5000 (docs/specification.md)
+    ("impc-ais-safe", 0.6): 4984, ("impc-ais-safe", 0.8): 4996, ("impc-ais-safe", 1.0): 5000,
+    ("impc-ais-exploratory", 0.6): 4578, ("impc-ais-exploratory", 0.8): 4793, ("impc-ais-exploratory", 1.0): 4971,
+}
+
+
+def summarise_row(agent: str, rho, parts: list[dict]) -> dict[str, Any]:
+    """The table's columns for one row from its chunks."""
+    rec = [r for p in parts for r in p["records"]]
+    dec = np.array([t for p in parts for t in p["decision_s"]]) * 1e3
+
+    def col(k):
+        return np.array([np.nan if r[k] is None else r[k] for r in rec], float)
+
+    safe = int(np.sum(~col("unsafe").astype(bool)))
+    return {
+        "agent": agent, "rho": rho, "episodes": len(rec), "safe": safe, "safe_pct": 100.0 * safe / len(rec),
+        "collision_pct": 100.0 * float(np.mean(col("collision"))),
+        "mean_travel_time": _nanmean(col("travel_time")), "mean_energy": float(np.mean(col("energy"))),
+        "rms_jerk": float(np.sqrt(np.mean(col("jerk_rms") ** 2))), "median_pet": _nanmedian(col("pet")),
+        "decision_ms_median": float(np.median(dec)), "decision_ms_p95": float(np.percentile(dec, 95)),
+    }
+
+
+def _nanmean(x: np.ndarray) -> float:
+    return float(np.mean(x[np.isfinite(x)])) if np.isfinite(x).any() else float("nan")
+
+
+def _nanmedian(x: np.ndarray) -> float:
+    return float(np.median(x[np.isfinite(x)])) if np.isfinite(x).any() else float("nan")
+
+
+def markdown_table(table: list[dict]) -> str:
+    """The table as Markdown, with the paper's Table I beside the AIS rows where it has them."""
+    head = ["agent", "ρ", "safe", "safe %", "collision %", "travel time (s)", "energy", "RMS jerk", "median PET (s)",
+            "decision ms (median / p95)", "paper Table I (of 5000)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in table:
+        paper = PAPER_TABLE_I.get((r["agent"], r["rho"]))
+        cells = [r["agent"], "-" if r["rho"] is None else f"{r['rho']:g}", f"{r['safe']}/{r['episodes']}",
+                 f"{r['safe_pct']:.1f}", f"{r['collision_pct']:.1f}", f"{r['mean_travel_time']:.2f}",
+                 f"{r['mean_energy']:.2f}", f"{r['rms_jerk']:.2f}", f"{r['median_pet']:.2f}",
+                 f"{r['decision_ms_median']:.3f} / {r['decision_ms_p95']:.3f}",
+                 "" if paper is None else f"{paper} ({100 * paper / 5000:.1f} %)"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(out: Path, results: dict[tuple, list[dict]]) -> list[dict[str, Any]]:
+    """Write ``table.md``, ``table.csv``, ``episodes.csv`` and the figures from each row's chunk
+    results (``{(agent, rho): [chunk, ...]}``, in row order); returns the table's rows."""
+    table = [summarise_row(agent, rho, parts) for (agent, rho), parts in results.items()]
+    atomic_write(out / "table.md", lambda tmp: Path(tmp).write_text(markdown_table(table)))
+    _write_csv(out / "table.csv", COLUMNS, table)
+    episodes = ({"agent": a, "rho": r, **rec} for (a, r), parts in results.items() for p in parts for rec in p["records"])
+    _write_csv(out / "episodes.csv", EPISODE_COLUMNS, episodes)
+    rho_figure(out / "safety_vs_rho.png", table)
+    agent = next((a for a, _ in results if agent_spec(a).takes_model), next(iter(results))[0])
+    for name in ("aggressive", "conservative"):
+        trajectory_figure(out / f"trajectories_{name}.png", agent, name)
+    return table
+
+
+def _write_csv(path: Path, columns, rows) -> None:
+    """A CSV with a fixed column order; a missing value (``None`` or NaN) is an empty field."""
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=columns, extrasaction="ignore")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: "" if _missing(v) else v for k, v in row.items()})
+    atomic_write(path, lambda tmp: Path(tmp).write_text(buffer.getvalue()))
+
+
+def _missing(value) -> bool:
+    return value is None or (isinstance(value, float) and not np.isfinite(value))
+
+
+def trajectory_figure(path: Path, agent: str, preset: str) -> None:
+    """The paper's Fig. 4-5: ``agent`` against a preset driver from a fixed initial state."""
+    env = gym.make("MergeRamp-v0")
+    options = {"driver": driver_preset(preset).to_dict(), "state": (0.0, 12.0, 0.0, 12.0)}  # as in the driver tests
+    record = run_episode(env, load_agent(agent, env=env), seed=0, options=options)
+    save_figure(episode_figure(record, env.unwrapped.config, f"{agent} vs the {preset} driver"), path)
+
+
+_FLAT_STYLES = ("--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (1, 3)))
+
+
+def rho_figure(path: Path, table: list[dict]) -> None:
+    """Safe % and mean travel time against rho: a line per MPC agent, a styled level per other agent."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9, 3.5))
+    FigureCanvasAgg(fig)
+    a, b = fig.subplots(1, 2)
+    flat = 0
+    for i, agent in enumerate(dict.fromkeys(r["agent"] for r in table)):
+        rs = [r for r in table if r["agent"] == agent]
+        x = [r["rho"] for r in rs if r["rho"] is not None]
+        if x:
+            a.plot(x, [r["safe_pct"] for r in rs], marker="o", label=agent, color=f"C{i}")
+            b.plot(x, [r["mean_travel_time"] for r in rs], marker="o", label=agent, color=f"C{i}")
+            continue
+        style = dict(ls=_FLAT_STYLES[flat % len(_FLAT_STYLES)], lw=1.5, color=f"C{i}")
+        flat += 1
+        a.axhline(rs[0]["safe_pct"], label=f"{agent} (no ρ)", **style)
+        b.axhline(rs[0]["mean_travel_time"], label=f"{agent} (no ρ)", **style)
+    for ax, label in ((a, "safe episodes (%)"), (b, "mean travel time (s)")):
+        ax.set_xlabel("ρ (s)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    a.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, path)
