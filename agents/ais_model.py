@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import io
+import itertools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -61,7 +62,7 @@ class AISConfig:
 
 
 PRESETS = {
-    # DESIGN.md section 5: Linear(6,8)-ReLU-Linear(8,16)-ReLU-GRU(16->4); Linear(4+1,2)-ReLU-Linear(2,4)-ReLU-Linear(4,H)
+    # the paper: Linear(6,8)-ReLU-Linear(8,16)-ReLU-GRU(16->4); Linear(4+1,2)-ReLU-Linear(2,4)-ReLU-Linear(4,H)
     "paper": AISConfig(),
     # Chosen on validation RMSE (README, "The AIS world model"): 64 wide beats the paper's sizes,
     # 128 wide gives nothing more.  ``condition_on_plan=True`` halves the RMSE again (the error is
@@ -70,8 +71,9 @@ PRESETS = {
     "default": AISConfig(encoder=(64, 64), state_dim=32, decoder=(64, 64)),
     # DESIGN.md section 5, the paper's NGSIM network: Linear(9,8)-ReLU-Linear(8,16)-ReLU-GRU(16->24);
     # Linear(24+3,32)-ReLU-Linear(32,64)-ReLU-Linear(64,2); 10 Hz, H = 1.
-    "ngsim": AISConfig(obs_dim=9, encoder=(8, 16), state_dim=24, decoder=(32, 64), horizon=1, outputs=2, actions=3,
-                       dt=0.1),
+    "ngsim": AISConfig(
+        obs_dim=9, encoder=(8, 16), state_dim=24, decoder=(32, 64), horizon=1, outputs=2, actions=3, dt=0.1
+    ),
 }
 
 
@@ -86,7 +88,7 @@ def make_config(preset: str = "paper", **overrides: Any) -> AISConfig:
 
 def _mlp(sizes: list[int], last_activation: bool) -> nn.Sequential:
     layers: list[nn.Module] = []
-    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+    for i, (a, b) in enumerate(itertools.pairwise(sizes)):
         layers.append(nn.Linear(a, b))
         if last_activation or i < len(sizes) - 2:
             layers.append(nn.ReLU())
@@ -101,8 +103,10 @@ class AISModel(nn.Module):
         self.config = config
         self.embed = _mlp([config.obs_dim, *config.encoder], last_activation=True)
         self.gru = nn.GRU(config.encoder[-1], config.state_dim, batch_first=True)
-        self.decoder = _mlp([config.state_dim + config.action_dim, *config.decoder, config.horizon * config.outputs],
-                            last_activation=False)
+        self.decoder = _mlp(
+            [config.state_dim + config.action_dim, *config.decoder, config.horizon * config.outputs],
+            last_activation=False,
+        )
         self.register_buffer("obs_mean", torch.zeros(config.obs_dim))
         self.register_buffer("obs_std", torch.ones(config.obs_dim))
         self.register_buffer("action_scale", torch.ones(1))
@@ -184,7 +188,9 @@ def load_checkpoint(path: str | Path) -> tuple[AISModel, dict[str, Any]]:
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: not a merge-ramp AIS checkpoint")
     if payload.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {payload.get('version')!r}; this code reads {CHECKPOINT_VERSION}")
+        raise CheckpointError(
+            f"{path}: checkpoint version {payload.get('version')!r}; this code reads {CHECKPOINT_VERSION}"
+        )
     state = payload.get("state_dict")
     if not isinstance(state, dict) or payload.get("tensors_sha256") != tensors_sha256(state):
         raise CheckpointError(f"{path}: checksum mismatch (a weight was altered or the file is damaged)")

@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from agents.ais_model import AISModel
+from agents.predictors import AISPredictor
 
 
 class AISWorldModelWrapper(gym.Wrapper):
@@ -63,12 +64,14 @@ class AISWorldModelWrapper(gym.Wrapper):
     def predict(self, plan) -> tuple[np.ndarray, np.ndarray]:
         """Predicted HDV positions (H,) and speeds (H,) if the CAV follows ``plan``: its H planned
         accelerations (m/s^2), or one action held for the whole horizon."""
-        from agents.predictors import AISPredictor
-
         if self._obs is None:
             raise RuntimeError("call reset() before predict()")
         h = self.model.config.horizon
-        plan = np.broadcast_to(np.asarray(plan, float).reshape(-1), (h,)) if np.size(plan) == 1 else np.asarray(plan, float)
+        plan = (
+            np.broadcast_to(np.asarray(plan, float).reshape(-1), (h,))
+            if np.size(plan) == 1
+            else np.asarray(plan, float)
+        )
         if plan.shape != (h,):
             raise ValueError(f"plan must be one action or {h} actions, got shape {np.shape(plan)}")
         predictor = AISPredictor(self.model)
@@ -83,6 +86,11 @@ class AISWorldModelWrapper(gym.Wrapper):
     def _finish_episode(self) -> None:
         if self._episode is not None and len(self._episode["obs"]) > 1:
             e = self._episode
-            self.rollouts.append({"obs": np.array(e["obs"], np.float32), "u1": np.array(e["u1"] + [np.nan]),
-                                  "u2": np.array(e["u2"] + [np.nan])})
+            self.rollouts.append(
+                {
+                    "obs": np.array(e["obs"], np.float32),
+                    "u1": np.array(e["u1"] + [np.nan]),
+                    "u2": np.array(e["u2"] + [np.nan]),
+                }
+            )
         self._episode = None

@@ -58,6 +58,8 @@ class IDMAgent(Agent):
         z1, v1, _, z2, v2, _ = observations.T
         leader = z2 > z1
         gap = np.maximum(np.where(leader, z2 - z1 - p.vehicle_length, np.inf), 0.1)
-        s_star = p.min_gap + np.maximum(v1 * p.time_headway + v1 * (v1 - v2) / (2.0 * np.sqrt(a * p.comfortable_decel)), 0.0)
+        s_star = p.min_gap + np.maximum(
+            v1 * p.time_headway + v1 * (v1 - v2) / (2.0 * np.sqrt(a * p.comfortable_decel)), 0.0
+        )
         interaction = np.where(leader, (s_star / gap) ** 2, 0.0)
         return a * (1.0 - (v1 / v0) ** p.delta - interaction)

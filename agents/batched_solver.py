@@ -25,14 +25,16 @@ problem has converged long enough before to a lower objective than theirs (``pat
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from agents.solvers import BatchSolution, Solution
 from agents.mpc_problem import (
+    BatchSolution,
     MPCConfig,
+    Solution,
     braking_plan,
     cav_rollout,
     conflict_offset,
@@ -40,7 +42,6 @@ from agents.mpc_problem import (
     stage_cost,
     stage_cost_derivatives,
 )
-
 
 _TINY = np.finfo(float).tiny
 
@@ -95,7 +96,7 @@ class _Point(NamedTuple):
     cost: np.ndarray
     log_barrier: np.ndarray
 
-    def take(self, idx) -> "_Point":
+    def take(self, idx) -> _Point:
         return _Point(*(_columns(a, idx) for a in self))
 
     def value(self, mu: np.ndarray) -> np.ndarray:
@@ -116,7 +117,7 @@ class _Direction(NamedTuple):
 class _Batch:
     """The data of B problems (one column each): bounds, the HDV's offsets and the plan-free rollout."""
 
-    def __init__(self, solver: "BatchedSolver", z0, v0, z2_hat, v2_hat):
+    def __init__(self, solver: BatchedSolver, z0, v0, z2_hat, v2_hat):
         cfg = solver.cfg
         h = cfg.horizon
         self.cfg, self.maps = cfg, solver
@@ -160,6 +161,12 @@ class _Batch:
         log_barrier = np.where(inside, -np.log(np.maximum(prod, _TINY)).sum(axis=0), np.inf)
         other = self.other if idx is None else _columns(self.other, idx)
         return slack, stage_cost(x[:h], x[h:], own, other, self.cfg).sum(axis=0), log_barrier
+
+
+def _row_outer_products(m: np.ndarray) -> np.ndarray:
+    """``m_k m_k^T`` of every row ``m_k`` of the (K, h) matrix ``m``, as (h * h, K) columns."""
+    h = m.shape[1]
+    return np.einsum("ki,kj->ijk", m, m).reshape(h * h, -1)
 
 
 class BatchedSolver:
@@ -207,10 +214,22 @@ class BatchedSolver:
 
     name = "batched"
 
-    def __init__(self, cfg: MPCConfig, mu_initial: float = 0.1, mu_final: float = 1e-8, rel_tol: float = 1e-8,
-                 mu_stall: float = 1e-6, shrink: float = 0.05, max_iter: int = 100, interior: float = 1e-2,
-                 centring: float = 1e4, complementarity: float = 10.0, dual_spread: float = 1e10,
-                 projection: float | None = 0.01, patience: int | None = 5):
+    def __init__(
+        self,
+        cfg: MPCConfig,
+        mu_initial: float = 0.1,
+        mu_final: float = 1e-8,
+        rel_tol: float = 1e-8,
+        mu_stall: float = 1e-6,
+        shrink: float = 0.05,
+        max_iter: int = 100,
+        interior: float = 1e-2,
+        centring: float = 1e4,
+        complementarity: float = 10.0,
+        dual_spread: float = 1e10,
+        projection: float | None = 0.01,
+        patience: int | None = 5,
+    ):
         self.cfg = cfg
         self.mu_initial, self.mu_final, self.rel_tol, self.mu_stall = mu_initial, mu_final, rel_tol, mu_stall
         self.shrink, self.max_iter, self.interior = shrink, max_iter, interior
@@ -223,10 +242,11 @@ class BatchedSolver:
         # The Hessian in u, flattened, is linear in the bounds' curvature on the actions and the
         # speeds and in the conflict term's second derivatives (sum_k w_k m_k m_k^T over the rows
         # m_k of the maps), plus a constant: one matmul for all of it.
-        outer = lambda m: np.einsum("ki,kj->ijk", m, m).reshape(h * h, h)  # noqa: E731
-        self._offset_outer = outer(self.offset_map)
+        self._offset_outer = _row_outer_products(self.offset_map)
         constant = (2 * cfg.omega1 * np.eye(h) + 2 * cfg.omega2 * vs.T @ vs).reshape(h * h, 1)
-        self._hessian_map = np.concatenate([outer(np.eye(h)), outer(vs), self._offset_outer, constant], axis=1)
+        self._hessian_map = np.concatenate(
+            [_row_outer_products(np.eye(h)), _row_outer_products(vs), self._offset_outer, constant], axis=1
+        )
         # (H, 3H): minus the chain rule from the derivatives in (x, own) to those in u.
         self._descent_map = -np.concatenate([np.eye(h), vs, self.offset_map]).T
         self.failed_starts = self.abandoned_starts = self.newton_steps = 0
@@ -234,10 +254,16 @@ class BatchedSolver:
     # -- the interface shared with the CasADi solvers -------------------------------------------------
     def solve(self, instance, guesses: Sequence[np.ndarray]) -> Solution:
         """Best plan over ``guesses`` for one problem (an :class:`~agents.mpc_problem.MPCInstance`)."""
-        out = self.solve_batch(np.array([instance.z0]), np.array([instance.v0]), np.asarray(instance.z2_hat)[None],
-                               np.asarray(instance.v2_hat)[None], np.asarray(guesses, float)[None])
-        return Solution(out.u[0], float(out.objective[0]), bool(out.success[0]), bool(out.fallback[0]),
-                        starts=int(out.success[0]))
+        out = self.solve_batch(
+            np.array([instance.z0]),
+            np.array([instance.v0]),
+            np.asarray(instance.z2_hat)[None],
+            np.asarray(instance.v2_hat)[None],
+            np.asarray(guesses, float)[None],
+        )
+        return Solution(
+            out.u[0], float(out.objective[0]), bool(out.success[0]), bool(out.fallback[0]), starts=int(out.success[0])
+        )
 
     def solve_batch(self, z0, v0, z2_hat, v2_hat, guesses) -> BatchSolution:
         """Solve ``n`` problems from ``G`` starts each and keep each problem's best.
@@ -253,10 +279,15 @@ class BatchedSolver:
     def _solve_batch(self, z0, v0, z2_hat, v2_hat, guesses) -> BatchSolution:
         z0, v0 = np.asarray(z0, float), np.asarray(v0, float)
         n, g, h = np.shape(guesses)
-        rep = lambda x: np.repeat(np.asarray(x, float), g, axis=0)  # noqa: E731  one column per start
+
+        def rep(x):  # one column per start
+            return np.repeat(np.asarray(x, float), g, axis=0)
+
         u0 = np.ascontiguousarray(np.reshape(guesses, (n * g, h)).T, dtype=float)  # C order: see _columns
         abandoned = self.abandoned_starts
-        u, value, converged = self._solve_starts(rep(z0), rep(v0), rep(z2_hat).T, rep(v2_hat).T, u0, np.repeat(np.arange(n), g))
+        u, value, converged = self._solve_starts(
+            rep(z0), rep(v0), rep(z2_hat).T, rep(v2_hat).T, u0, np.repeat(np.arange(n), g)
+        )
         self.failed_starts += int(np.count_nonzero(~converged)) - (self.abandoned_starts - abandoned)
         value = np.where(converged, value, np.inf).reshape(n, g)
         best = np.argmin(value, axis=1)
@@ -271,7 +302,9 @@ class BatchedSolver:
     def objective(self, u, z0, v0, z2_hat, v2_hat) -> np.ndarray:
         """MPC objectives (n,) of plans ``u`` (n, H) for the problems' data."""
         with _one_blas_thread():
-            batch = _Batch(self, np.asarray(z0, float), np.asarray(v0, float), np.asarray(z2_hat).T, np.asarray(v2_hat).T)
+            batch = _Batch(
+                self, np.asarray(z0, float), np.asarray(v0, float), np.asarray(z2_hat).T, np.asarray(v2_hat).T
+            )
             return batch.cost(np.asarray(u, float).T)
 
     # -- the interior-point method --------------------------------------------------------------------

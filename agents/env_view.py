@@ -40,7 +40,8 @@ class EnvView:
         if not callable(getattr(env, "get_attr", None)):
             raise ValueError(
                 f"env must be a MergeRamp-v0 env, a MergeRampVectorEnv, or a vector env of MergeRamp-v0 envs "
-                f"(gymnasium or stable-baselines3), got {type(env).__name__}")
+                f"(gymnasium or stable-baselines3), got {type(env).__name__}"
+            )
         self._native, self._env = None, env
         try:
             configs = list(env.get_attr("config"))

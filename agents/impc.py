@@ -31,8 +31,9 @@ class IterativeMPCAgent(Agent):
         batch_solver: the solver for batches of more than one observation (default ``solver``).
     """
 
-    def __init__(self, config: MergeRampConfig, predictor: Predictor, mpc: MPCConfig, solver,
-                 j_max: int = 1, batch_solver=None):
+    def __init__(
+        self, config: MergeRampConfig, predictor: Predictor, mpc: MPCConfig, solver, j_max: int = 1, batch_solver=None
+    ):
         super().__init__(config)
         if not (isinstance(j_max, int) and j_max >= 1):
             raise ValueError(f"j_max must be an integer >= 1, got {j_max!r}")

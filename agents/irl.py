@@ -48,7 +48,7 @@ class Transitions(NamedTuple):
     valid: np.ndarray
 
     @classmethod
-    def from_states(cls, states: np.ndarray, valid: np.ndarray | None = None) -> "Transitions":
+    def from_states(cls, states: np.ndarray, valid: np.ndarray | None = None) -> Transitions:
         """The HDV's steps from env states ``y_t`` (n, T+1, 6): state at ``t``, action at ``t+1``."""
         s = np.asarray(states, float)
         if s.ndim == 2:
@@ -56,7 +56,7 @@ class Transitions(NamedTuple):
         ok = np.ones(s.shape[:2], bool) if valid is None else np.asarray(valid, bool).reshape(s.shape[:2])
         return cls(s[:, :-1, 3], s[:, :-1, 4], s[:, :-1, 0], s[:, :-1, 1], s[:, 1:, 5], ok[:, :-1] & ok[:, 1:])
 
-    def take(self, idx) -> "Transitions":
+    def take(self, idx) -> Transitions:
         return Transitions(*(x[idx] for x in self))
 
 
@@ -91,7 +91,7 @@ class MaxEntIRL:
     max_stderr: tuple[float, float, float] = (0.3, 0.3, 1.0)
 
     @classmethod
-    def for_hdv(cls, config: MergeRampConfig, **options) -> "MaxEntIRL":
+    def for_hdv(cls, config: MergeRampConfig, **options) -> MaxEntIRL:
         """The estimator of ``config``'s ramp drivers, at its distribution's ``w3``."""
         return cls(DriverModel.for_hdv(config), w3=config.driver_distribution.w3, **options)
 
@@ -108,11 +108,14 @@ class MaxEntIRL:
         # (n, T, 1) each: the cubic's solver works on arrays of one shape
         *args, w1, w2, w3, v_ref, beta = np.broadcast_arrays(
             *(x[..., None] for x in (t.z, t.v, t.z_other, t.v_other)),
-            *(x[:, None, None] for x in (w1, w2, np.full_like(w1, self.w3), v_ref, beta)))
+            *(x[:, None, None] for x in (w1, w2, np.full_like(w1, self.w3), v_ref, beta)),
+        )
         lo, hi = (x[..., None] for x in self.model.feasible_interval(t.v))
         minima = np.concatenate(self.model.local_minima(*args, w1, w2, w3, v_ref), axis=-1)  # (n, T, 2)
         h = 1e-4
-        j = self.model.cost(minima[..., None] + np.array([-h, 0.0, h]), *(x[..., None] for x in (*args, w1, w2, w3, v_ref)))
+        j = self.model.cost(
+            minima[..., None] + np.array([-h, 0.0, h]), *(x[..., None] for x in (*args, w1, w2, w3, v_ref))
+        )
         curvature = np.maximum((j[..., 0] - 2 * j[..., 1] + j[..., 2]) / (h * h), 2 * (w1 + w2 * self.model.dt**2))
         slope = np.abs(j[..., 2] - j[..., 0]) / (2 * h)  # not zero where a minimum sits on a bound
         # Where the density falls off: a Gaussian's width at an inner minimum, an exponential's at

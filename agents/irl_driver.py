@@ -19,7 +19,9 @@ class IRLDriverAgent(Agent):
         seed: seeds the draws of episodes whose weights are not set with :meth:`set_drivers`.
     """
 
-    def __init__(self, config: MergeRampConfig, distribution: DriverDistribution | None = None, seed: int | None = None):
+    def __init__(
+        self, config: MergeRampConfig, distribution: DriverDistribution | None = None, seed: int | None = None
+    ):
         super().__init__(config)
         self.distribution = distribution or config.driver_distribution
         self.model = DriverModel.for_cav(config)

@@ -21,7 +21,6 @@ import numpy as np
 from merge_env.config import MergeRampConfig, default_config
 from merge_env.dynamics import feasible_interval, integrate
 
-
 RHO_RANGE = (0.0, 5.0)
 """Allowed look-ahead rho, s: how far ahead, at each vehicle's speed, the conflict term looks."""
 
@@ -71,10 +70,13 @@ class MPCConfig:
         if not RHO_RANGE[0] <= self.rho <= RHO_RANGE[1]:
             raise ValueError(f"MPCConfig.rho must be in [{RHO_RANGE[0]:g}, {RHO_RANGE[1]:g}] s, got {self.rho!r}")
         if not (self.u_min < 0 < self.u_max and 0 <= self.v_min < self.v_max):
-            raise ValueError(f"MPCConfig bounds are inconsistent: u in [{self.u_min}, {self.u_max}], v in [{self.v_min}, {self.v_max}]")
+            raise ValueError(
+                f"MPCConfig bounds are inconsistent: u in [{self.u_min}, {self.u_max}], "
+                f"v in [{self.v_min}, {self.v_max}]"
+            )
 
     @classmethod
-    def from_env(cls, env_config: MergeRampConfig | None = None, **overrides) -> "MPCConfig":
+    def from_env(cls, env_config: MergeRampConfig | None = None, **overrides) -> MPCConfig:
         """The MPC for a scenario (the default one if ``None``), with ``overrides`` of any field."""
         c = default_config() if env_config is None else env_config
         base = dict(
@@ -89,6 +91,34 @@ class MPCConfig:
             eps=c.eps,
         )
         return cls(**{**base, **overrides})
+
+
+@dataclass
+class Solution:
+    """Result of one solve.
+
+    Attributes:
+        u: the plan (H,), m/s^2.
+        objective: its MPC objective.
+        success: whether some start converged to a feasible plan.
+        fallback: whether ``u`` is the braking fallback.
+        starts: how many starts converged.
+    """
+
+    u: np.ndarray
+    objective: float
+    success: bool
+    fallback: bool
+    starts: int = 0
+
+
+class BatchSolution(NamedTuple):
+    """Results for ``n`` problems: plans (n, H) in m/s^2, objectives (n,), and (n,) flags."""
+
+    u: np.ndarray
+    objective: np.ndarray
+    success: np.ndarray
+    fallback: np.ndarray
 
 
 class MPCInstance(NamedTuple):
@@ -143,14 +173,18 @@ def objective_terms(u, z0, v0, z2_hat, v2_hat, cfg: MPCConfig, log=np.log):
     """The stage costs ``l_k`` of plan ``u``; ``log`` is ``np.log`` or ``casadi.log``."""
     zs, vs = cav_rollout(z0, v0, u, cfg.dt)
     return [
-        stage_cost(u[k], vs[k], conflict_offset(zs[k], vs[k], cfg), conflict_offset(z2_hat[k], v2_hat[k], cfg), cfg, log)
+        stage_cost(
+            u[k], vs[k], conflict_offset(zs[k], vs[k], cfg), conflict_offset(z2_hat[k], v2_hat[k], cfg), cfg, log
+        )
         for k in range(cfg.horizon)
     ]
 
 
 def objective(u, instance: MPCInstance, cfg: MPCConfig) -> float:
     """The MPC objective of plan ``u`` (H,) in numpy."""
-    return float(sum(objective_terms(np.asarray(u, float), instance.z0, instance.v0, instance.z2_hat, instance.v2_hat, cfg)))
+    return float(
+        sum(objective_terms(np.asarray(u, float), instance.z0, instance.v0, instance.z2_hat, instance.v2_hat, cfg))
+    )
 
 
 def speeds(u, v0: float, dt: float) -> np.ndarray:

@@ -171,8 +171,10 @@ def make_predictor(kind: str, env: Any, scenario: MergeRampConfig, mpc: MPCConfi
         return IRLPredictor(Scenario(scenario))
     if kind == "ais":
         if ais.config.horizon != mpc.horizon:
-            raise ValueError(f"the AIS model predicts {ais.config.horizon} steps; the MPC horizon must match, "
-                             f"got horizon={mpc.horizon}")
+            raise ValueError(
+                f"the AIS model predicts {ais.config.horizon} steps; the MPC horizon must match, "
+                f"got horizon={mpc.horizon}"
+            )
         return AISPredictor(ais)
     if kind == "cv":
         return ConstantVelocityPredictor(mpc.horizon, mpc.dt)

@@ -7,8 +7,9 @@ look into the env (privileged), and which are rows of the default benchmark.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from agents.base import Agent
 from agents.baselines import ConstantSpeedAgent, IDMAgent, IDMParams
@@ -105,8 +106,15 @@ def _irl_driver(env=None, config=None, seed: int | None = None) -> Agent:
 
 
 def _mpc(predictor: str, default_j_max: int, default_model: str | None = None):
-    def factory(env=None, config=None, rho: float = 1.0, solver: str = "auto", j_max: int = default_j_max,
-                model: str | None = default_model, **mpc) -> Agent:
+    def factory(
+        env=None,
+        config=None,
+        rho: float = 1.0,
+        solver: str = "auto",
+        j_max: int = default_j_max,
+        model: str | None = default_model,
+        **mpc,
+    ) -> Agent:
         if model is not None and predictor != "ais":
             raise ValueError(f"model= is for the AIS agents; the {predictor} predictor has no model")
         scenario = config_of(env, config)
@@ -116,8 +124,14 @@ def _mpc(predictor: str, default_j_max: int, default_model: str | None = None):
         mpc_cfg = MPCConfig.from_env(scenario, rho=rho, **mpc)
         hdv = make_predictor(predictor, env, scenario, mpc_cfg, ais)
         if solver == "auto":  # SQP for one episode, the batched solver for a batch of them
-            return IterativeMPCAgent(scenario, hdv, mpc_cfg, make_solver("sqp", mpc_cfg), j_max=j_max,
-                                     batch_solver=make_solver("batched", mpc_cfg))
+            return IterativeMPCAgent(
+                scenario,
+                hdv,
+                mpc_cfg,
+                make_solver("sqp", mpc_cfg),
+                j_max=j_max,
+                batch_solver=make_solver("batched", mpc_cfg),
+            )
         return IterativeMPCAgent(scenario, hdv, mpc_cfg, make_solver(solver, mpc_cfg), j_max=j_max)
 
     return factory
@@ -131,24 +145,36 @@ def _sb3(name: str):
     return factory
 
 
-def _register_mpc(name: str, predictor: str, j_max: int, description: str, model: str | None = None,
-                  **flags: Any) -> None:
-    register_agent(name, _mpc(predictor, j_max, model), description, takes_rho=True,
-                   takes_model=predictor == "ais", default_model=model, **flags)
+def _register_mpc(
+    name: str, predictor: str, j_max: int, description: str, model: str | None = None, **flags: Any
+) -> None:
+    register_agent(
+        name,
+        _mpc(predictor, j_max, model),
+        description,
+        takes_rho=True,
+        takes_model=predictor == "ais",
+        default_model=model,
+        **flags,
+    )
 
 
 # Registration order is the benchmark's row order.
-_register_mpc("impc-ais-safe", "ais", 3, "the paper's agent: iterative MPC with the AIS model of the safe dataset",
-              model="safe")
-_register_mpc("impc-ais-exploratory", "ais", 3, "the same with the model of the exploratory dataset",
-              model="exploratory")
+_register_mpc(
+    "impc-ais-safe", "ais", 3, "the paper's agent: iterative MPC with the AIS model of the safe dataset", model="safe"
+)
+_register_mpc(
+    "impc-ais-exploratory", "ais", 3, "the same with the model of the exploratory dataset", model="exploratory"
+)
 _register_mpc("mpc-irl", "irl", 3, "iterative MPC against an online IRL estimate of the HDV (the safe strategy)")
 _register_mpc("mpc-cv", "cv", 1, "MPC with a constant-velocity HDV")
-_register_mpc("mpc-oracle", "oracle", 3, "iterative MPC with the env's true driver (privileged, an upper bound)",
-              privileged=True)
+_register_mpc(
+    "mpc-oracle", "oracle", 3, "iterative MPC with the env's true driver (privileged, an upper bound)", privileged=True
+)
 register_agent("ppo", _sb3("ppo"), "stable-baselines3 PPO (shipped; path= loads another)", takes_path=True)
 register_agent("sac", _sb3("sac"), "stable-baselines3 SAC (shipped; path= loads another)", takes_path=True)
 register_agent("idm", _idm, "IDM car-following with the HDV as virtual leader")
 register_agent("constant-speed", _constant_speed, "zero acceleration", in_benchmark=False)
-register_agent("irl-driver", _irl_driver, "the human driver model with roles swapped (the exploratory CAV)",
-               in_benchmark=False)
+register_agent(
+    "irl-driver", _irl_driver, "the human driver model with roles swapped (the exploratory CAV)", in_benchmark=False
+)

@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import pickle
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from agents.base import Agent
@@ -69,15 +71,30 @@ class SB3Agent(Agent):
         return lo + unit * (hi - lo)
 
 
-def policy_metadata(algo: str, net_arch: list[int], obs_space, obs_rms, clip_obs: float, epsilon: float,
-                    weights_sha256: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+def policy_metadata(
+    algo: str,
+    net_arch: list[int],
+    obs_space,
+    obs_rms,
+    clip_obs: float,
+    epsilon: float,
+    weights_sha256: str,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """The contents of ``policy.json`` for a trained policy (see :func:`load_policy_dir`)."""
     return {
-        "format": FORMAT, "version": VERSION, "algo": algo, "net_arch": list(net_arch),
+        "format": FORMAT,
+        "version": VERSION,
+        "algo": algo,
+        "net_arch": list(net_arch),
         "observation_low": np.asarray(obs_space.low, float).tolist(),
         "observation_high": np.asarray(obs_space.high, float).tolist(),
-        "obs_mean": np.asarray(obs_rms.mean, float).tolist(), "obs_var": np.asarray(obs_rms.var, float).tolist(),
-        "clip_obs": float(clip_obs), "epsilon": float(epsilon), "weights_sha256": weights_sha256, **(extra or {}),
+        "obs_mean": np.asarray(obs_rms.mean, float).tolist(),
+        "obs_var": np.asarray(obs_rms.var, float).tolist(),
+        "clip_obs": float(clip_obs),
+        "epsilon": float(epsilon),
+        "weights_sha256": weights_sha256,
+        **(extra or {}),
     }
 
 
@@ -106,7 +123,8 @@ def load_sb3_agent(path: str | Path, config: MergeRampConfig, trust_pickle: bool
     if not trust_pickle:
         raise PolicyFileError(
             f"{archive}: an SB3 archive is a pickle and loading it can run arbitrary code; "
-            "pass trust_pickle=True only if you trust its source (or retrain with merge-ramp train-sb3)")
+            "pass trust_pickle=True only if you trust its source (or retrain with merge-ramp train-sb3)"
+        )
     return _load_pickled(archive, config)
 
 
@@ -128,7 +146,9 @@ def load_policy_dir(directory: Path, config: MergeRampConfig) -> SB3Agent:
         policy = _build_policy(meta)
         policy.load_state_dict(state)
     except (SafetensorError, RuntimeError, KeyError, ValueError, TypeError) as err:
-        raise PolicyFileError(f"{weights}: does not fit a {meta['algo']} policy of {meta['net_arch']} ({err})") from None
+        raise PolicyFileError(
+            f"{weights}: does not fit a {meta['algo']} policy of {meta['net_arch']} ({err})"
+        ) from None
     policy.set_training_mode(False)
     return SB3Agent(policy, meta["obs_mean"], meta["obs_var"], meta["clip_obs"], meta["epsilon"], config)
 
@@ -142,8 +162,17 @@ def _read_metadata(file: Path) -> dict[str, Any]:
         raise PolicyFileError(f"{file}: not a merge-ramp policy file")
     if meta.get("version") != VERSION:
         raise PolicyFileError(f"{file}: policy format version {meta.get('version')!r}; this code reads {VERSION}")
-    required = ("algo", "net_arch", "observation_low", "observation_high", "obs_mean", "obs_var", "clip_obs",
-                "epsilon", "weights_sha256")
+    required = (
+        "algo",
+        "net_arch",
+        "observation_low",
+        "observation_high",
+        "obs_mean",
+        "obs_var",
+        "clip_obs",
+        "epsilon",
+        "weights_sha256",
+    )
     missing = [k for k in required if k not in meta]
     if missing or meta["algo"] not in ALGOS:
         raise PolicyFileError(f"{file}: incomplete policy metadata (missing {missing}, algo {meta.get('algo')!r})")
@@ -152,11 +181,12 @@ def _read_metadata(file: Path) -> dict[str, Any]:
 
 def _build_policy(meta: dict[str, Any]):
     """An untrained SB3 policy of the recorded algorithm and sizes, on the CPU."""
-    import gymnasium as gym
     from stable_baselines3.common.policies import ActorCriticPolicy
     from stable_baselines3.sac.policies import SACPolicy
 
-    obs_space = gym.spaces.Box(np.array(meta["observation_low"], np.float32), np.array(meta["observation_high"], np.float32))
+    obs_space = gym.spaces.Box(
+        np.array(meta["observation_low"], np.float32), np.array(meta["observation_high"], np.float32)
+    )
     unit = np.ones(1, np.float32)
     action_space = gym.spaces.Box(-unit, unit)
     cls = ActorCriticPolicy if meta["algo"] == "ppo" else SACPolicy
@@ -165,8 +195,6 @@ def _build_policy(meta: dict[str, Any]):
 
 def _load_pickled(archive: Path, config: MergeRampConfig) -> SB3Agent:
     """An SB3 archive and its ``vecnormalize.pkl`` (if beside it), through SB3's own loaders."""
-    import pickle
-
     from stable_baselines3 import PPO, SAC
 
     errors = []

@@ -8,8 +8,9 @@
   method over many problems at once.
 
 All have ``solve(instance, guesses) -> Solution`` for one problem and ``solve_batch(z0, v0, z2_hat,
-v2_hat, guesses) -> BatchSolution`` for many.  Every solver tries each initial guess (multi-start: passing before and after the HDV are separate
-local optima) and keeps the best plan that is feasible to 1e-8.  When none is, it returns
+v2_hat, guesses) -> BatchSolution`` for many.  Every solver tries each initial guess (multi-start:
+passing before and after the HDV are separate local optima) and keeps the best plan that is
+feasible to 1e-8.  When none is, it returns
 :func:`~agents.mpc_problem.braking_plan` with ``fallback=True``; it never raises on a failed solve.
 """
 
@@ -18,15 +19,17 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
-from dataclasses import dataclass
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
 
 import casadi as ca
 import numpy as np
 
+from agents.batched_solver import BatchedSolver
 from agents.mpc_problem import (
+    BatchSolution,
     MPCConfig,
     MPCInstance,
+    Solution,
     braking_plan,
     cav_rollout,
     objective,
@@ -35,34 +38,6 @@ from agents.mpc_problem import (
 )
 
 FEASIBILITY_TOL = 1e-8
-
-
-@dataclass
-class Solution:
-    """Result of one solve.
-
-    Attributes:
-        u: the plan (H,), m/s^2.
-        objective: its MPC objective.
-        success: whether some start converged to a feasible plan.
-        fallback: whether ``u`` is the braking fallback.
-        starts: how many starts converged.
-    """
-
-    u: np.ndarray
-    objective: float
-    success: bool
-    fallback: bool
-    starts: int = 0
-
-
-class BatchSolution(NamedTuple):
-    """Results for ``n`` problems: plans (n, H) in m/s^2, objectives (n,), and (n,) flags."""
-
-    u: np.ndarray
-    objective: np.ndarray
-    success: np.ndarray
-    fallback: np.ndarray
 
 
 def default_guesses(cfg: MPCConfig, previous: np.ndarray | None = None) -> list[np.ndarray]:
@@ -88,9 +63,13 @@ class CasadiSolver:
         g = ca.vertcat(*cav_rollout(z0, v0, plan, cfg.dt)[1])  # speeds at steps 1..H
         with _native_stdout_silenced():  # qpOASES prints its licence banner on construction
             # Without timings, reading the success flag from the stats costs half as much.
-            self._solver = ca.nlpsol(self.name, plugin, {"x": u, "p": p, "f": f, "g": g}, {"record_time": False, **options})
+            self._solver = ca.nlpsol(
+                self.name, plugin, {"x": u, "p": p, "f": f, "g": g}, {"record_time": False, **options}
+            )
         bounds = {"lbx": cfg.u_min, "ubx": cfg.u_max, "lbg": cfg.v_min, "ubg": cfg.v_max}
-        self._args = {name: np.full(self._solver.size1_in(name), bounds.get(name, 0.0)) for name in self._solver.name_in()}
+        self._args = {
+            name: np.full(self._solver.size1_in(name), bounds.get(name, 0.0)) for name in self._solver.name_in()
+        }
         self._res = {name: np.zeros(self._solver.size1_out(name)) for name in ("x", "f")}
         self._bind()
         self._speed_map = speed_map(cfg)
@@ -151,10 +130,16 @@ class CasadiSolver:
     def solve_batch(self, z0, v0, z2_hat, v2_hat, guesses) -> BatchSolution:
         """``n`` problems one after the other (arguments as :meth:`BatchedSolver.solve_batch`);
         a guess repeated within a problem is solved once."""
-        out = [self.solve(MPCInstance(float(z0[i]), float(v0[i]), z2_hat[i], v2_hat[i]), _distinct(guesses[i]))
-               for i in range(len(z0))]
-        return BatchSolution(np.array([s.u for s in out]), np.array([s.objective for s in out]),
-                             np.array([s.success for s in out]), np.array([s.fallback for s in out]))
+        out = [
+            self.solve(MPCInstance(float(z0[i]), float(v0[i]), z2_hat[i], v2_hat[i]), _distinct(guesses[i]))
+            for i in range(len(z0))
+        ]
+        return BatchSolution(
+            np.array([s.u for s in out]),
+            np.array([s.objective for s in out]),
+            np.array([s.success for s in out]),
+            np.array([s.fallback for s in out]),
+        )
 
 
 @contextlib.contextmanager
@@ -199,14 +184,18 @@ class IpoptSolver(CasadiSolver):
     name = "ipopt"
 
     def __init__(self, cfg: MPCConfig):
-        super().__init__(cfg, "ipopt", {
-            "print_time": False,
-            "ipopt.print_level": 0,
-            "ipopt.sb": "yes",
-            "ipopt.tol": 1e-10,
-            "ipopt.max_iter": 300,
-            "ipopt.bound_relax_factor": 0.0,  # keep iterates inside the bounds exactly
-        })
+        super().__init__(
+            cfg,
+            "ipopt",
+            {
+                "print_time": False,
+                "ipopt.print_level": 0,
+                "ipopt.sb": "yes",
+                "ipopt.tol": 1e-10,
+                "ipopt.max_iter": 300,
+                "ipopt.bound_relax_factor": 0.0,  # keep iterates inside the bounds exactly
+            },
+        )
 
 
 class SqpSolver(CasadiSolver):
@@ -221,19 +210,23 @@ class SqpSolver(CasadiSolver):
     name = "sqp"
 
     def __init__(self, cfg: MPCConfig):
-        super().__init__(cfg, "sqpmethod", {
-            "qpsol": "qpoases",
-            "qpsol_options": {"printLevel": "none", "error_on_fail": False},
-            "convexify_strategy": "eigen-clip",
-            "max_iter": 100,
-            "tol_pr": 1e-10,
-            "tol_du": 1e-10,
-            "print_header": False,
-            "print_iteration": False,
-            "print_status": False,
-            "print_time": False,
-            "error_on_fail": False,
-        })
+        super().__init__(
+            cfg,
+            "sqpmethod",
+            {
+                "qpsol": "qpoases",
+                "qpsol_options": {"printLevel": "none", "error_on_fail": False},
+                "convexify_strategy": "eigen-clip",
+                "max_iter": 100,
+                "tol_pr": 1e-10,
+                "tol_du": 1e-10,
+                "print_header": False,
+                "print_iteration": False,
+                "print_status": False,
+                "print_time": False,
+                "error_on_fail": False,
+            },
+        )
         self._ipopt: IpoptSolver | None = None
         self.ipopt_fallbacks = 0
 
@@ -256,7 +249,5 @@ def make_solver(name: str, cfg: MPCConfig):
     if name == "sqp":
         return SqpSolver(cfg)
     if name == "batched":
-        from agents.batched_solver import BatchedSolver  # it builds on this module
-
         return BatchedSolver(cfg)
     raise ValueError(f"unknown MPC solver {name!r}; choose one of {list(SOLVER_NAMES)}")

@@ -17,7 +17,9 @@ import time
 import gymnasium as gym
 import numpy as np
 
-import merge_env  # noqa: F401
+import merge_env
+
+gym.register_envs(merge_env)
 
 SINGLE_TARGET, VECTOR_TARGET = 0.4, 25.0
 
@@ -61,10 +63,12 @@ def main() -> None:
         f"MergeRamp-v0 vector N={args.num_envs}": lambda: vector_env_rate(args.num_envs, vector_steps),
     }
     if importlib.util.find_spec("highway_env") is not None:
-        import highway_env  # noqa: F401
+        import highway_env
+
+        gym.register_envs(highway_env)
 
         jobs["highway-env merge-v0"] = lambda: single_env_rate("merge-v0", 300)
-    best = {name: 0.0 for name in jobs}
+    best = dict.fromkeys(jobs, 0.0)
     for _ in range(args.repeats):
         for name, job in jobs.items():
             best[name] = max(best[name], job())

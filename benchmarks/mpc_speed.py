@@ -22,10 +22,12 @@ import time
 import gymnasium as gym
 import numpy as np
 
-import merge_env  # noqa: F401
+import merge_env
 from agents import load_agent
 from agents.mpc_problem import MPCConfig, random_instances
 from agents.solvers import default_guesses, make_solver
+
+gym.register_envs(merge_env)
 
 
 def timed(fn) -> float:
@@ -52,8 +54,10 @@ def main() -> None:
     for name, solver in solvers.items():
         for inst in instances:  # an untimed pass first: the steady state of a long run is what an agent sees
             solver.solve_from(inst, cold)
-        times[f"{name} cold"] = [timed(lambda: solver.solve_from(inst, cold)) for inst in instances]
-        times[f"{name} warm"] = [timed(lambda: solver.solve_from(inst, w)) for inst, w in zip(instances, warm)]
+        times[f"{name} cold"] = [timed(lambda s=solver, i=inst: s.solve_from(i, cold)) for inst in instances]
+        times[f"{name} warm"] = [
+            timed(lambda s=solver, i=inst, w=w: s.solve_from(i, w)) for inst, w in zip(instances, warm)
+        ]
     batched = make_solver("batched", cfg)
     per_problem, steps = {}, {}
     for n in (1, 100, 1000):
@@ -61,7 +65,7 @@ def main() -> None:
         data = [np.array([getattr(i, f) for i in instances]) for f in ("z0", "v0", "z2_hat", "v2_hat")]
         guesses = np.array([default_guesses(cfg)] * n)
         before = batched.newton_steps
-        per_problem[n] = min(timed(lambda: batched.solve_batch(*data, guesses)) for _ in range(3)) / n
+        per_problem[n] = min(timed(lambda d=data, g=guesses: batched.solve_batch(*d, g)) for _ in range(3)) / n
         steps[n] = (batched.newton_steps - before) / (3 * 2 * n)
     decisions = {name: decision_times(name) for name in ("sqp", "batched")}
     amortised = batch_decision_time(256)
@@ -70,13 +74,19 @@ def main() -> None:
     for name, t in times.items():
         print(f"{name:26s} {1e3 * np.median(t):10.3f} {1e3 * np.percentile(t, 95):8.3f} {ref / np.median(t):13.2f}")
     for n, t in per_problem.items():
-        print(f"{f'batched N={n} (per problem)':26s} {1e3 * t:10.3f} {'':8s} {ref / t:13.2f}"
-              f"   (2 starts a problem: {1e6 * t / 2:.0f} us and {steps[n]:.1f} Newton steps a start)")
+        print(
+            f"{f'batched N={n} (per problem)':26s} {1e3 * t:10.3f} {'':8s} {ref / t:13.2f}"
+            f"   (2 starts a problem: {1e6 * t / 2:.0f} us and {steps[n]:.1f} Newton steps a start)"
+        )
     for name, d in decisions.items():
-        print(f"{f'mpc-cv j_max=3 ({name})':26s} {1e3 * np.median(d):10.3f} {1e3 * np.percentile(d, 95):8.3f}"
-              f" {ref / np.median(d):13.2f}   (decision: cv solves once, 4 starts)")
-    print(f"{'mpc-cv j_max=3, 256 envs':26s} {1e3 * amortised:10.3f} {'':8s} {ref / amortised:13.2f}"
-          "   (batched, per episode-step, vector env)")
+        print(
+            f"{f'mpc-cv j_max=3 ({name})':26s} {1e3 * np.median(d):10.3f} {1e3 * np.percentile(d, 95):8.3f}"
+            f" {ref / np.median(d):13.2f}   (decision: cv solves once, 4 starts)"
+        )
+    print(
+        f"{'mpc-cv j_max=3, 256 envs':26s} {1e3 * amortised:10.3f} {'':8s} {ref / amortised:13.2f}"
+        "   (batched, per episode-step, vector env)"
+    )
 
 
 def batch_decision_time(n: int, steps: int = 30) -> float:
@@ -111,6 +121,7 @@ def decision_times(solver: str, steps: int = 200) -> list[float]:
         if terminated or truncated:
             obs, _ = env.reset()
     return decisions
+
 
 if __name__ == "__main__":
     main()

@@ -54,8 +54,13 @@ def main() -> None:
         t_find, mergers = timed(lambda: find_mergers(tracks))
     print(f"{len(rows)} rows, {len(tracks)} tracks, {len(mergers)} mergers")
     print(f"{'step':34s} {'seconds':>8s} {'x np.loadtxt':>13s}")
-    for name, t in (("np.loadtxt (reference)", ref), ("read_raw", t_raw), ("read_csv", t_csv),
-                    ("load_tracks (read + clean)", t_tracks), ("find_mergers", t_find)):
+    for name, t in (
+        ("np.loadtxt (reference)", ref),
+        ("read_raw", t_raw),
+        ("read_csv", t_csv),
+        ("load_tracks (read + clean)", t_tracks),
+        ("find_mergers", t_find),
+    ):
         print(f"{name:34s} {t:8.2f} {t / ref:13.2f}")
 
 

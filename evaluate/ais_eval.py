@@ -17,8 +17,9 @@ from train.dataset import fingerprint, load_dataset
 from train.jobs.files import save_figure
 
 
-def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None, floor_samples: int = 0,
-                 progress: bool = True) -> dict[str, Any]:
+def evaluate_ais(
+    model_ref: str, dataset: str, figure: str | None = None, floor_samples: int = 0, progress: bool = True
+) -> dict[str, Any]:
     """RMSE (m) of the HDV positions predicted by ``model_ref`` (a checkpoint path or a shipped
     name) on ``dataset``'s held-out episodes: its test split if the model was trained on this
     dataset, else every episode.
@@ -36,8 +37,14 @@ def evaluate_ais(model_ref: str, dataset: str, figure: str | None = None, floor_
     same = meta["extra"].get("dataset_fingerprint") == fingerprint(data.manifest)
     episodes = split_indices(data, "test" if same else "all")
     batch = episode_batch(data, episodes, model.config)
-    out = {"model": str(path), "preset": meta["preset"], "dataset": str(dataset),
-           "split": "test" if same else "all (not the training dataset)", "episodes": len(episodes), **rmse(model, batch)}
+    out = {
+        "model": str(path),
+        "preset": meta["preset"],
+        "dataset": str(dataset),
+        "split": "test" if same else "all (not the training dataset)",
+        "episodes": len(episodes),
+        **rmse(model, batch),
+    }
     out.update(_by_episode_step(model, batch))
     if floor_samples:
         floor = first_step_floor(data, episodes, model.config.horizon, samples=floor_samples, progress=progress)
@@ -59,8 +66,10 @@ def _by_episode_step(model, batch) -> dict[str, Any]:
         sq = ((predictions(model, batch) - batch.targets) ** 2 * batch.mask).sum((0, 2))
     count = batch.mask.sum((0, 2))
     seen = count > 0
-    return {"rmse_after_first_step": float((sq[1:].sum() / count[1:].sum()).sqrt()),
-            "rmse_per_time": (sq[seen] / count[seen]).sqrt().tolist()}
+    return {
+        "rmse_after_first_step": float((sq[1:].sum() / count[1:].sum()).sqrt()),
+        "rmse_per_time": (sq[seen] / count[seen]).sqrt().tolist(),
+    }
 
 
 def prediction_figure(model, one, title: str, times: int = 5) -> Figure:
@@ -80,7 +89,9 @@ def prediction_figure(model, one, title: str, times: int = 5) -> Figure:
     ax.plot(np.arange(length + 1) * cfg.dt, obs[: length + 1, 3], color="0.3", label="HDV (reference)")
     for i, t in enumerate(np.linspace(0, max(length - cfg.horizon, 0), times).astype(int)):
         cv = obs[t, 3] + k_dt * obs[t, 4]
-        ax.plot(t * cfg.dt + k_dt, cv + residual[t], "--", color=f"C{i}", label=f"predicted from t = {t * cfg.dt:.1f} s")
+        ax.plot(
+            t * cfg.dt + k_dt, cv + residual[t], "--", color=f"C{i}", label=f"predicted from t = {t * cfg.dt:.1f} s"
+        )
         ax.plot(t * cfg.dt, obs[t, 3], "o", color=f"C{i}")
         valid = mask[t]
         err.plot(t * cfg.dt + k_dt[valid], (residual[t] - targets[t])[valid], "-o", ms=3, color=f"C{i}")

@@ -20,11 +20,21 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from tqdm import tqdm
 
+from agents import load_agent
+from merge_env.config import make_config
+from merge_env.vector_env import MergeRampVectorEnv
 from train.dataset import Dataset
 
 
-def first_step_floor(data: Dataset, episodes: np.ndarray, horizon: int, samples: int = 32, seed: int = 0,
-                     batch: int = 64, progress: bool = True) -> dict[str, Any]:
+def first_step_floor(
+    data: Dataset,
+    episodes: np.ndarray,
+    horizon: int,
+    samples: int = 32,
+    seed: int = 0,
+    batch: int = 64,
+    progress: bool = True,
+) -> dict[str, Any]:
     """The spread of the HDV's positions at steps ``1..horizon`` from the initial states of ``episodes``.
 
     Args:
@@ -42,20 +52,23 @@ def first_step_floor(data: Dataset, episodes: np.ndarray, horizon: int, samples:
     """
     if samples < 2:
         raise ValueError(f"samples must be >= 2 to measure a spread, got {samples}")
-    parts = [_spread(data, episodes[i : i + batch], horizon, samples, seed)
-             for i in tqdm(range(0, len(episodes), batch), disable=not progress, desc="floor", leave=False)]
+    parts = [
+        _spread(data, episodes[i : i + batch], horizon, samples, seed)
+        for i in tqdm(range(0, len(episodes), batch), disable=not progress, desc="floor", leave=False)
+    ]
     spread = np.concatenate([p[0] for p in parts]) * np.concatenate([p[1] for p in parts])
     count = np.concatenate([p[1] for p in parts]).sum(0)
-    return {"sum_squared": float(spread.sum()), "mse_per_step": (spread.sum(0) / np.maximum(count, 1)).tolist(),
-            "samples": samples, "episodes": len(episodes)}
+    return {
+        "sum_squared": float(spread.sum()),
+        "mse_per_step": (spread.sum(0) / np.maximum(count, 1)).tolist(),
+        "samples": samples,
+        "episodes": len(episodes),
+    }
 
 
 def _spread(data: Dataset, episodes: np.ndarray, horizon: int, samples: int, seed: int):
     """Per episode and step, the variance of ``z2`` over ``samples`` drivers (E, H), and where the
     episode's own future exists (E, H)."""
-    from merge_env.config import make_config
-    from merge_env.vector_env import MergeRampVectorEnv
-
     spec = data.manifest["spec"]
     rows = [data.episode(int(i)) for i in episodes]
     e, n = len(rows), len(rows) * samples
@@ -87,8 +100,6 @@ def _spread(data: Dataset, episodes: np.ndarray, horizon: int, samples: int, see
 
 def _cav(env, spec: dict, rows: list[dict], samples: int):
     """The dataset's CAV strategy, driving every sub-env of ``env``."""
-    from agents import load_agent
-
     if spec["strategy"] == "safe":
         return load_agent("mpc-irl", env=env, rho=spec["rho"])
     agent = load_agent("irl-driver", env=env)

@@ -59,9 +59,14 @@ def rows_of(agents, rhos) -> list[tuple[str, float | None]]:
 
 def chunk_key(agent: str, rho: float | None, seeds: range, config: MergeRampConfig) -> str:
     """The identity of a chunk: a SHA-256 over everything its result depends on."""
-    identity = {"agent": agent, "options": {} if rho is None else {"rho": rho}, "model": model_fingerprint(agent),
-                "config": to_jsonable(dataclasses.asdict(config)), "seeds": [seeds.start, seeds.stop],
-                "version": __version__}
+    identity = {
+        "agent": agent,
+        "options": {} if rho is None else {"rho": rho},
+        "model": model_fingerprint(agent),
+        "config": to_jsonable(dataclasses.asdict(config)),
+        "seeds": [seeds.start, seeds.stop],
+        "version": __version__,
+    }
     return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
 
 
@@ -131,17 +136,31 @@ def read_chunk(path: Path, chunk: Chunk) -> dict[str, Any]:
     try:
         result = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise BenchmarkError(f"{path}: corrupt benchmark chunk ({type(err).__name__}); delete it to recompute it") from None
+        raise BenchmarkError(
+            f"{path}: corrupt benchmark chunk ({type(err).__name__}); delete it to recompute it"
+        ) from None
     records = result.get("records") if isinstance(result, dict) else None
-    if (not isinstance(records, list) or result.get("key") != chunk.key
-            or [r.get("seed") for r in records if isinstance(r, dict)] != list(chunk.seeds)):
+    if (
+        not isinstance(records, list)
+        or result.get("key") != chunk.key
+        or [r.get("seed") for r in records if isinstance(r, dict)] != list(chunk.seeds)
+    ):
         raise BenchmarkError(f"{path}: not the chunk its name says (episodes or key differ); delete it to recompute it")
     return result
 
 
-def benchmark(agents=None, rhos=(0.6, 0.8, 1.0), episodes: int = 100, seed: int = 0, workers: int = 1,
-              out: str | Path = "benchmark", progress: bool = True, check_ipopt: int = 0, backend: str = "process",
-              ray_address: str | None = None) -> dict[str, Any]:
+def benchmark(
+    agents=None,
+    rhos=(0.6, 0.8, 1.0),
+    episodes: int = 100,
+    seed: int = 0,
+    workers: int = 1,
+    out: str | Path = "benchmark",
+    progress: bool = True,
+    check_ipopt: int = 0,
+    backend: str = "process",
+    ray_address: str | None = None,
+) -> dict[str, Any]:
     """Run (or resume) the benchmark and write its table, records and figures under ``out``.
 
     Args:
@@ -171,17 +190,28 @@ def benchmark(agents=None, rhos=(0.6, 0.8, 1.0), episodes: int = 100, seed: int 
                 else:
                     todo.append(c)
         start = time.perf_counter()
-        with tqdm(total=len(rows) * episodes, initial=sum(len(r["records"]) for r in results.values()),
-                  disable=not progress, desc="benchmark episodes") as bar, \
-                contextlib.closing(run_tasks(run_chunk, todo, workers, backend, ray_address)) as finished:
+        with (
+            tqdm(
+                total=len(rows) * episodes,
+                initial=sum(len(r["records"]) for r in results.values()),
+                disable=not progress,
+                desc="benchmark episodes",
+            ) as bar,
+            contextlib.closing(run_tasks(run_chunk, todo, workers, backend, ray_address)) as finished,
+        ):
             for i, result in finished:
                 write_json(chunk_path(out, todo[i]), result)
                 results[todo[i].key] = result
                 bar.update(len(result["records"]))
         ordered = {row: [results[c.key] for c in chunks] for row, chunks in plan.items()}
         table = write_outputs(out, ordered)
-        summary = {"episodes": episodes, "seed": seed, "rows": table, "seconds": time.perf_counter() - start,
-                   "paper_table_i": {f"{a} rho={r}": n for (a, r), n in PAPER_TABLE_I.items()}}
+        summary = {
+            "episodes": episodes,
+            "seed": seed,
+            "rows": table,
+            "seconds": time.perf_counter() - start,
+            "paper_table_i": {f"{a} rho={r}": n for (a, r), n in PAPER_TABLE_I.items()},
+        }
         if check_ipopt:
             summary["ipopt_check"] = ipopt_check(rows, seed, check_ipopt, config)
         write_json(out / "summary.json", summary)
@@ -220,12 +250,23 @@ def ipopt_check(rows, seed: int, n: int, config: MergeRampConfig) -> dict[str, A
     batched = run_chunk(Chunk(agent, rho, seeds, ""))["records"]
     t_batched = time.perf_counter() - start
     start = time.perf_counter()
-    ipopt = run_sequential(lambda env: load_agent(agent, env=env, rho=rho, solver="ipopt"), seeds, config, progress=False)
+    ipopt = run_sequential(
+        lambda env: load_agent(agent, env=env, rho=rho, solver="ipopt"), seeds, config, progress=False
+    )
     t_ipopt = time.perf_counter() - start
-    same = [a["unsafe"] == b["unsafe"] and a["order"] == b["order"] and _same_time(a["travel_time"], b["travel_time"])
-            for a, b in zip(batched, ipopt)]
-    return {"agent": agent, "rho": rho, "episodes": n, "same_outcomes": int(sum(same)),
-            "batched_seconds": t_batched, "ipopt_seconds": t_ipopt, "speed_ratio": t_ipopt / t_batched}
+    same = [
+        a["unsafe"] == b["unsafe"] and a["order"] == b["order"] and _same_time(a["travel_time"], b["travel_time"])
+        for a, b in zip(batched, ipopt)
+    ]
+    return {
+        "agent": agent,
+        "rho": rho,
+        "episodes": n,
+        "same_outcomes": int(sum(same)),
+        "batched_seconds": t_batched,
+        "ipopt_seconds": t_ipopt,
+        "speed_ratio": t_ipopt / t_batched,
+    }
 
 
 def _same_time(a: float | None, b: float | None) -> bool:

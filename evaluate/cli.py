@@ -12,26 +12,33 @@ import argparse
 import math
 import sys
 import traceback
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
+
+import gymnasium as gym
 
 from agents import agent_spec, available_agents, benchmark_agents, load_agent
 from agents.mpc_problem import RHO_RANGE
 from agents.shipped import AIS_MODELS
 from evaluate.benchmark import benchmark
 from evaluate.closed_loop import closed_loop
+from evaluate.plots import episode_figure
 from evaluate.report import markdown_table
 from merge_env import __version__
 from merge_env.driver import PRESETS, W3, preset
 from train.generate import DEFAULT_SEED, STRATEGIES, GenerationSpec, generate
 from train.jobs import allocator
 from train.jobs.executor import BACKENDS, stop_on_signals
-from train.jobs.files import write_json
+from train.jobs.files import save_figure, write_json
 from train.jobs.outputs import OutputDir, check_output_file
+from train.ngsim.fixture import fixture_files
+from train.rollouts import run_episode
 
 INTERRUPTED = 130
-RHO_HELP = (f"the MPC's look-ahead rho, s, in [{RHO_RANGE[0]:g}, {RHO_RANGE[1]:g}]: its conflict term measures each "
-            "vehicle's distance to the conflict point rho seconds ahead at its current speed")
+RHO_HELP = (
+    f"the MPC's look-ahead rho, s, in [{RHO_RANGE[0]:g}, {RHO_RANGE[1]:g}]: its conflict term measures each "
+    "vehicle's distance to the conflict point rho seconds ahead at its current speed"
+)
 
 
 # -- argument types: each refuses a bad value with one line -------------------------------------
@@ -100,12 +107,6 @@ def _mpc_options(args: argparse.Namespace) -> dict:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    import gymnasium as gym
-
-    from evaluate.plots import episode_figure
-    from train.jobs.files import save_figure
-    from train.rollouts import run_episode
-
     options = {}
     if args.weights is not None:
         w1, w2, v_ref = args.weights
@@ -121,16 +122,19 @@ def _simulate(args: argparse.Namespace) -> int:
     agent = load_agent(args.agent, env=env, **_mpc_options(args))
     record = run_episode(env, agent, seed=args.seed, options=options or None)
     m, d = record.metrics, record.driver
-    print(f"agent {args.agent}, seed {args.seed}, driver w1={d['w1']:.3g} w2={d['w2']:.3g} "
-          f"w3={d['w3']:.3g} v_ref={d['v_ref']:.2f} m/s, {len(record.actions)} steps")
+    print(
+        f"agent {args.agent}, seed {args.seed}, driver w1={d['w1']:.3g} w2={d['w2']:.3g} "
+        f"w3={d['w3']:.3g} v_ref={d['v_ref']:.2f} m/s, {len(record.actions)} steps"
+    )
     for name, value in m.items():
         print(f"  {name:22s} {value:.4g}" if isinstance(value, float) else f"  {name:22s} {value}")
     title = f"{args.agent} vs driver w1={d['w1']:.3g}, w2={d['w2']:.3g}, v_ref={d['v_ref']:.1f} (seed {args.seed})"
     save_figure(episode_figure(record, env.unwrapped.config, title), figure)
     print(f"figure: {figure}")
     if args.json:
-        write_json(args.json, {"agent": args.agent, "seed": args.seed, "driver": d, "steps": len(record.actions),
-                               "metrics": m})
+        write_json(
+            args.json, {"agent": args.agent, "seed": args.seed, "driver": d, "steps": len(record.actions), "metrics": m}
+        )
         print(f"json: {args.json}")
     return 0
 
@@ -140,15 +144,28 @@ def _add_simulate(sub) -> None:
     sim.add_argument("--agent", default="idm", choices=available_agents(), help="CAV policy (default: idm)")
     group = sim.add_mutually_exclusive_group()
     group.add_argument("--driver", choices=sorted(PRESETS), help="HDV driver preset (default: sampled from the seed)")
-    group.add_argument("--weights", nargs=3, type=finite_float, metavar=("W1", "W2", "V_REF"),
-                       help=f"HDV driver weights and desired speed (m/s); w3 = {W3:g}")
-    sim.add_argument("--state", nargs=4, type=finite_float, metavar=("Z1", "V1", "Z2", "V2"),
-                     help="initial state, m and m/s (default: sampled from the seed)")
+    group.add_argument(
+        "--weights",
+        nargs=3,
+        type=finite_float,
+        metavar=("W1", "W2", "V_REF"),
+        help=f"HDV driver weights and desired speed (m/s); w3 = {W3:g}",
+    )
+    sim.add_argument(
+        "--state",
+        nargs=4,
+        type=finite_float,
+        metavar=("Z1", "V1", "Z2", "V2"),
+        help="initial state, m and m/s (default: sampled from the seed)",
+    )
     sim.add_argument("--seed", type=non_negative_int, default=0, help="episode seed (default: 0)")
     sim.add_argument("--rho", type=rho_value, help=RHO_HELP + " (default: 1.0)")
-    sim.add_argument("--horizon", type=positive_int,
-                     help="an MPC agent's horizon, steps (default: 10; an AIS agent's: its model's)")
-    sim.add_argument("--model", type=non_empty, help="an AIS agent's model: a shipped name (e.g. safe-h20) or a checkpoint")
+    sim.add_argument(
+        "--horizon", type=positive_int, help="an MPC agent's horizon, steps (default: 10; an AIS agent's: its model's)"
+    )
+    sim.add_argument(
+        "--model", type=non_empty, help="an AIS agent's model: a shipped name (e.g. safe-h20) or a checkpoint"
+    )
     sim.add_argument("--out", default="simulate", help="directory of the figure AGENT_seedSEED.png (default: simulate)")
     sim.add_argument("--figure", help="figure path instead (the format follows its suffix)")
     sim.add_argument("--json", metavar="PATH", help="also write the metrics as JSON")
@@ -161,30 +178,46 @@ def _generate(args: argparse.Namespace) -> int:
     for name in ("init_z1", "init_v1", "init_z2", "init_v2"):
         if getattr(args, name) is not None:
             config[name] = tuple(getattr(args, name))
-    distribution = {k: tuple(getattr(args, k)) for k in ("log10_w1", "log10_w2", "v_ref") if getattr(args, k) is not None}
+    distribution = {
+        k: tuple(getattr(args, k)) for k in ("log10_w1", "log10_w2", "v_ref") if getattr(args, k) is not None
+    }
     if distribution:
         config["driver_distribution"] = distribution
     _check_backend(args)
     if args.json:
         check_output_file(args.json, "--json")
-    spec = GenerationSpec(args.strategy, args.episodes, seed=args.seed, chunk_size=args.chunk_size, rho=args.rho,
-                          config=config)
+    spec = GenerationSpec(
+        args.strategy, args.episodes, seed=args.seed, chunk_size=args.chunk_size, rho=args.rho, config=config
+    )
     s = generate(spec, args.out, workers=args.workers, backend=args.backend, ray_address=args.ray_address)
-    print(f"{s['strategy']} dataset {s['path']}: {s['episodes']} episodes, {s['steps']} steps, "
-          f"unsafe {s['unsafe_pct']:.1f} %, collision {s['collision_pct']:.1f} %, "
-          f"mean travel time {s['mean_travel_time']:.2f} s")
+    print(
+        f"{s['strategy']} dataset {s['path']}: {s['episodes']} episodes, {s['steps']} steps, "
+        f"unsafe {s['unsafe_pct']:.1f} %, collision {s['collision_pct']:.1f} %, "
+        f"mean travel time {s['mean_travel_time']:.2f} s"
+    )
     if args.json:
         write_json(args.json, s)
     return 0
 
 
 def _add_parallel(parser) -> None:
-    parser.add_argument("--workers", type=positive_int, default=1,
-                        help="processes, or CPUs of a local Ray instance; the result does not depend on it (default: 1)")
-    parser.add_argument("--backend", choices=BACKENDS, default="process",
-                        help="a local process pool or Ray tasks (the ray extra); the same result (default: process)")
-    parser.add_argument("--ray-address", metavar="ADDRESS",
-                        help="with --backend ray, a running Ray cluster (e.g. auto, or ray://HOST:10001)")
+    parser.add_argument(
+        "--workers",
+        type=positive_int,
+        default=1,
+        help="processes, or CPUs of a local Ray instance; the result does not depend on it (default: 1)",
+    )
+    parser.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="process",
+        help="a local process pool or Ray tasks (the ray extra); the same result (default: process)",
+    )
+    parser.add_argument(
+        "--ray-address",
+        metavar="ADDRESS",
+        help="with --backend ray, a running Ray cluster (e.g. auto, or ray://HOST:10001)",
+    )
 
 
 def _check_backend(args: argparse.Namespace) -> None:
@@ -194,56 +227,91 @@ def _check_backend(args: argparse.Namespace) -> None:
 
 def _add_generate(sub) -> None:
     gen = sub.add_parser("generate", help="generate a dataset of episodes for the AIS model (resumable)")
-    gen.add_argument("--strategy", required=True, choices=STRATEGIES,
-                     help="safe: MPC against an online IRL estimate; exploratory: the CAV as a random IRL driver")
+    gen.add_argument(
+        "--strategy",
+        required=True,
+        choices=STRATEGIES,
+        help="safe: MPC against an online IRL estimate; exploratory: the CAV as a random IRL driver",
+    )
     gen.add_argument("--episodes", type=positive_int, default=2000, help="number of episodes (default: 2000)")
-    gen.add_argument("--seed", type=non_negative_int, default=DEFAULT_SEED,
-                     help=f"episode e is reset(seed=SEED + e) (default: {DEFAULT_SEED})")
+    gen.add_argument(
+        "--seed",
+        type=non_negative_int,
+        default=DEFAULT_SEED,
+        help=f"episode e is reset(seed=SEED + e) (default: {DEFAULT_SEED})",
+    )
     _add_parallel(gen)
     gen.add_argument("--out", required=True, help="dataset directory; an unfinished one with the same options resumes")
     gen.add_argument("--chunk-size", type=positive_int, default=100, help="episodes per chunk file (default: 100)")
     gen.add_argument("--rho", type=rho_value, default=1.0, help="the safe strategy's " + RHO_HELP + " (default: 1.0)")
     for name, unit in (("log10-w1", ""), ("log10-w2", ""), ("v-ref", " (m/s)")):
-        gen.add_argument(f"--{name}", nargs=2, type=finite_float, metavar=("LOW", "HIGH"),
-                         help=f"range of the HDV drivers' {name.replace('-', '_')}{unit}")
+        gen.add_argument(
+            f"--{name}",
+            nargs=2,
+            type=finite_float,
+            metavar=("LOW", "HIGH"),
+            help=f"range of the HDV drivers' {name.replace('-', '_')}{unit}",
+        )
     for name, unit in (("z1", "m"), ("v1", "m/s"), ("z2", "m"), ("v2", "m/s")):
-        gen.add_argument(f"--{name}", dest=f"init_{name}", nargs=2, type=finite_float, metavar=("LOW", "HIGH"),
-                         help=f"range of the initial {name} ({unit})")
+        gen.add_argument(
+            f"--{name}",
+            dest=f"init_{name}",
+            nargs=2,
+            type=finite_float,
+            metavar=("LOW", "HIGH"),
+            help=f"range of the initial {name} ({unit})",
+        )
     gen.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
     gen.set_defaults(run=_generate)
 
 
 # -- the AIS model -------------------------------------------------------------------------------
 def _train_ais(args: argparse.Namespace) -> int:
-    from train.ais_training import check_checkpoint_path, train_from_dataset
+    from train.ais_training import check_checkpoint_path, train_from_dataset  # torch
 
     check_checkpoint_path(args.out)
-    s = train_from_dataset(args.dataset, args.preset, args.out, epochs=args.epochs, seed=args.seed,
-                           condition_on_plan=args.condition_on_plan, patience=args.patience,
-                           log_dir=args.tensorboard, horizon=args.horizon)
-    print(f"{args.preset} AIS model ({s['parameters']} parameters) on {s['strategy']} data: {s['epochs']} epochs in "
-          f"{s['train_seconds']:.0f} s; validation RMSE {s['best_val_rmse']:.4f} m, test RMSE {s['test_rmse']:.4f} m")
+    s = train_from_dataset(
+        args.dataset,
+        args.preset,
+        args.out,
+        epochs=args.epochs,
+        seed=args.seed,
+        condition_on_plan=args.condition_on_plan,
+        patience=args.patience,
+        log_dir=args.tensorboard,
+        horizon=args.horizon,
+    )
+    print(
+        f"{args.preset} AIS model ({s['parameters']} parameters) on {s['strategy']} data: {s['epochs']} epochs in "
+        f"{s['train_seconds']:.0f} s; validation RMSE {s['best_val_rmse']:.4f} m, test RMSE {s['test_rmse']:.4f} m"
+    )
     print(f"checkpoint: {args.out}")
     return 0
 
 
 def _evaluate_ais(args: argparse.Namespace) -> int:
-    from evaluate.ais_eval import evaluate_ais
+    from evaluate.ais_eval import evaluate_ais  # torch
 
     name = Path(args.model).stem if args.model not in AIS_MODELS else args.model
     figure = check_output_file(args.figure or Path(args.out) / f"{name}_on_{Path(args.dataset).name}.png", "--figure")
     if args.json:
         check_output_file(args.json, "--json")
     r = evaluate_ais(args.model, args.dataset, figure, floor_samples=args.floor_samples)
-    print(f"{r['model']} ({r['preset']}) on {r['dataset']}, {r['split']}: {r['episodes']} episodes, "
-          f"RMSE {r['rmse']:.4f} m")
+    print(
+        f"{r['model']} ({r['preset']}) on {r['dataset']}, {r['split']}: {r['episodes']} episodes, "
+        f"RMSE {r['rmse']:.4f} m"
+    )
     print("  per horizon step (m): " + " ".join(f"{x:.3f}" for x in r["rmse_per_step"]))
     print(f"  without the predictions at t = 0 (no HDV action seen yet): {r['rmse_after_first_step']:.4f} m")
-    print("  of the predictions made at t = 0, 1, 2, ... steps (m): "
-          + " ".join(f"{x:.3f}" for x in r["rmse_per_time"][:8]))
+    print(
+        "  of the predictions made at t = 0, 1, 2, ... steps (m): "
+        + " ".join(f"{x:.3f}" for x in r["rmse_per_time"][:8])
+    )
     if args.floor_samples:
-        print(f"  floor, a predictor perfect but at t = 0 ({args.floor_samples} drivers an episode): "
-              f"{r['rmse_floor']:.4f} m")
+        print(
+            f"  floor, a predictor perfect but at t = 0 ({args.floor_samples} drivers an episode): "
+            f"{r['rmse_floor']:.4f} m"
+        )
     print(f"figure: {figure}")
     if args.json:
         write_json(args.json, r)
@@ -255,38 +323,65 @@ def _add_ais(sub) -> None:
     tr.add_argument("--dataset", required=True, help="dataset directory (merge-ramp generate)")
     tr.add_argument("--preset", default="paper", choices=["paper", "default"], help="model sizes (default: paper)")
     tr.add_argument("--out", required=True, help="checkpoint path (.pt)")
-    tr.add_argument("--epochs", type=positive_int, default=300,
-                    help="most epochs; early stopping on validation RMSE (default: 300)")
+    tr.add_argument(
+        "--epochs", type=positive_int, default=300, help="most epochs; early stopping on validation RMSE (default: 300)"
+    )
     tr.add_argument("--seed", type=non_negative_int, default=0)
-    tr.add_argument("--patience", type=positive_int, default=30,
-                    help="epochs without a better validation RMSE before stopping (default: 30)")
-    tr.add_argument("--condition-on-plan", action="store_true",
-                    help="give the decoder the CAV's H planned actions instead of its first one")
+    tr.add_argument(
+        "--patience",
+        type=positive_int,
+        default=30,
+        help="epochs without a better validation RMSE before stopping (default: 30)",
+    )
+    tr.add_argument(
+        "--condition-on-plan",
+        action="store_true",
+        help="give the decoder the CAV's H planned actions instead of its first one",
+    )
     tr.add_argument("--tensorboard", metavar="DIR", help="write TensorBoard logs to DIR (needs tensorboard)")
-    tr.add_argument("--horizon", type=positive_int,
-                    help="predicted steps H, for an MPC of that horizon (default: the preset's 10)")
+    tr.add_argument(
+        "--horizon", type=positive_int, help="predicted steps H, for an MPC of that horizon (default: the preset's 10)"
+    )
     tr.set_defaults(run=_train_ais)
     ev = sub.add_parser("evaluate-ais", help="RMSE of an AIS model's HDV predictions on held-out episodes")
-    ev.add_argument("--model", required=True, type=non_empty,
-                    help=f"checkpoint path, or a shipped model: {', '.join(sorted(AIS_MODELS))}")
+    ev.add_argument(
+        "--model",
+        required=True,
+        type=non_empty,
+        help=f"checkpoint path, or a shipped model: {', '.join(sorted(AIS_MODELS))}",
+    )
     ev.add_argument("--dataset", required=True, help="dataset directory")
     ev.add_argument("--out", default="ais-eval", help="directory of the Fig. 3-style figure (default: ais-eval)")
     ev.add_argument("--figure", help="figure path instead")
     ev.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
-    ev.add_argument("--floor-samples", type=non_negative_int, default=0, metavar="K",
-                    help="also the RMSE floor set by the first step, from K drivers an episode (0: skip; 32 is enough)")
+    ev.add_argument(
+        "--floor-samples",
+        type=non_negative_int,
+        default=0,
+        metavar="K",
+        help="also the RMSE floor set by the first step, from K drivers an episode (0: skip; 32 is enough)",
+    )
     ev.set_defaults(run=_evaluate_ais)
 
 
 # -- stable-baselines3 ---------------------------------------------------------------------------
 def _train_sb3(args: argparse.Namespace) -> int:
-    from train.sb3_training import train_sb3
+    from train.sb3_training import train_sb3  # stable-baselines3 and torch
 
-    s = train_sb3(args.algo, args.timesteps, args.n_envs, args.seed, args.out, tensorboard=args.tensorboard,
-                  eval_every=args.eval_every)
+    s = train_sb3(
+        args.algo,
+        args.timesteps,
+        args.n_envs,
+        args.seed,
+        args.out,
+        tensorboard=args.tensorboard,
+        eval_every=args.eval_every,
+    )
     last = s["curve"][-1] if s["curve"] else {}
-    print(f"{args.algo.upper()}: {args.timesteps} steps in {s['train_seconds']:.0f} s; last evaluation: "
-          f"return {last.get('mean_return', float('nan')):.1f}, unsafe {last.get('unsafe_pct', float('nan')):.0f} %")
+    print(
+        f"{args.algo.upper()}: {args.timesteps} steps in {s['train_seconds']:.0f} s; last evaluation: "
+        f"return {last.get('mean_return', float('nan')):.1f}, unsafe {last.get('unsafe_pct', float('nan')):.0f} %"
+    )
     print(f"policy: {args.out}/policy.safetensors, learning curve: {args.out}/curve.png")
     return 0
 
@@ -299,7 +394,9 @@ def _add_sb3(sub) -> None:
     sb.add_argument("--seed", type=non_negative_int, default=0)
     sb.add_argument("--out", required=True, help="output directory (the policy, curve.png, SB3 checkpoints)")
     sb.add_argument("--eval-every", type=positive_int, default=20_000, help="steps between evaluations and checkpoints")
-    sb.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs under OUT/tb (needs tensorboard)")
+    sb.add_argument(
+        "--tensorboard", action="store_true", help="write TensorBoard logs under OUT/tb (needs tensorboard)"
+    )
     sb.set_defaults(run=_train_sb3)
 
 
@@ -308,14 +405,25 @@ def _benchmark(args: argparse.Namespace) -> int:
     _check_backend(args)
     if args.json:
         check_output_file(args.json, "--json")
-    summary = benchmark(args.agents, args.rho, args.episodes, args.seed, args.workers, args.out,
-                        check_ipopt=args.check_ipopt, backend=args.backend, ray_address=args.ray_address)
+    summary = benchmark(
+        args.agents,
+        args.rho,
+        args.episodes,
+        args.seed,
+        args.workers,
+        args.out,
+        check_ipopt=args.check_ipopt,
+        backend=args.backend,
+        ray_address=args.ray_address,
+    )
     print(markdown_table(summary["rows"]))
     check = summary.get("ipopt_check")
     if check and "skipped" not in check:
-        print(f"IPOPT loop on {check['episodes']} episodes of {check['agent']} rho={check['rho']}: "
-              f"{check['same_outcomes']}/{check['episodes']} same outcomes, "
-              f"{check['speed_ratio']:.1f}x slower than the batched path")
+        print(
+            f"IPOPT loop on {check['episodes']} episodes of {check['agent']} rho={check['rho']}: "
+            f"{check['same_outcomes']}/{check['episodes']} same outcomes, "
+            f"{check['speed_ratio']:.1f}x slower than the batched path"
+        )
     print(f"{args.episodes} episodes a row in {summary['seconds']:.0f} s; table, records and figures in {args.out}/")
     if args.json:
         write_json(args.json, summary)
@@ -324,16 +432,34 @@ def _benchmark(args: argparse.Namespace) -> int:
 
 def _add_benchmark(sub) -> None:
     b = sub.add_parser("benchmark", help="every agent on common episodes: the paper's Table I and more")
-    b.add_argument("--agents", nargs="+", choices=available_agents(), default=benchmark_agents(), metavar="AGENT",
-                   help=f"registered agents (default: {' '.join(benchmark_agents())})")
-    b.add_argument("--rho", nargs="+", type=rho_value, default=[0.6, 0.8, 1.0],
-                   help=RHO_HELP + "; a row per value for the MPC agents (default: 0.6 0.8 1.0)")
-    b.add_argument("--episodes", type=positive_int, default=100, help="episodes a row (default: 100; the paper used 5000)")
+    b.add_argument(
+        "--agents",
+        nargs="+",
+        choices=available_agents(),
+        default=benchmark_agents(),
+        metavar="AGENT",
+        help=f"registered agents (default: {' '.join(benchmark_agents())})",
+    )
+    b.add_argument(
+        "--rho",
+        nargs="+",
+        type=rho_value,
+        default=[0.6, 0.8, 1.0],
+        help=RHO_HELP + "; a row per value for the MPC agents (default: 0.6 0.8 1.0)",
+    )
+    b.add_argument(
+        "--episodes", type=positive_int, default=100, help="episodes a row (default: 100; the paper used 5000)"
+    )
     b.add_argument("--seed", type=non_negative_int, default=0, help="episode i is reset(seed=SEED + i) (default: 0)")
     _add_parallel(b)
     b.add_argument("--out", default="benchmark", help="output directory; a rerun resumes it (default: benchmark)")
-    b.add_argument("--check-ipopt", type=non_negative_int, default=0, metavar="N",
-                   help="also run N episodes of the first MPC row through the per-episode IPOPT loop and compare")
+    b.add_argument(
+        "--check-ipopt",
+        type=non_negative_int,
+        default=0,
+        metavar="N",
+        help="also run N episodes of the first MPC row through the per-episode IPOPT loop and compare",
+    )
     b.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
     b.set_defaults(run=_benchmark)
 
@@ -343,25 +469,51 @@ def _closed_loop(args: argparse.Namespace) -> int:
         check_output_file(args.json, "--json")
     if args.model is not None and not any(agent_spec(a).takes_model for a in args.agents):
         raise ValueError("--model is for the AIS agents, and none is among --agents")
-    result = closed_loop(args.agents, args.rho, args.episodes, args.seed, args.solver, args.horizon, args.model,
-                         args.n_envs, report=lambda line: print(line, flush=True))
+    result = closed_loop(
+        args.agents,
+        args.rho,
+        args.episodes,
+        args.seed,
+        args.solver,
+        args.horizon,
+        args.model,
+        args.n_envs,
+        report=lambda line: print(line, flush=True),
+    )
     if args.json:
         write_json(args.json, result)
     return 0
 
 
 def _add_closed_loop(sub) -> None:
-    c = sub.add_parser("closed-loop", help="agents on the same seeded episodes, with each unsafe episode's closest approach")
-    c.add_argument("--agents", nargs="+", choices=available_agents(), default=["mpc-cv", "mpc-oracle", "idm"],
-                   metavar="AGENT", help="registered agents (default: mpc-cv mpc-oracle idm)")
+    c = sub.add_parser(
+        "closed-loop", help="agents on the same seeded episodes, with each unsafe episode's closest approach"
+    )
+    c.add_argument(
+        "--agents",
+        nargs="+",
+        choices=available_agents(),
+        default=["mpc-cv", "mpc-oracle", "idm"],
+        metavar="AGENT",
+        help="registered agents (default: mpc-cv mpc-oracle idm)",
+    )
     c.add_argument("--rho", nargs="+", type=rho_value, default=[0.6, 1.0], help=RHO_HELP + " (default: 0.6 1.0)")
     c.add_argument("--episodes", type=positive_int, default=1000, help="episodes a row (default: 1000)")
     c.add_argument("--seed", type=non_negative_int, default=0, help="episode i is reset(seed=SEED + i) (default: 0)")
-    c.add_argument("--solver", default="auto", choices=["auto", "ipopt", "sqp", "batched"],
-                   help="the MPC solver (auto: SQP for one episode, batched for a batch)")
-    c.add_argument("--horizon", type=positive_int,
-                   help="the MPC horizon, steps (default: the paper's 10; an AIS agent's: its model's)")
-    c.add_argument("--model", type=non_empty, help="the AIS agents' model: a shipped name (e.g. safe-h20) or a checkpoint")
+    c.add_argument(
+        "--solver",
+        default="auto",
+        choices=["auto", "ipopt", "sqp", "batched"],
+        help="the MPC solver (auto: SQP for one episode, batched for a batch)",
+    )
+    c.add_argument(
+        "--horizon",
+        type=positive_int,
+        help="the MPC horizon, steps (default: the paper's 10; an AIS agent's: its model's)",
+    )
+    c.add_argument(
+        "--model", type=non_empty, help="the AIS agents' model: a shipped name (e.g. safe-h20) or a checkpoint"
+    )
     c.add_argument("--n-envs", type=positive_int, default=250, help="episodes stepped together (default: 250)")
     c.add_argument("--json", metavar="PATH", help="also write the results as JSON")
     c.set_defaults(run=_closed_loop)
@@ -369,26 +521,38 @@ def _add_closed_loop(sub) -> None:
 
 # -- NGSIM ---------------------------------------------------------------------------------------
 def _ngsim(args: argparse.Namespace) -> int:
-    from evaluate.ngsim_validation import validate_ngsim
-    from train.ngsim.fixture import fixture_files
+    from evaluate.ngsim_validation import validate_ngsim  # torch
 
     OutputDir(args.out, "ngsim")  # checked before the data is read
     if args.json:
         check_output_file(args.json, "--json")
     data = args.data or fixture_files()
-    s = validate_ngsim(data, args.out, epochs=args.epochs, patience=args.patience, seed=args.seed,
-                       location=None if args.location == "all" else args.location, ramp_lane=args.ramp_lane,
-                       target_lane=args.target_lane)
+    s = validate_ngsim(
+        data,
+        args.out,
+        epochs=args.epochs,
+        patience=args.patience,
+        seed=args.seed,
+        location=None if args.location == "all" else args.location,
+        ramp_lane=args.ramp_lane,
+        target_lane=args.target_lane,
+    )
     t, b, r = s["test"], s["baseline"], s["report"]
-    print(f"{s['mergers']} mergers in {len(data)} file(s) ({r['rows_read']} rows, {r['duplicates_dropped']} duplicates "
-          f"dropped; of {r['candidates']} tracks from the ramp lane to the target lane, {r['without_neighbours']} had no "
-          f"lead or lag and {r['too_short']} too few common frames); split {s['split']}")
-    print(f"test RMSE: lateral {t['rmse_lateral']:.3f} m (train-mean baseline {b['rmse_lateral_train_mean']:.3f}), "
-          f"longitudinal {t['rmse_longitudinal']:.3f} m "
-          f"(constant velocity {b['rmse_longitudinal_constant_velocity']:.3f})")
+    print(
+        f"{s['mergers']} mergers in {len(data)} file(s) ({r['rows_read']} rows, {r['duplicates_dropped']} duplicates "
+        f"dropped; of {r['candidates']} tracks from the ramp lane to the target lane, {r['without_neighbours']} had no "
+        f"lead or lag and {r['too_short']} too few common frames); split {s['split']}"
+    )
+    print(
+        f"test RMSE: lateral {t['rmse_lateral']:.3f} m (train-mean baseline {b['rmse_lateral_train_mean']:.3f}), "
+        f"longitudinal {t['rmse_longitudinal']:.3f} m "
+        f"(constant velocity {b['rmse_longitudinal_constant_velocity']:.3f})"
+    )
     for v in t["vehicles"]:
-        print(f"  vehicle {v['ramp_id']} ({v['frames']} frames): lateral {v['rmse_lateral']:.3f} m, "
-              f"longitudinal {v['rmse_longitudinal']:.3f} m")
+        print(
+            f"  vehicle {v['ramp_id']} ({v['frames']} frames): lateral {v['rmse_lateral']:.3f} m, "
+            f"longitudinal {v['rmse_longitudinal']:.3f} m"
+        )
     print(f"model, mergers.csv, ngsim_predictions.png and summary.json in {args.out}/")
     if args.json:
         write_json(args.json, s)
@@ -396,18 +560,29 @@ def _ngsim(args: argparse.Namespace) -> int:
 
 
 def _add_ngsim(sub) -> None:
-    n = sub.add_parser("ngsim", help="train and score the AIS model on NGSIM I-80 merging vehicles (the paper's Fig. 2)")
-    n.add_argument("--data", action="append", metavar="FILE",
-                   help="a raw NGSIM trajectories-*.txt file or the NGSIM CSV; repeat for several "
-                        "(default: the shipped synthetic fixture, in raw form)")
+    n = sub.add_parser(
+        "ngsim", help="train and score the AIS model on NGSIM I-80 merging vehicles (the paper's Fig. 2)"
+    )
+    n.add_argument(
+        "--data",
+        action="append",
+        metavar="FILE",
+        help="a raw NGSIM trajectories-*.txt file or the NGSIM CSV; repeat for several "
+        "(default: the shipped synthetic fixture, in raw form)",
+    )
     n.add_argument("--out", default="ngsim", help="output directory (default: ngsim)")
     n.add_argument("--location", default="i-80", help="CSV rows of this Location only, or 'all' (default: i-80)")
     n.add_argument("--ramp-lane", type=int, default=7, help="Lane_ID of the on-ramp (default: 7, I-80's)")
     n.add_argument("--target-lane", type=int, default=6, help="Lane_ID the ramp merges into (default: 6, I-80's)")
-    n.add_argument("--epochs", type=positive_int, default=300,
-                   help="most epochs; early stopping on validation RMSE (default: 300)")
-    n.add_argument("--patience", type=positive_int, default=30,
-                   help="epochs without a better validation RMSE before stopping (default: 30)")
+    n.add_argument(
+        "--epochs", type=positive_int, default=300, help="most epochs; early stopping on validation RMSE (default: 300)"
+    )
+    n.add_argument(
+        "--patience",
+        type=positive_int,
+        default=30,
+        help="epochs without a better validation RMSE before stopping (default: 30)",
+    )
     n.add_argument("--seed", type=non_negative_int, default=0, help="the vehicle split and the training (default: 0)")
     n.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
     n.set_defaults(run=_ngsim)

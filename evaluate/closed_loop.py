@@ -14,9 +14,9 @@ import numpy as np
 
 from agents import agent_spec, load_agent
 from evaluate.benchmark import rows_of
-from train.rollouts import RolloutHooks, run_vectorised
 from merge_env.config import default_config
 from merge_env.metrics import conflict_distance
+from train.rollouts import RolloutHooks, run_vectorised
 
 
 class _ClosestApproach(RolloutHooks):
@@ -57,9 +57,16 @@ def evaluate_agent(name: str, episodes: int, seed: int = 0, n_envs: int = 250, *
     start = time.perf_counter()
     rows = run_vectorised(make, range(seed, seed + episodes), config, n_envs=n_envs, hooks=closest)
     travel = np.array([m["travel_time"] for m in rows], float)
-    unsafe = [{"seed": seed + i, "min_conflict_distance": float(closest.distance[i]),
-               "state": closest.state[i].round(3).tolist(), "kind": near_miss_kind(closest.state[i], config.conflict_point)}
-              for i, m in enumerate(rows) if m["unsafe"]]
+    unsafe = [
+        {
+            "seed": seed + i,
+            "min_conflict_distance": float(closest.distance[i]),
+            "state": closest.state[i].round(3).tolist(),
+            "kind": near_miss_kind(closest.state[i], config.conflict_point),
+        }
+        for i, m in enumerate(rows)
+        if m["unsafe"]
+    ]
     return {
         "agent": name,
         **agent_kwargs,
@@ -75,8 +82,17 @@ def evaluate_agent(name: str, episodes: int, seed: int = 0, n_envs: int = 250, *
     }
 
 
-def closed_loop(agents, rhos, episodes: int = 1000, seed: int = 0, solver: str = "auto", horizon: int | None = None,
-                model: str | None = None, n_envs: int = 250, report=print) -> dict:
+def closed_loop(
+    agents,
+    rhos,
+    episodes: int = 1000,
+    seed: int = 0,
+    solver: str = "auto",
+    horizon: int | None = None,
+    model: str | None = None,
+    n_envs: int = 250,
+    report=print,
+) -> dict:
     """:func:`evaluate_agent` for every (agent, rho) row; ``report(line)`` receives a line per row
     and per kind of unsafe episode as each row finishes.
 
@@ -93,9 +109,11 @@ def closed_loop(agents, rhos, episodes: int = 1000, seed: int = 0, solver: str =
             kwargs["model"] = model
         r = evaluate_agent(name, episodes, seed, n_envs, **kwargs)
         results.append(r)
-        report(f"{name:12s} rho={rho!s:4s} unsafe {r['unsafe_pct']:5.1f} %  collision {r['collision_pct']:5.1f} %  "
-               f"travel {r['mean_travel_time']:6.2f} s  energy {r['mean_energy']:6.2f}  fallbacks {r['fallbacks']}  "
-               f"({r['seconds']:.0f} s)")
+        report(
+            f"{name:12s} rho={rho!s:4s} unsafe {r['unsafe_pct']:5.1f} %  collision {r['collision_pct']:5.1f} %  "
+            f"travel {r['mean_travel_time']:6.2f} s  energy {r['mean_energy']:6.2f}  fallbacks {r['fallbacks']}  "
+            f"({r['seconds']:.0f} s)"
+        )
         for kind in ("hdv_stopped", "hdv_behind", "cav_behind"):
             seeds = [u["seed"] for u in r["unsafe_episodes"] if u["kind"] == kind]
             if seeds:

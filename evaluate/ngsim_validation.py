@@ -14,16 +14,17 @@ longitudinal position, that mean for the lateral one.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 
-from train.jobs.files import atomic_write, save_figure, write_json
-from train.jobs.outputs import OutputDir
 from agents.ais_model import AISModel, make_config
 from train.ais_training import EpisodeBatch, fit, predictions, save_checkpoint
+from train.jobs.files import save_figure, write_json, write_text
+from train.jobs.outputs import OutputDir
 from train.ngsim.mergers import RAMP_LANE, TARGET_LANE, Merger, find_mergers
 from train.ngsim.tracks import load_tracks
 
@@ -47,7 +48,9 @@ def vehicle_split(n: int, seed: int = 0) -> np.ndarray:
 def references(m: Merger, lateral_reference: float, dt: float) -> np.ndarray:
     """(T-1, 2) what each frame's targets are measured from: the lateral reference, and the
     longitudinal position at constant velocity one frame on, ``Y_t + dt v_t``."""
-    return np.stack([np.full(len(m.time_ms) - 1, lateral_reference), m.longitudinal[:-1] + dt * m.inputs[:-1, 1]], axis=1)
+    return np.stack(
+        [np.full(len(m.time_ms) - 1, lateral_reference), m.longitudinal[:-1] + dt * m.inputs[:-1, 1]], axis=1
+    )
 
 
 def merger_batch(mergers: Sequence[Merger], lateral_reference: float, dt: float) -> EpisodeBatch:
@@ -62,7 +65,9 @@ def merger_batch(mergers: Sequence[Merger], lateral_reference: float, dt: float)
         n = len(m.time_ms)
         obs[e, :n] = m.inputs
         actions[e, :n] = m.inputs[:, 2::3]
-        targets[e, : n - 1] = np.stack([m.lateral[1:], m.longitudinal[1:]], axis=1) - references(m, lateral_reference, dt)
+        targets[e, : n - 1] = np.stack([m.lateral[1:], m.longitudinal[1:]], axis=1) - references(
+            m, lateral_reference, dt
+        )
         mask[e, : n - 1] = 1.0
     return EpisodeBatch(*(torch.from_numpy(x) for x in (obs, actions, targets, mask)))
 
@@ -81,17 +86,36 @@ def score(model: AISModel, mergers: Sequence[Merger], batch: EpisodeBatch):
         predicted = predictions(model, batch).numpy()
     targets, mask = batch.targets.numpy(), batch.mask.numpy()
     err = predicted - targets
-    vehicles = [{"group": m.group, "ramp_id": m.ramp_id, "lead_id": m.lead_id, "lag_id": m.lag_id, "frames": len(m.time_ms),
-                 **_rmse(err[e : e + 1], mask[e : e + 1])} for e, m in enumerate(mergers)]
+    vehicles = [
+        {
+            "group": m.group,
+            "ramp_id": m.ramp_id,
+            "lead_id": m.lead_id,
+            "lag_id": m.lag_id,
+            "frames": len(m.time_ms),
+            **_rmse(err[e : e + 1], mask[e : e + 1]),
+        }
+        for e, m in enumerate(mergers)
+    ]
     base = _rmse(targets, mask)
-    baseline = {"rmse_lateral_train_mean": base["rmse_lateral"],
-                "rmse_longitudinal_constant_velocity": base["rmse_longitudinal"]}
+    baseline = {
+        "rmse_lateral_train_mean": base["rmse_lateral"],
+        "rmse_longitudinal_constant_velocity": base["rmse_longitudinal"],
+    }
     return predicted, {**_rmse(err, mask), "vehicles": vehicles}, baseline
 
 
-def validate_ngsim(paths: Sequence[str | Path], out: str | Path, epochs: int = 300, patience: int = 30, seed: int = 0,
-                   location: str | None = "i-80", ramp_lane: int = RAMP_LANE, target_lane: int = TARGET_LANE,
-                   progress: bool = True) -> dict[str, Any]:
+def validate_ngsim(
+    paths: Sequence[str | Path],
+    out: str | Path,
+    epochs: int = 300,
+    patience: int = 30,
+    seed: int = 0,
+    location: str | None = "i-80",
+    ramp_lane: int = RAMP_LANE,
+    target_lane: int = TARGET_LANE,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Find the mergers of ``paths``, train the ``ngsim`` AIS preset on them and score its test vehicles.
 
     ``location`` selects the CSV's rows (``None``: all); ``ramp_lane`` and ``target_lane`` are
@@ -119,20 +143,39 @@ def _validate(paths, out: Path, epochs, patience, seed, location, ramp_lane, tar
     lateral_reference = float(np.mean(np.concatenate([m.lateral for m in parts["train"]])))
     batches = {s: merger_batch(ms, lateral_reference, config.dt) for s, ms in parts.items()}
     torch.manual_seed(seed)
-    model, history = fit(AISModel(config), batches["train"], batches["validation"], epochs=epochs, patience=patience,
-                         batch_size=8, seed=seed, progress=progress)
+    model, history = fit(
+        AISModel(config),
+        batches["train"],
+        batches["validation"],
+        epochs=epochs,
+        patience=patience,
+        batch_size=8,
+        seed=seed,
+        progress=progress,
+    )
     predicted, test, baseline = score(model, parts["test"], batches["test"])
     summary = {
-        "files": [str(p) for p in paths], "location": location, "lanes": {"ramp": ramp_lane, "target": target_lane},
+        "files": [str(p) for p in paths],
+        "location": location,
+        "lanes": {"ramp": ramp_lane, "target": target_lane},
         "mergers": len(mergers),
-        "split": {s: len(ms) for s, ms in parts.items()}, "report": {**tracks.report, **counts},
-        "test": test, "baseline": baseline,
-        "epochs": len(history["epochs"]), "best_val_rmse": history["best_val_rmse"],
-        "train_seconds": history["train_seconds"], "seed": seed, "lateral_reference_m": lateral_reference,
+        "split": {s: len(ms) for s, ms in parts.items()},
+        "report": {**tracks.report, **counts},
+        "test": test,
+        "baseline": baseline,
+        "epochs": len(history["epochs"]),
+        "best_val_rmse": history["best_val_rmse"],
+        "train_seconds": history["train_seconds"],
+        "seed": seed,
+        "lateral_reference_m": lateral_reference,
     }
-    save_checkpoint(model, out / "model.pt", "ngsim", {k: summary[k] for k in ("mergers", "split", "seed", "lateral_reference_m")})
+    save_checkpoint(
+        model, out / "model.pt", "ngsim", {k: summary[k] for k in ("mergers", "split", "seed", "lateral_reference_m")}
+    )
     _write_mergers_csv(out / "mergers.csv", mergers, split, {id(m): v for m, v in zip(parts["test"], test["vehicles"])})
-    save_figure(prediction_figure(parts["test"][:3], predicted[:3], lateral_reference, config.dt), out / "ngsim_predictions.png")
+    save_figure(
+        prediction_figure(parts["test"][:3], predicted[:3], lateral_reference, config.dt), out / "ngsim_predictions.png"
+    )
     write_json(out / "summary.json", summary)
     return summary
 
@@ -141,9 +184,11 @@ def _write_mergers_csv(path: Path, mergers: list[Merger], split: np.ndarray, sco
     lines = ["group,ramp_id,lead_id,lag_id,merge_time_ms,frames,split,rmse_lateral,rmse_longitudinal"]
     for m, s in zip(mergers, split):
         score = scores.get(id(m), {})
-        lines.append(f"{m.group},{m.ramp_id},{m.lead_id},{m.lag_id},{m.merge_time_ms},{len(m.time_ms)},{s},"
-                     f"{score.get('rmse_lateral', '')},{score.get('rmse_longitudinal', '')}")
-    atomic_write(path, lambda tmp: Path(tmp).write_text("\n".join(lines) + "\n"))
+        lines.append(
+            f"{m.group},{m.ramp_id},{m.lead_id},{m.lag_id},{m.merge_time_ms},{len(m.time_ms)},{s},"
+            f"{score.get('rmse_lateral', '')},{score.get('rmse_longitudinal', '')}"
+        )
+    write_text(path, "\n".join(lines) + "\n")
 
 
 def prediction_figure(mergers: Sequence[Merger], predicted: np.ndarray, lateral_reference: float, dt: float):
@@ -159,8 +204,9 @@ def prediction_figure(mergers: Sequence[Merger], predicted: np.ndarray, lateral_
         n = len(m.time_ms)
         t = (m.time_ms - m.time_ms[0]) / 1000.0
         lateral, longitudinal = (predicted[c, : n - 1] + references(m, lateral_reference, dt)).T
-        for row, (ref, pred, label) in enumerate(((m.lateral, lateral, "lateral position (m)"),
-                                                  (m.longitudinal, longitudinal, "longitudinal position (m)"))):
+        for row, (ref, pred, label) in enumerate(
+            ((m.lateral, lateral, "lateral position (m)"), (m.longitudinal, longitudinal, "longitudinal position (m)"))
+        ):
             ax = axes[row, c]
             ax.plot(t, ref, color="0.2", label="reference")
             ax.plot(t[1:], pred, "--", color="tab:red", label="AIS prediction (0.1 s ahead)")

@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
-
-from train.rollouts import EpisodeRecord
 from merge_env.config import MergeRampConfig
 from merge_env.metrics import conflict_distance
+from train.rollouts import EpisodeRecord
 
 
-def episode_figure(record: EpisodeRecord, config: MergeRampConfig, title: str = "") -> Figure:
-    """Positions, speeds and conflict distance against time, CAV and HDV together."""
+def episode_figure(record: EpisodeRecord, config: MergeRampConfig, title: str = ""):
+    """Positions, speeds and conflict distance against time, CAV and HDV together (a matplotlib
+    ``Figure``)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # matplotlib: only when drawing
+    from matplotlib.figure import Figure
+
     t = record.times
     z1, v1, z2, v2 = record.states[:, 0], record.states[:, 1], record.states[:, 3], record.states[:, 4]
     fig = Figure(figsize=(7.0, 7.5), constrained_layout=True)

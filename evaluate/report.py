@@ -14,15 +14,31 @@ from agents import agent_spec, load_agent
 from evaluate.plots import episode_figure
 from merge_env.driver import preset as driver_preset
 from merge_env.metrics import METRIC_NAMES
-from train.jobs.files import atomic_write, save_figure
+from train.jobs.files import save_figure, write_text
 from train.rollouts import run_episode
 
-COLUMNS = ("agent", "rho", "episodes", "safe", "safe_pct", "collision_pct", "mean_travel_time", "mean_energy",
-           "rms_jerk", "median_pet", "decision_ms_median", "decision_ms_p95")
+COLUMNS = (
+    "agent",
+    "rho",
+    "episodes",
+    "safe",
+    "safe_pct",
+    "collision_pct",
+    "mean_travel_time",
+    "mean_energy",
+    "rms_jerk",
+    "median_pet",
+    "decision_ms_median",
+    "decision_ms_p95",
+)
 EPISODE_COLUMNS = ("agent", "rho", *METRIC_NAMES, "seed")
 PAPER_TABLE_I = {  # the paper's safe episodes of 5000 (docs/specification.md)
-    ("impc-ais-safe", 0.6): 4984, ("impc-ais-safe", 0.8): 4996, ("impc-ais-safe", 1.0): 5000,
-    ("impc-ais-exploratory", 0.6): 4578, ("impc-ais-exploratory", 0.8): 4793, ("impc-ais-exploratory", 1.0): 4971,
+    ("impc-ais-safe", 0.6): 4984,
+    ("impc-ais-safe", 0.8): 4996,
+    ("impc-ais-safe", 1.0): 5000,
+    ("impc-ais-exploratory", 0.6): 4578,
+    ("impc-ais-exploratory", 0.8): 4793,
+    ("impc-ais-exploratory", 1.0): 4971,
 }
 
 
@@ -36,11 +52,18 @@ def summarise_row(agent: str, rho, parts: list[dict]) -> dict[str, Any]:
 
     safe = int(np.sum(~col("unsafe").astype(bool)))
     return {
-        "agent": agent, "rho": rho, "episodes": len(rec), "safe": safe, "safe_pct": 100.0 * safe / len(rec),
+        "agent": agent,
+        "rho": rho,
+        "episodes": len(rec),
+        "safe": safe,
+        "safe_pct": 100.0 * safe / len(rec),
         "collision_pct": 100.0 * float(np.mean(col("collision"))),
-        "mean_travel_time": _nanmean(col("travel_time")), "mean_energy": float(np.mean(col("energy"))),
-        "rms_jerk": float(np.sqrt(np.mean(col("jerk_rms") ** 2))), "median_pet": _nanmedian(col("pet")),
-        "decision_ms_median": float(np.median(dec)), "decision_ms_p95": float(np.percentile(dec, 95)),
+        "mean_travel_time": _nanmean(col("travel_time")),
+        "mean_energy": float(np.mean(col("energy"))),
+        "rms_jerk": float(np.sqrt(np.mean(col("jerk_rms") ** 2))),
+        "median_pet": _nanmedian(col("pet")),
+        "decision_ms_median": float(np.median(dec)),
+        "decision_ms_p95": float(np.percentile(dec, 95)),
     }
 
 
@@ -54,16 +77,35 @@ def _nanmedian(x: np.ndarray) -> float:
 
 def markdown_table(table: list[dict]) -> str:
     """The table as Markdown, with the paper's Table I beside the AIS rows where it has them."""
-    head = ["agent", "ρ", "safe", "safe %", "collision %", "travel time (s)", "energy", "RMS jerk", "median PET (s)",
-            "decision ms (median / p95)", "paper Table I (of 5000)"]
+    head = [
+        "agent",
+        "ρ",
+        "safe",
+        "safe %",
+        "collision %",
+        "travel time (s)",
+        "energy",
+        "RMS jerk",
+        "median PET (s)",
+        "decision ms (median / p95)",
+        "paper Table I (of 5000)",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in table:
         paper = PAPER_TABLE_I.get((r["agent"], r["rho"]))
-        cells = [r["agent"], "-" if r["rho"] is None else f"{r['rho']:g}", f"{r['safe']}/{r['episodes']}",
-                 f"{r['safe_pct']:.1f}", f"{r['collision_pct']:.1f}", f"{r['mean_travel_time']:.2f}",
-                 f"{r['mean_energy']:.2f}", f"{r['rms_jerk']:.2f}", f"{r['median_pet']:.2f}",
-                 f"{r['decision_ms_median']:.3f} / {r['decision_ms_p95']:.3f}",
-                 "" if paper is None else f"{paper} ({100 * paper / 5000:.1f} %)"]
+        cells = [
+            r["agent"],
+            "-" if r["rho"] is None else f"{r['rho']:g}",
+            f"{r['safe']}/{r['episodes']}",
+            f"{r['safe_pct']:.1f}",
+            f"{r['collision_pct']:.1f}",
+            f"{r['mean_travel_time']:.2f}",
+            f"{r['mean_energy']:.2f}",
+            f"{r['rms_jerk']:.2f}",
+            f"{r['median_pet']:.2f}",
+            f"{r['decision_ms_median']:.3f} / {r['decision_ms_p95']:.3f}",
+            "" if paper is None else f"{paper} ({100 * paper / 5000:.1f} %)",
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -72,9 +114,11 @@ def write_outputs(out: Path, results: dict[tuple, list[dict]]) -> list[dict[str,
     """Write ``table.md``, ``table.csv``, ``episodes.csv`` and the figures from each row's chunk
     results (``{(agent, rho): [chunk, ...]}``, in row order); returns the table's rows."""
     table = [summarise_row(agent, rho, parts) for (agent, rho), parts in results.items()]
-    atomic_write(out / "table.md", lambda tmp: Path(tmp).write_text(markdown_table(table)))
+    write_text(out / "table.md", markdown_table(table))
     _write_csv(out / "table.csv", COLUMNS, table)
-    episodes = ({"agent": a, "rho": r, **rec} for (a, r), parts in results.items() for p in parts for rec in p["records"])
+    episodes = (
+        {"agent": a, "rho": r, **rec} for (a, r), parts in results.items() for p in parts for rec in p["records"]
+    )
     _write_csv(out / "episodes.csv", EPISODE_COLUMNS, episodes)
     rho_figure(out / "safety_vs_rho.png", table)
     agent = next((a for a, _ in results if agent_spec(a).takes_model), next(iter(results))[0])
@@ -90,7 +134,7 @@ def _write_csv(path: Path, columns, rows) -> None:
     writer.writeheader()
     for row in rows:
         writer.writerow({k: "" if _missing(v) else v for k, v in row.items()})
-    atomic_write(path, lambda tmp: Path(tmp).write_text(buffer.getvalue()))
+    write_text(path, buffer.getvalue())
 
 
 def _missing(value) -> bool:

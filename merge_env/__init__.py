@@ -19,6 +19,7 @@ register_envs()
 
 __all__ = [
     "ENV_ID",
+    "PRESETS",
     "ConfigError",
     "Driver",
     "DriverDistribution",
@@ -26,7 +27,6 @@ __all__ = [
     "MergeRampConfig",
     "MergeRampEnv",
     "MergeRampVectorEnv",
-    "PRESETS",
     "RewardConfig",
     "__version__",
     "default_config",

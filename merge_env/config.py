@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Union
+from typing import Any
 
 from merge_env.driver import PRESETS, Driver, DriverDistribution
 
@@ -35,7 +36,7 @@ class RewardConfig:
     collision_penalty: float = 100.0
 
 
-DriverSpec = Union[str, Mapping[str, float], Driver, None]
+DriverSpec = str | Mapping[str, float] | Driver | None
 
 
 @dataclass(frozen=True)
@@ -217,6 +218,6 @@ def _validate_driver(c: MergeRampConfig) -> None:
     if c.driver is not None and not isinstance(c.driver, (str, Mapping, Driver)):
         raise ConfigError(f"driver must be None, a preset name or a dict of weights, got {c.driver!r}")
     try:
-        c.fixed_driver
+        _ = c.fixed_driver
     except ValueError as err:
         raise ConfigError(f"driver: {err}") from None

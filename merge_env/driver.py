@@ -15,8 +15,9 @@ CAV of the dataset generator.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -64,7 +65,7 @@ class Driver:
         return {k: float(v) for k, v in asdict(self).items()}
 
     @classmethod
-    def from_dict(cls, values: Mapping[str, float]) -> "Driver":
+    def from_dict(cls, values: Mapping[str, float]) -> Driver:
         """Build from a mapping with keys ``w1``, ``w2``, ``v_ref`` and optionally ``w3``."""
         unknown = set(values) - {"w1", "w2", "w3", "v_ref"}
         missing = {"w1", "w2", "v_ref"} - set(values)
@@ -151,16 +152,29 @@ class DriverModel:
     v_max: float = math.inf
 
     @classmethod
-    def for_hdv(cls, config: MergeRampConfig) -> "DriverModel":
+    def for_hdv(cls, config: MergeRampConfig) -> DriverModel:
         """The ramp HDV's model in ``config``: its acceleration bounds, no upper speed bound."""
-        return cls(dt=config.dt, z_c=config.conflict_point, eps=config.eps, u_min=config.hdv_accel[0],
-                   u_max=config.hdv_accel[1], v_min=config.hdv_min_speed)
+        return cls(
+            dt=config.dt,
+            z_c=config.conflict_point,
+            eps=config.eps,
+            u_min=config.hdv_accel[0],
+            u_max=config.hdv_accel[1],
+            v_min=config.hdv_min_speed,
+        )
 
     @classmethod
-    def for_cav(cls, config: MergeRampConfig) -> "DriverModel":
+    def for_cav(cls, config: MergeRampConfig) -> DriverModel:
         """The model of a CAV that drives like a human (roles swapped), within the CAV's bounds."""
-        return cls(dt=config.dt, z_c=config.conflict_point, eps=config.eps, u_min=config.cav_accel[0],
-                   u_max=config.cav_accel[1], v_min=config.cav_speed[0], v_max=config.cav_speed[1])
+        return cls(
+            dt=config.dt,
+            z_c=config.conflict_point,
+            eps=config.eps,
+            u_min=config.cav_accel[0],
+            u_max=config.cav_accel[1],
+            v_min=config.cav_speed[0],
+            v_max=config.cav_speed[1],
+        )
 
     def features(self, u, z, v, z_other, v_other, v_ref, xp=NUMPY):
         """``(phi1, phi2, phi3)`` of acceleration ``u`` (m/s^2) in the given state."""

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -13,8 +13,8 @@ from merge_env.backend import SCALAR
 from merge_env.config import MergeRampConfig, make_config
 from merge_env.driver import Driver
 from merge_env.metrics import episode_metrics
-from merge_env.scenario import Scenario
 from merge_env.reward import total_reward
+from merge_env.scenario import Scenario
 
 
 def observation_space(config: MergeRampConfig) -> spaces.Box:
@@ -68,8 +68,8 @@ class MergeRampEnv(gym.Env):
     The episode terminates when the CAV reaches ``z_end`` or on a collision, and is truncated
     after ``config.max_episode_steps`` (200, also registered as the spec's ``max_episode_steps``).
     Gymnasium's ``make(..., max_episode_steps=K)`` only adds an outer ``TimeLimit`` the env cannot
-    see; to change the limit pass ``config={"max_episode_steps": K}`` as well.  The final step's ``info`` holds the episode metrics of
-    :func:`merge_env.metrics.episode_metrics`.
+    see; to change the limit pass ``config={"max_episode_steps": K}`` as well.  The final step's
+    ``info`` holds the episode metrics of :func:`merge_env.metrics.episode_metrics`.
 
     Args:
         render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
@@ -77,7 +77,7 @@ class MergeRampEnv(gym.Env):
         **overrides: fields of the config, applied on top of ``config``.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 5}
+    metadata: ClassVar[dict] = {"render_modes": ["human", "rgb_array"], "render_fps": 5}
 
     def __init__(self, render_mode: str | None = None, config: MergeRampConfig | dict | None = None, **overrides: Any):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -105,7 +105,10 @@ class MergeRampEnv(gym.Env):
         self._done = False
         if self.render_mode == "human":
             self.render()
-        return np.array(self._state, dtype=np.float32), {"state": np.array(self._state), "driver": dict(self._driver_info)}
+        return np.array(self._state, dtype=np.float32), {
+            "state": np.array(self._state),
+            "driver": dict(self._driver_info),
+        }
 
     def step(self, action):
         """Apply the CAV's acceleration for one step of ``config.dt`` seconds."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -74,8 +75,15 @@ class Renderer:
         self.ax.add_patch(
             Rectangle(corner, VEHICLE_LENGTH, VEHICLE_WIDTH, angle=math.degrees(angle), color=color, zorder=2)
         )
-        self.ax.annotate(label, (x, y), xytext=(0, 12 if color == CAV_COLOR else -16),
-                         textcoords="offset points", ha="center", fontsize=8, color=color)
+        self.ax.annotate(
+            label,
+            (x, y),
+            xytext=(0, 12 if color == CAV_COLOR else -16),
+            textcoords="offset points",
+            ha="center",
+            fontsize=8,
+            color=color,
+        )
 
     def _show(self, frame: np.ndarray) -> None:
         import matplotlib
@@ -89,8 +97,6 @@ class Renderer:
             self._window.set_data(frame)
             plt.pause(1.0 / 30.0)
         elif not self._warned:
-            import warnings
-
             warnings.warn(
                 f"render_mode='human' needs an interactive matplotlib backend (now {matplotlib.get_backend()!r}); "
                 "frames are drawn but not shown",

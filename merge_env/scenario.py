@@ -8,7 +8,8 @@ produce the same trajectories bit for bit.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, NamedTuple, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -127,8 +128,15 @@ class Scenario:
         z2n, v2n, u2a = bounded_step(z2, v2, u2, *c.hdv_accel, c.hdv_min_speed, math.inf, c.dt, xp)
         distance = conflict_distance(z1n, z2n, c.conflict_point, xp)
         stats = update_stats(
-            stats, (z1, v1, u1a, z2, v2, u2a), (z1n, z2n), distance, u1_prev,
-            c.conflict_point, c.z_end, c.dt, xp,
+            stats,
+            (z1, v1, u1a, z2, v2, u2a),
+            (z1n, z2n),
+            distance,
+            u1_prev,
+            c.conflict_point,
+            c.z_end,
+            c.dt,
+            xp,
         )
         return StepOutcome(
             state=(z1n, v1n, u1a, z2n, v2n, u2a),

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from gymnasium.utils import seeding
@@ -13,8 +14,8 @@ from merge_env.backend import NUMPY
 from merge_env.config import MergeRampConfig, make_config
 from merge_env.env import action_space, observation_space
 from merge_env.metrics import EpisodeStats, episode_metrics
-from merge_env.scenario import Scenario
 from merge_env.reward import total_reward
+from merge_env.scenario import Scenario
 
 
 class MergeRampVectorEnv(VectorEnv):
@@ -104,7 +105,9 @@ class MergeRampVectorEnv(VectorEnv):
             return
         draws = self.scenario.draw([self._rngs[i] for i in idx])
         if _is_batched(options):
-            pairs = [self.scenario.initial_conditions(draws[k : k + 1], _options_for(options, i)) for k, i in enumerate(idx)]
+            pairs = [
+                self.scenario.initial_conditions(draws[k : k + 1], _options_for(options, i)) for k, i in enumerate(idx)
+            ]
             state = np.concatenate([p[0] for p in pairs], axis=1)
             driver = np.concatenate([p[1] for p in pairs], axis=1)
         else:

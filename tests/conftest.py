@@ -1,5 +1,7 @@
+import gymnasium as gym
 import matplotlib
 
-matplotlib.use("Agg")  # tests never open windows
+import merge_env
 
-import merge_env  # noqa: E402,F401  (registers MergeRamp-v0)
+matplotlib.use("Agg")  # tests never open windows
+gym.register_envs(merge_env)

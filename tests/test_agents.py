@@ -9,8 +9,18 @@ from agents import available_agents, load_agent
 
 
 def test_registry_names_and_errors():
-    assert set(available_agents()) == {"constant-speed", "idm", "mpc-cv", "mpc-oracle", "mpc-irl", "irl-driver",
-                                       "impc-ais-safe", "impc-ais-exploratory", "ppo", "sac"}
+    assert set(available_agents()) == {
+        "constant-speed",
+        "idm",
+        "mpc-cv",
+        "mpc-oracle",
+        "mpc-irl",
+        "irl-driver",
+        "impc-ais-safe",
+        "impc-ais-exploratory",
+        "ppo",
+        "sac",
+    }
     with pytest.raises(ValueError, match="unknown agent"):
         load_agent("teleport")
     with pytest.raises(ValueError, match="model= is for the AIS agents"):
@@ -34,7 +44,7 @@ def test_evaluate_policy_runs_single_and_vectorised():
     from stable_baselines3.common.monitor import Monitor
 
     env = Monitor(gym.make("MergeRamp-v0"))
-    mean, std = evaluate_policy(load_agent("idm", env=env), env, n_eval_episodes=3)
+    mean, _std = evaluate_policy(load_agent("idm", env=env), env, n_eval_episodes=3)
     assert np.isfinite(mean)
     from stable_baselines3.common.env_util import make_vec_env
 

@@ -6,11 +6,10 @@ import pytest
 import torch
 
 from agents import load_agent
-from agents.shipped import AIS_MODELS, load_ais
 from agents.ais_model import AISModel, CheckpointError, load_checkpoint, make_config
-from train.ais_training import mmd_surrogate, save_checkpoint
-from train.ais_training import episode_batch, rmse, split_indices, train
 from agents.ais_wrapper import AISWorldModelWrapper
+from agents.shipped import AIS_MODELS, load_ais
+from train.ais_training import episode_batch, mmd_surrogate, rmse, save_checkpoint, split_indices, train
 from train.dataset import load_dataset
 from train.generate import GenerationSpec, generate
 
@@ -83,7 +82,7 @@ def test_checkpoint_round_trip_and_refusals(tiny, tmp_path):
         assert torch.equal(value, loaded.state_dict()[key]), key
     data = path.read_bytes()
     (tmp_path / "cut.pt").write_bytes(data[: len(data) // 2])
-    with pytest.raises(CheckpointError, match="cut.pt: unreadable"):
+    with pytest.raises(CheckpointError, match=r"cut\.pt: unreadable"):
         load_checkpoint(tmp_path / "cut.pt")
     payload = torch.load(path, weights_only=True)
     payload["config"]["state_dim"] = 7

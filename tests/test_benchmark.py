@@ -72,8 +72,9 @@ def test_ipopt_loop_check_agrees_with_the_batched_path(tmp_path):
 def test_ray_backend_gives_the_process_pool_table(tmp_path):
     pytest.importorskip("ray")
     local = benchmark(["mpc-cv", "idm"], [0.6], episodes=30, seed=11, workers=2, out=tmp_path / "local", progress=False)
-    ray_run = benchmark(["mpc-cv", "idm"], [0.6], episodes=30, seed=11, workers=2, out=tmp_path / "ray", progress=False,
-                        backend="ray")
+    ray_run = benchmark(
+        ["mpc-cv", "idm"], [0.6], episodes=30, seed=11, workers=2, out=tmp_path / "ray", progress=False, backend="ray"
+    )
     assert _table(tmp_path / "ray" / "table.csv") == _table(tmp_path / "local" / "table.csv")
     assert [r["safe"] for r in ray_run["rows"]] == [r["safe"] for r in local["rows"]]
     assert (tmp_path / "ray" / "episodes.csv").read_text() == (tmp_path / "local" / "episodes.csv").read_text()

@@ -66,15 +66,15 @@ def test_altered_truncated_and_foreign_files_are_refused(exploratory, tmp_path):
     data = bytearray(chunk.read_bytes())
     data[len(data) // 2] ^= 1
     chunk.write_bytes(bytes(data))
-    with pytest.raises(DatasetError, match="chunk-00001.npz: checksum mismatch"):
+    with pytest.raises(DatasetError, match=r"chunk-00001\.npz: checksum mismatch"):
         load_dataset(bad)
     chunk.write_bytes(bytes(data[: len(data) // 3]))
-    with pytest.raises(DatasetError, match="chunk-00001.npz"):
+    with pytest.raises(DatasetError, match=r"chunk-00001\.npz"):
         load_dataset(bad)
     (bad / "manifest.json").write_text('{"format": "something-else"}')
     with pytest.raises(DatasetError, match="not a merge-ramp dataset"):
         load_dataset(bad)
-    with pytest.raises(DatasetError, match="no manifest.json"):
+    with pytest.raises(DatasetError, match=r"no manifest\.json"):
         load_dataset(tmp_path)
     with pytest.raises(DatasetError, match="different dataset"):
         generate(GenerationSpec("exploratory", 12, seed=6, chunk_size=4), exploratory, progress=False)

@@ -45,8 +45,9 @@ def test_conflict_distance():
 
 
 def test_episode_metrics_from_crafted_statistics():
-    stats = EpisodeStats(steps=4.0, min_distance=7.5, energy=1.25, jerk_sq_sum=16.0,
-                         t_cav_cross=5.3, t_hdv_cross=6.1, t_cav_exit=8.0)
+    stats = EpisodeStats(
+        steps=4.0, min_distance=7.5, energy=1.25, jerk_sq_sum=16.0, t_cav_cross=5.3, t_hdv_cross=6.1, t_cav_exit=8.0
+    )
     m = episode_metrics(stats, r_safe=10.0, r_collision=5.0, xp=SCALAR)
     assert m["unsafe"] and not m["collision"]
     assert m["pet"] == pytest.approx(0.8)
@@ -63,11 +64,11 @@ def test_episode_metrics_from_crafted_statistics():
 
 def rollout(actions, state, driver=CONST_DRIVER, **config):
     env = gym.make("MergeRamp-v0", **config)
-    obs, info = env.reset(seed=0, options={"state": state, "driver": driver})
+    _, info = env.reset(seed=0, options={"state": state, "driver": driver})
     states, infos, rewards = [info["state"]], [], []
     for k in range(10_000):
         a = actions(k) if callable(actions) else actions
-        obs, r, terminated, truncated, info = env.step(np.array([a], np.float32))
+        _obs, r, terminated, truncated, info = env.step(np.array([a], np.float32))
         states.append(info["state"])
         infos.append(info)
         rewards.append(r)
@@ -84,9 +85,7 @@ def test_constant_speed_cav_travel_time_and_crossing_by_hand():
     assert terminated and len(infos) == 50
     assert final["travel_time"] == pytest.approx(10.0)
     assert final["energy"] == 0.0 and final["jerk_rms"] == 0.0
-    assert final["min_conflict_distance"] == pytest.approx(
-        np.min(np.hypot(states[:, 0] - 70, states[:, 3] - 70))
-    )
+    assert final["min_conflict_distance"] == pytest.approx(np.min(np.hypot(states[:, 0] - 70, states[:, 3] - 70)))
     # PET from the recorded trajectory, with an independent root finder for the HDV's crossing.
     k = int(np.argmax(states[:, 3] >= 70.0))
     z, v, u = states[k - 1, 3], states[k - 1, 4], states[k, 5]
@@ -98,7 +97,9 @@ def test_constant_speed_cav_travel_time_and_crossing_by_hand():
 
 
 def test_energy_and_jerk_from_applied_accelerations():
-    plan = lambda k: 1.5 if k % 3 else -2.0  # noqa: E731
+    def plan(k):
+        return 1.5 if k % 3 else -2.0
+
     states, infos, _, _, _ = rollout(plan, (2.0, 9.0, 0.0, 6.0))
     u = states[1:, 2]  # applied accelerations, speed limit included
     assert infos[-1]["energy"] == pytest.approx(np.sum(0.5 * u**2 * 0.2))
@@ -107,7 +108,7 @@ def test_energy_and_jerk_from_applied_accelerations():
 
 
 def test_reward_terms_by_hand():
-    states, infos, rewards, _, _ = rollout(1.0, (0.0, 10.0, 0.0, 5.0))
+    _states, infos, rewards, _, _ = rollout(1.0, (0.0, 10.0, 0.0, 5.0))
     first = infos[0]["reward_terms"]
     v1 = 10.0 + 0.2 * 1.0
     assert first["control"] == pytest.approx(-1.0 / 100)
@@ -119,7 +120,9 @@ def test_reward_terms_by_hand():
 
 
 def test_collision_terminates_with_penalty():
-    states, infos, rewards, terminated, _ = rollout(0.0, (66.0, 10.0, 66.0, 10.0), driver={"w1": 1, "w2": 100, "v_ref": 10})
+    _states, infos, _rewards, terminated, _ = rollout(
+        0.0, (66.0, 10.0, 66.0, 10.0), driver={"w1": 1, "w2": 100, "v_ref": 10}
+    )
     final = infos[-1]
     assert terminated and len(infos) == 1
     assert final["collision"] and final["unsafe"] and final["min_conflict_distance"] < 5.0

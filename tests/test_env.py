@@ -12,7 +12,6 @@ from gymnasium.utils.env_checker import check_env
 
 from merge_env import ConfigError, MergeRampConfig, MergeRampEnv
 
-
 # The one warning both checkers give, by design: the action is the CAV's acceleration in m/s^2,
 # Box(-3, 2) as the paper specifies, not a normalised [-1, 1] box (RL users add RescaleAction).
 # Headless, gymnasium's checker also tries render_mode="human", which warns that no window shows.
@@ -52,14 +51,18 @@ def _fresh(code: str) -> str:
 
 
 def test_a_fresh_interpreter_gets_the_env_by_module_id_and_no_import_hook_runs():
-    code = ("import gymnasium as gym; print('MergeRamp-v0' in gym.registry); "
-            "e = gym.make('merge_env:MergeRamp-v0'); print(type(e.unwrapped).__name__)")
+    code = (
+        "import gymnasium as gym; print('MergeRamp-v0' in gym.registry); "
+        "e = gym.make('merge_env:MergeRamp-v0'); print(type(e.unwrapped).__name__)"
+    )
     assert _fresh(code).split() == ["False", "MergeRampEnv"]
 
 
 def test_importing_merge_env_registers_and_register_envs_accepts_it():
-    code = ("import gymnasium as gym, merge_env; gym.register_envs(merge_env); "
-            "print(type(gym.make('MergeRamp-v0').unwrapped).__name__, type(gym.make_vec('MergeRamp-v0', 2)).__name__)")
+    code = (
+        "import gymnasium as gym, merge_env; gym.register_envs(merge_env); "
+        "print(type(gym.make('MergeRamp-v0').unwrapped).__name__, type(gym.make_vec('MergeRamp-v0', 2)).__name__)"
+    )
     assert _fresh(code) == "MergeRampEnv MergeRampVectorEnv"
 
 
@@ -71,12 +74,13 @@ def test_subproc_vec_env_workers(method):
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     # Spawned workers import nothing of ours: the module-qualified id imports merge_env there.
-    venv = make_vec_env("merge_env:MergeRamp-v0", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv,
-                        vec_env_kwargs={"start_method": method})
+    venv = make_vec_env(
+        "merge_env:MergeRamp-v0", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv, vec_env_kwargs={"start_method": method}
+    )
     try:
         obs = venv.reset()
         assert obs.shape == (2, 6)
-        obs, rewards, dones, infos = venv.step(np.zeros((2, 1), np.float32))
+        obs, rewards, _dones, infos = venv.step(np.zeros((2, 1), np.float32))
         assert rewards.shape == (2,) and "state" in infos[0]
     finally:
         venv.close()
@@ -88,7 +92,7 @@ def trajectory(seed, options=None, steps=60):
     out = [obs]
     rng = np.random.default_rng(123)
     for _ in range(steps):
-        obs, r, terminated, truncated, info = env.step(rng.uniform(-3, 2, 1).astype(np.float32))
+        obs, _r, terminated, truncated, info = env.step(rng.uniform(-3, 2, 1).astype(np.float32))
         out.append(obs)
         if terminated or truncated:
             break
@@ -130,23 +134,28 @@ def test_reset_info_and_spaces():
 def test_time_limit_truncates_with_metrics():
     env = gym.make("MergeRamp-v0")
     env.reset(seed=0, options={"state": (0.0, 0.0, 0.0, 10.0)})
-    for k in range(200):
+    steps, truncated = 0, False
+    while not truncated:
         _, _, terminated, truncated, info = env.step(np.array([-3.0], np.float32))
-        assert not terminated
-        if truncated:
-            break
-    assert k == 199 and truncated
+        steps += 1
+        assert not terminated and steps <= 200
+    assert steps == 200
     assert np.isnan(info["travel_time"]) and "min_conflict_distance" in info
     short = gym.make("MergeRamp-v0", max_episode_steps=20, config={"max_episode_steps": 20})
     short.reset(seed=0, options={"state": (0.0, 0.0, 0.0, 10.0)})
-    for k in range(20):
+    for _ in range(20):
         _, _, _, truncated, info = short.step(np.array([-3.0], np.float32))
     assert truncated and "min_conflict_distance" in info
 
 
 def test_config_through_make_and_its_errors():
-    env = gym.make("MergeRamp-v0", driver="aggressive", r_safe=12.0, init_v1=(10.0, 11.0),
-                   driver_distribution={"v_ref": (11.0, 12.0)})
+    env = gym.make(
+        "MergeRamp-v0",
+        driver="aggressive",
+        r_safe=12.0,
+        init_v1=(10.0, 11.0),
+        driver_distribution={"v_ref": (11.0, 12.0)},
+    )
     cfg = env.unwrapped.config
     assert cfg.r_safe == 12.0 and cfg.init_v1 == (10.0, 11.0) and cfg.driver_distribution.v_ref == (11.0, 12.0)
     _, info = env.reset(seed=0)
@@ -161,7 +170,7 @@ def test_config_through_make_and_its_errors():
         gym.make("MergeRamp-v0", driver="reckless")
     with pytest.raises(ConfigError, match="dt"):
         MergeRampConfig(dt=-0.1)
-    with pytest.raises(ConfigError, match="driver_distribution.log10_w1"):
+    with pytest.raises(ConfigError, match=r"driver_distribution\.log10_w1"):
         MergeRampConfig(driver_distribution={"log10_w1": (2.0, -2.0)})
 
 

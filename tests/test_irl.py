@@ -4,9 +4,8 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from merge_env.scenario import Scenario
-from merge_env.config import default_config
 from agents.irl import MaxEntIRL, OnlineIRL, Transitions, driver_to_lam
+from merge_env.config import default_config
 from train.irl_recovery import observe_drivers
 
 IRL = MaxEntIRL.for_hdv(default_config())
@@ -23,18 +22,33 @@ def _random_steps(n: int, seed: int) -> Transitions:
 def test_partition_function_matches_brute_force_integration():
     t = _random_steps(40, seed=0)
     rng = np.random.default_rng(1)
-    lam = driver_to_lam(10 ** rng.uniform(-2, 2, 40), 10 ** rng.uniform(-2, 2, 40), rng.uniform(10, 16, 40),
-                        10 ** rng.uniform(-1, 3, 40))
+    lam = driver_to_lam(
+        10 ** rng.uniform(-2, 2, 40),
+        10 ** rng.uniform(-2, 2, 40),
+        rng.uniform(10, 16, 40),
+        10 ** rng.uniform(-1, 3, 40),
+    )
     log_z = IRL.log_partition(lam, t, moments=False)[0][:, 0]
     lo, hi = IRL.model.feasible_interval(t.v[:, 0])
     for i in range(40):
         ti = Transitions(*(x[i, 0] for x in t[:5]), valid=True)
-        cost = lambda u: IRL.features(np.asarray(u, float), ti).T @ lam[i]  # noqa: E731
+
+        def cost(u, ti=ti, lam_i=lam[i]):
+            return IRL.features(np.asarray(u, float), ti).T @ lam_i
+
         grid = np.linspace(lo[i], hi[i], 200_001)
         mode = grid[np.argmin(cost(grid))]
         ref = cost(mode)
         # adaptive quadrature, told where the peak is
-        mass = quad(lambda u: np.exp(-(cost(u) - ref)), lo[i], hi[i], points=[mode], epsabs=0, epsrel=1e-10, limit=1000)[0]
+        mass = quad(
+            lambda u, cost=cost, ref=ref: np.exp(-(cost(u) - ref)),
+            lo[i],
+            hi[i],
+            points=[mode],
+            epsabs=0,
+            epsrel=1e-10,
+            limit=1000,
+        )[0]
         assert log_z[i] == pytest.approx(np.log(mass) - ref, abs=1e-6), i
 
 
@@ -47,15 +61,20 @@ def test_gradient_is_observed_minus_expected_features():
     for j in range(4):
         e = np.zeros(4)
         e[j] = h * max(1.0, abs(lam[0, j]))
-        numeric = (IRL.negative_log_likelihood(lam + e, t, False)[0] - IRL.negative_log_likelihood(lam - e, t, False)[0]) / (2 * e[j])
+        numeric = (
+            IRL.negative_log_likelihood(lam + e, t, False)[0] - IRL.negative_log_likelihood(lam - e, t, False)[0]
+        ) / (2 * e[j])
         np.testing.assert_allclose(grad[:, j], numeric, rtol=1e-4, atol=1e-6)
 
 
 def test_offline_irl_recovers_identifiable_drivers():
     states, valid, truth, _ = observe_drivers(20, seed=7)
     est = IRL.fit(Transitions.from_states(states, valid))
-    errors = np.abs(np.stack([np.log10(est.w1) - np.log10(truth[0]), np.log10(est.w2) - np.log10(truth[1]),
-                              est.v_ref - truth[3]], axis=1))
+    errors = np.abs(
+        np.stack(
+            [np.log10(est.w1) - np.log10(truth[0]), np.log10(est.w2) - np.log10(truth[1]), est.v_ref - truth[3]], axis=1
+        )
+    )
     assert est.identifiable.mean() >= 0.7
     for k, tolerance in enumerate((0.3, 0.3, 1.0)):  # log10 units, log10 units, m/s
         ok = est.identifiable[:, k]
@@ -64,7 +83,7 @@ def test_offline_irl_recovers_identifiable_drivers():
 
 
 def test_online_irl_improves_on_the_prior():
-    states, valid, truth, scenario = observe_drivers(8, seed=3, steps=60)
+    states, _valid, truth, scenario = observe_drivers(8, seed=3, steps=60)
     online = OnlineIRL(IRL, 8, window=20)
     online.reset(np.ones(8, bool))
     prior = online.drivers.copy()
@@ -73,5 +92,8 @@ def test_online_irl_improves_on_the_prior():
     s = states[:, 40:60]
     args = (s[..., 3], s[..., 4], s[..., 0], s[..., 1])
     true = scenario.hdv.action(*args, *(x[:, None] for x in truth))
-    rms = lambda d: np.sqrt(np.mean((scenario.hdv.action(*args, *(x[:, None] for x in d)) - true) ** 2))  # noqa: E731
+
+    def rms(d):
+        return np.sqrt(np.mean((scenario.hdv.action(*args, *(x[:, None] for x in d)) - true) ** 2))
+
     assert rms(online.drivers) < 0.5 * rms(prior)

@@ -92,7 +92,9 @@ def test_patience_abandons_late_starts_but_keeps_each_problem_answered():
     out = eager.solve_batch(*_arrays(instances), guesses)
     assert out.success.all() and eager.abandoned_starts > 0 and eager.failed_starts == 0
     alone = [BatchedSolver(CFG, patience=None).solve_batch(*_arrays(instances), guesses[:, [k]]) for k in range(2)]
-    from_one_start = np.isclose(out.objective, alone[0].objective, rtol=1e-9) | np.isclose(out.objective, alone[1].objective, rtol=1e-9)
+    from_one_start = np.isclose(out.objective, alone[0].objective, rtol=1e-9) | np.isclose(
+        out.objective, alone[1].objective, rtol=1e-9
+    )
     assert from_one_start.all()
 
 
@@ -123,11 +125,16 @@ def test_stage_cost_derivatives_match_finite_differences():
     u, v, own, other = rng.normal(size=(4, 200)) * np.array([[2], [5], [3], [3]]) + np.array([[0], [7], [0], [0]])
     d_u, d_v, d_own, dd_own = stage_cost_derivatives(u, v, own, other, CFG)
     h = 1e-6
-    cost = lambda du=0, dv=0, do=0: stage_cost(u + du, v + dv, own + do, other, CFG)  # noqa: E731
+
+    def cost(du=0, dv=0, do=0):
+        return stage_cost(u + du, v + dv, own + do, other, CFG)
+
     np.testing.assert_allclose(d_u, (cost(du=h) - cost(du=-h)) / (2 * h), rtol=1e-5, atol=1e-4)
     np.testing.assert_allclose(d_v, (cost(dv=h) - cost(dv=-h)) / (2 * h), rtol=1e-5, atol=1e-4)
     np.testing.assert_allclose(d_own, (cost(do=h) - cost(do=-h)) / (2 * h), rtol=1e-5, atol=1e-3)
-    num = (stage_cost_derivatives(u, v, own + h, other, CFG)[2] - stage_cost_derivatives(u, v, own - h, other, CFG)[2]) / (2 * h)
+    num = (
+        stage_cost_derivatives(u, v, own + h, other, CFG)[2] - stage_cost_derivatives(u, v, own - h, other, CFG)[2]
+    ) / (2 * h)
     np.testing.assert_allclose(dd_own, num, rtol=1e-5, atol=1e-3)
 
 
@@ -216,8 +223,8 @@ def test_oracle_predictor_is_exact():
 
 
 def test_closed_loop_oracle_has_no_collision():
-    from train.rollouts import run_vectorised
     from merge_env.config import default_config
+    from train.rollouts import run_vectorised
 
     agents = []
 
@@ -231,12 +238,16 @@ def test_closed_loop_oracle_has_no_collision():
 
 
 def test_vector_and_single_env_paths_give_the_same_episodes():
-    from train.rollouts import run_sequential, run_vectorised
     from merge_env.config import default_config
+    from train.rollouts import run_sequential, run_vectorised
 
     seeds = range(20, 26)
-    vector = run_vectorised(lambda env: load_agent("mpc-cv", env=env, rho=0.6), seeds, default_config(), n_envs=3, progress=False)
-    single = run_sequential(lambda env: load_agent("mpc-cv", env=env, rho=0.6, solver="ipopt"), seeds, default_config(), progress=False)
+    vector = run_vectorised(
+        lambda env: load_agent("mpc-cv", env=env, rho=0.6), seeds, default_config(), n_envs=3, progress=False
+    )
+    single = run_sequential(
+        lambda env: load_agent("mpc-cv", env=env, rho=0.6, solver="ipopt"), seeds, default_config(), progress=False
+    )
     for a, b in zip(vector, single):
         assert a["order"] == b["order"] and a["unsafe"] == b["unsafe"]
         assert a["travel_time"] == pytest.approx(b["travel_time"], abs=1e-4)
@@ -244,8 +255,8 @@ def test_vector_and_single_env_paths_give_the_same_episodes():
 
 def test_closed_loop_reports_each_unsafe_episodes_closest_approach():
     from evaluate.closed_loop import evaluate_agent
-    from train.rollouts import run_episode
     from merge_env.metrics import conflict_distance
+    from train.rollouts import run_episode
 
     result = evaluate_agent("idm", episodes=40, n_envs=8)
     unsafe = result["unsafe_episodes"]
@@ -268,7 +279,9 @@ def test_a_casadi_solver_survives_pickling_with_its_own_buffer():
     expected = solver.solve(instance, default_guesses(CFG))
     for twin in (copy.deepcopy(solver), pickle.loads(pickle.dumps(solver))):
         assert twin._args["p"] is not solver._args["p"]
-        found = twin.solve(instance, default_guesses(CFG))  # a fresh solver memory may differ from a used one in the last bits
+        found = twin.solve(
+            instance, default_guesses(CFG)
+        )  # a fresh solver memory may differ from a used one in the last bits
         np.testing.assert_allclose(found.u, expected.u, atol=1e-9)
     np.testing.assert_allclose(solver.solve(instance, default_guesses(CFG)).u, expected.u, atol=1e-9)
 
@@ -276,11 +289,18 @@ def test_a_casadi_solver_survives_pickling_with_its_own_buffer():
 def test_a_non_finite_or_infeasible_casadi_answer_is_refused():
     solver = make_solver("ipopt", CFG)
     at_rest = MPCInstance(0.0, 0.0, np.zeros(CFG.horizon), np.zeros(CFG.horizon))
-    for plan in (np.full(CFG.horizon, np.nan), np.full(CFG.horizon, 2.0)):  # NaN is refused; accelerating from rest is not
+    for plan in (
+        np.full(CFG.horizon, np.nan),
+        np.full(CFG.horizon, 2.0),
+    ):  # NaN is refused; accelerating from rest is not
         solver._evaluate = lambda params, guess, plan=plan: (plan.copy(), 0.0, True)
         found = solver._start(at_rest, np.zeros(CFG.horizon))
         assert (found is None) == bool(np.isnan(plan).any())
-    solver._evaluate = lambda params, guess: (np.full(CFG.horizon, -3.0), 0.0, True)  # braking from rest: speeds below v_min
+    solver._evaluate = lambda params, guess: (
+        np.full(CFG.horizon, -3.0),
+        0.0,
+        True,
+    )  # braking from rest: speeds below v_min
     assert solver._start(at_rest, np.zeros(CFG.horizon)) is None
     solver._evaluate = lambda params, guess: (np.zeros(CFG.horizon), 0.0, False)  # the solver's own failure flag
     assert solver._start(at_rest, np.zeros(CFG.horizon)) is None

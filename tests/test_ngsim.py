@@ -8,7 +8,7 @@ import pytest
 
 from evaluate.cli import main
 from train.ngsim.fixture import FIXTURE_DIR, fixture_files, generate_fixture
-from train.ngsim.format import COLUMN, NGSIMFormatError, format_csv, format_raw, read_csv, read_ngsim, read_raw
+from train.ngsim.format import NGSIMFormatError, format_csv, format_raw, read_csv, read_ngsim, read_raw
 from train.ngsim.mergers import find_mergers
 from train.ngsim.tracks import FOOT, central_difference, load_tracks, smooth
 
@@ -16,7 +16,26 @@ MANIFEST = json.loads((FIXTURE_DIR / "fixture.json").read_text())
 
 
 def _row(vid, frame, y_ft, lane=6, v_fts=30.0, t0=1113433135300, x_ft=66.0):
-    return [vid, frame, 50, t0 + (frame - 1) * 100, x_ft, y_ft, 0.0, 0.0, 15.0, 6.0, 2, v_fts, 0.0, lane, 0, 0, 0.0, 0.0]
+    return [
+        vid,
+        frame,
+        50,
+        t0 + (frame - 1) * 100,
+        x_ft,
+        y_ft,
+        0.0,
+        0.0,
+        15.0,
+        6.0,
+        2,
+        v_fts,
+        0.0,
+        lane,
+        0,
+        0,
+        0.0,
+        0.0,
+    ]
 
 
 def _expected():
@@ -62,7 +81,9 @@ def test_smoothing_reduces_noise_within_tracks_only():
     smoothed = smooth(noisy, track, width=5.0)
     assert np.std(smoothed - truth) < 0.5 * np.std(noisy - truth)
     assert abs(smoothed[200] - truth[200]) < 1.0  # no leak from track 0 into track 1
-    np.testing.assert_allclose(central_difference(truth, track, 0.1)[[0, 150, 399]], [2.5126, 2.5126, 1.0050], atol=1e-3)
+    np.testing.assert_allclose(
+        central_difference(truth, track, 0.1)[[0, 150, 399]], [2.5126, 2.5126, 1.0050], atol=1e-3
+    )
 
 
 def test_vehicle_ids_repeated_across_periods_are_separate_tracks_and_duplicates_dropped(tmp_path):
@@ -86,12 +107,15 @@ def test_a_short_gap_is_filled_and_a_long_one_splits(tmp_path):
     assert np.all(np.diff(tracks.time_ms[tracks.rows(0)]) == 100)
 
 
-@pytest.mark.parametrize("line, message", [
-    ("1 2 3\n", "expected 18 columns, found 3"),
-    (" ".join(["1"] * 11 + ["fast"] + ["1"] * 6) + "\n", "v_Vel is not a number: 'fast'"),
-    (" ".join(["1"] * 13 + ["6.5"] + ["1"] * 4) + "\n", "must be positive integers"),
-    (" ".join(["1"] * 5 + ["nan"] + ["1"] * 12) + "\n", "not finite"),
-])
+@pytest.mark.parametrize(
+    "line, message",
+    [
+        ("1 2 3\n", "expected 18 columns, found 3"),
+        (" ".join(["1"] * 11 + ["fast"] + ["1"] * 6) + "\n", "v_Vel is not a number: 'fast'"),
+        (" ".join(["1"] * 13 + ["6.5"] + ["1"] * 4) + "\n", "must be positive integers"),
+        (" ".join(["1"] * 5 + ["nan"] + ["1"] * 12) + "\n", "not finite"),
+    ],
+)
 def test_a_malformed_raw_row_names_file_and_line(tmp_path, line, message):
     path = tmp_path / "bad.txt"
     good = format_raw(np.array([_row(1, 1, 0.0), _row(1, 2, 3.0)]))
@@ -132,8 +156,22 @@ def test_the_shipped_fixture_is_what_its_script_writes(tmp_path):
 
 def test_the_pipeline_trains_and_reports_finite_rmses(tmp_path):
     out, summary_path = tmp_path / "ngsim", tmp_path / "ngsim.json"
-    assert main(["ngsim", "--data", fixture_files("csv")[0], "--out", str(out), "--json", str(summary_path),
-                 "--epochs", "4"]) == 0
+    assert (
+        main(
+            [
+                "ngsim",
+                "--data",
+                fixture_files("csv")[0],
+                "--out",
+                str(out),
+                "--json",
+                str(summary_path),
+                "--epochs",
+                "4",
+            ]
+        )
+        == 0
+    )
     summary = json.loads(summary_path.read_text())
     assert summary["mergers"] == len(MANIFEST["mergers"])
     assert summary["split"] == {"train": 11, "validation": 2, "test": 3}

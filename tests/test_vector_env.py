@@ -72,7 +72,7 @@ def test_reset_options_broadcast_and_per_env():
 
 def test_reset_mask_resets_only_those_envs():
     venv = MergeRampVectorEnv(3, autoreset_mode=AutoresetMode.DISABLED)
-    obs0, _ = venv.reset(seed=0)
+    _obs0, _ = venv.reset(seed=0)
     obs1, *_ = venv.step(np.zeros((3, 1)))
     obs2, _ = venv.reset(options={"reset_mask": np.array([True, False, False])})
     assert not np.array_equal(obs2[0], obs1[0]) and np.array_equal(obs2[1:], obs1[1:])

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from agents.ais_model import AISConfig, AISModel, CheckpointError, checkpoint_bytes, load_checkpoint, make_config
 from train.dataset import Dataset, fingerprint, load_dataset
-from train.jobs.files import atomic_write
+from train.jobs.files import write_bytes
 from train.jobs.outputs import OutputError, check_output_file
 
 SPLITS = {"test": 8, "validation": 9}
@@ -38,7 +38,7 @@ class EpisodeBatch:
     targets: torch.Tensor
     mask: torch.Tensor
 
-    def take(self, idx) -> "EpisodeBatch":
+    def take(self, idx) -> EpisodeBatch:
         return EpisodeBatch(self.obs[idx], self.actions[idx], self.targets[idx], self.mask[idx])
 
 
@@ -53,7 +53,7 @@ def mmd_surrogate(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Te
 def save_checkpoint(model: AISModel, path: str | Path, preset: str, extra: dict[str, Any]) -> Path:
     """Write ``model``'s checkpoint (:func:`agents.ais_model.checkpoint_bytes`) atomically."""
     data = checkpoint_bytes(model, preset, extra)
-    return atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
+    return write_bytes(path, data)
 
 
 def check_checkpoint_path(path: str | Path) -> Path:
@@ -130,13 +130,25 @@ def rmse(model: AISModel, batch: EpisodeBatch, chunk: int = 256) -> dict[str, An
             sq += err.sum((0, 1))
             count += part.mask.sum((0, 1))
     sq, count = sq.reshape(cfg.horizon, cfg.outputs), count.reshape(cfg.horizon, cfg.outputs).clamp(min=1)
-    return {"rmse": float((sq.sum() / count.sum()).sqrt()),
-            "rmse_per_step": (sq.sum(1) / count.sum(1)).sqrt().tolist(),
-            "rmse_per_output": (sq.sum(0) / count.sum(0)).sqrt().tolist(), "targets": int(count.sum())}
+    return {
+        "rmse": float((sq.sum() / count.sum()).sqrt()),
+        "rmse_per_step": (sq.sum(1) / count.sum(1)).sqrt().tolist(),
+        "rmse_per_output": (sq.sum(0) / count.sum(0)).sqrt().tolist(),
+        "targets": int(count.sum()),
+    }
 
 
-def train(data: Dataset, config: AISConfig, epochs: int = 300, batch_size: int = 32, lr: float = 3e-3,
-          patience: int = 30, seed: int = 0, log_dir: str | None = None, progress: bool = True):
+def train(
+    data: Dataset,
+    config: AISConfig,
+    epochs: int = 300,
+    batch_size: int = 32,
+    lr: float = 3e-3,
+    patience: int = 30,
+    seed: int = 0,
+    log_dir: str | None = None,
+    progress: bool = True,
+):
     """Train a model of ``config`` on ``data``'s training split, early-stopped on validation RMSE.
 
     Returns:
@@ -149,8 +161,18 @@ def train(data: Dataset, config: AISConfig, epochs: int = 300, batch_size: int =
     return fit(model, train_batch, val_batch, epochs, batch_size, lr, patience, seed, log_dir, progress)
 
 
-def fit(model: AISModel, train_batch: EpisodeBatch, val_batch: EpisodeBatch, epochs: int = 300, batch_size: int = 32,
-        lr: float = 3e-3, patience: int = 30, seed: int = 0, log_dir: str | None = None, progress: bool = True):
+def fit(
+    model: AISModel,
+    train_batch: EpisodeBatch,
+    val_batch: EpisodeBatch,
+    epochs: int = 300,
+    batch_size: int = 32,
+    lr: float = 3e-3,
+    patience: int = 30,
+    seed: int = 0,
+    log_dir: str | None = None,
+    progress: bool = True,
+):
     """Fit ``model``'s normalisation and weights to ``train_batch`` with Adam on the MMD surrogate,
     keeping the weights of the best validation RMSE and stopping after ``patience`` epochs without
     a better one.
@@ -182,8 +204,12 @@ def fit(model: AISModel, train_batch: EpisodeBatch, val_batch: EpisodeBatch, epo
         for b in rng.permutation(len(batches)):
             part = train_batch.take(batches[b])
             t_max = int(part.mask[..., 0].sum(1).max()) + 1
-            part = EpisodeBatch(part.obs[:, :t_max], part.actions[:, :t_max], part.targets[:, :t_max], part.mask[:, :t_max])
-            loss = mmd_surrogate(predictions(model, part) / model.target_std, part.targets / model.target_std, part.mask)
+            part = EpisodeBatch(
+                part.obs[:, :t_max], part.actions[:, :t_max], part.targets[:, :t_max], part.mask[:, :t_max]
+            )
+            loss = mmd_surrogate(
+                predictions(model, part) / model.target_std, part.targets / model.target_std, part.mask
+            )
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
@@ -219,9 +245,18 @@ def _tensorboard(log_dir: str | None):
     return SummaryWriter(log_dir)
 
 
-def train_from_dataset(dataset: str, preset: str, out: str, epochs: int = 300, seed: int = 0,
-                       condition_on_plan: bool = False, patience: int = 30, log_dir: str | None = None,
-                       progress: bool = True, horizon: int | None = None) -> dict:
+def train_from_dataset(
+    dataset: str,
+    preset: str,
+    out: str,
+    epochs: int = 300,
+    seed: int = 0,
+    condition_on_plan: bool = False,
+    patience: int = 30,
+    log_dir: str | None = None,
+    progress: bool = True,
+    horizon: int | None = None,
+) -> dict:
     """Train the ``preset`` model on the dataset directory ``dataset`` and write checkpoint ``out``
     (``condition_on_plan`` turns the option on for a preset that has it off; ``horizon``, in
     steps, replaces the preset's H, for an MPC of that horizon).
@@ -237,14 +272,21 @@ def train_from_dataset(dataset: str, preset: str, out: str, epochs: int = 300, s
             raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
         overrides["horizon"] = horizon
     config = make_config(preset, dt=float(data.manifest["env_config"]["dt"]), **overrides)
-    model, history = train(data, config, epochs=epochs, patience=patience, seed=seed, log_dir=log_dir, progress=progress)
+    model, history = train(
+        data, config, epochs=epochs, patience=patience, seed=seed, log_dir=log_dir, progress=progress
+    )
     test = rmse(model, episode_batch(data, split_indices(data, "test"), config))
     summary = {
-        "dataset": str(dataset), "dataset_fingerprint": fingerprint(data.manifest),
-        "strategy": data.manifest["spec"]["strategy"], "epochs": len(history["epochs"]),
-        "best_val_rmse": history["best_val_rmse"], "train_seconds": history["train_seconds"],
-        "test_rmse": test["rmse"], "test_rmse_per_step": test["rmse_per_step"],
-        "parameters": sum(p.numel() for p in model.parameters()), "seed": seed,
+        "dataset": str(dataset),
+        "dataset_fingerprint": fingerprint(data.manifest),
+        "strategy": data.manifest["spec"]["strategy"],
+        "epochs": len(history["epochs"]),
+        "best_val_rmse": history["best_val_rmse"],
+        "train_seconds": history["train_seconds"],
+        "test_rmse": test["rmse"],
+        "test_rmse_per_step": test["rmse_per_step"],
+        "parameters": sum(p.numel() for p in model.parameters()),
+        "seed": seed,
     }
     save_checkpoint(model, out, preset, summary)
     return summary

@@ -76,10 +76,15 @@ def read_manifest(path: str | Path) -> dict[str, Any]:
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise DatasetError(f"{file}: corrupt manifest ({err})") from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-        raise DatasetError(f"{file}: not a merge-ramp dataset manifest (format {manifest.get('format')!r})"
-                           if isinstance(manifest, dict) else f"{file}: not a merge-ramp dataset manifest")
+        raise DatasetError(
+            f"{file}: not a merge-ramp dataset manifest (format {manifest.get('format')!r})"
+            if isinstance(manifest, dict)
+            else f"{file}: not a merge-ramp dataset manifest"
+        )
     if manifest.get("schema_version") != SCHEMA_VERSION:
-        raise DatasetError(f"{file}: schema version {manifest.get('schema_version')!r}; this code reads {SCHEMA_VERSION}")
+        raise DatasetError(
+            f"{file}: schema version {manifest.get('schema_version')!r}; this code reads {SCHEMA_VERSION}"
+        )
     return manifest
 
 
@@ -148,8 +153,10 @@ def load_dataset(path: str | Path, allow_partial: bool = False) -> Dataset:
     chunks = manifest.get("chunks", {})
     expected = [chunk_name(i) for i in range(manifest["num_chunks"])]
     if not allow_partial and sorted(chunks) != expected:
-        raise DatasetError(f"{path}: generation unfinished ({len(chunks)} of {len(expected)} chunks); "
-                           "rerun the same `merge-ramp generate` command to resume it")
+        raise DatasetError(
+            f"{path}: generation unfinished ({len(chunks)} of {len(expected)} chunks); "
+            "rerun the same `merge-ramp generate` command to resume it"
+        )
     parts = [read_chunk(path / name, chunks[name]) for name in expected if name in chunks]
     if not parts:
         raise DatasetError(f"{path}: no finished chunks")

@@ -16,9 +16,9 @@ generation skips the chunks already there.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
-import contextlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,10 +26,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from train.jobs.files import atomic_write, write_json
-from train.rollouts import RolloutHooks, run_vectorised
-from train.jobs.executor import run_tasks
-from train.jobs.outputs import OutputDir
+from agents import load_agent
 from merge_env.config import MergeRampConfig, make_config
 from train.dataset import (
     FORMAT,
@@ -42,6 +39,10 @@ from train.dataset import (
     read_manifest,
     sha256,
 )
+from train.jobs.executor import run_tasks
+from train.jobs.files import write_bytes, write_json
+from train.jobs.outputs import OutputDir
+from train.rollouts import RolloutHooks, run_vectorised
 
 STRATEGIES = ("safe", "exploratory")
 DEFAULT_SEED = 1_000_000  # far from the benchmark's seeds 0..4999, so no episode is in both
@@ -94,8 +95,15 @@ class GenerationInterrupted(RuntimeError):
     """Raised by :func:`generate` with ``stop_after`` (used to test resumption)."""
 
 
-def generate(spec: GenerationSpec, out: str | Path, workers: int = 1, progress: bool = True,
-             stop_after: int | None = None, backend: str = "process", ray_address: str | None = None) -> dict[str, Any]:
+def generate(
+    spec: GenerationSpec,
+    out: str | Path,
+    workers: int = 1,
+    progress: bool = True,
+    stop_after: int | None = None,
+    backend: str = "process",
+    ray_address: str | None = None,
+) -> dict[str, Any]:
     """Generate (or finish generating) the dataset ``spec`` in directory ``out``; returns its summary.
 
     Args:
@@ -108,11 +116,15 @@ def generate(spec: GenerationSpec, out: str | Path, workers: int = 1, progress: 
         todo = [i for i in range(spec.num_chunks) if chunk_name(i) not in manifest["chunks"]]
         done = spec.episodes - sum(len(spec.chunk_episodes(i)) for i in todo)
         made = 0
-        with tqdm(total=spec.episodes, initial=done, disable=not progress, desc=f"{spec.strategy} episodes") as bar, \
-                contextlib.closing(run_tasks(chunk_data, [(spec, i) for i in todo], workers, backend, ray_address)) as results:
+        with (
+            tqdm(total=spec.episodes, initial=done, disable=not progress, desc=f"{spec.strategy} episodes") as bar,
+            contextlib.closing(
+                run_tasks(chunk_data, [(spec, i) for i in todo], workers, backend, ray_address)
+            ) as results,
+        ):
             for k, data in results:
                 index = todo[k]
-                atomic_write(out / chunk_name(index), lambda tmp: Path(tmp).write_bytes(data))
+                write_bytes(out / chunk_name(index), data)
                 manifest["chunks"][chunk_name(index)] = sha256(data)
                 write_json(out / MANIFEST, manifest)
                 bar.update(len(spec.chunk_episodes(index)))
@@ -125,9 +137,15 @@ def generate(spec: GenerationSpec, out: str | Path, workers: int = 1, progress: 
 def _start_manifest(spec: GenerationSpec, out: Path) -> dict[str, Any]:
     """The manifest to continue from: the existing one (minus chunks that fail their checksum)
     if it is for the same spec, else a new one."""
-    fresh = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "spec": spec.to_json(),
-             "env_config": json.loads(json.dumps(dataclasses.asdict(spec.env_config()))),
-             "num_chunks": spec.num_chunks, "cav_params": CAV_PARAMS[spec.strategy], "chunks": {}}
+    fresh = {
+        "format": FORMAT,
+        "schema_version": SCHEMA_VERSION,
+        "spec": spec.to_json(),
+        "env_config": json.loads(json.dumps(dataclasses.asdict(spec.env_config()))),
+        "num_chunks": spec.num_chunks,
+        "cav_params": CAV_PARAMS[spec.strategy],
+        "chunks": {},
+    }
     path = out / MANIFEST
     if not path.exists():
         write_json(path, fresh)
@@ -178,17 +196,19 @@ class _Recorder(RolloutHooks):
 
 def make_chunk(spec: GenerationSpec, index: int) -> dict[str, np.ndarray]:
     """The arrays of chunk ``index`` (see :mod:`train.dataset` for their meaning)."""
-    from agents import load_agent
-
     episodes = spec.chunk_episodes(index)
     config = spec.env_config()
     seeds = [spec.seed + e for e in episodes]
     if spec.strategy == "exploratory":
         cav = np.stack([_exploratory_driver(config, spec.seed, e) for e in episodes], axis=1)
-        make_agent = lambda env: load_agent("irl-driver", env=env)  # noqa: E731
+        name, options = "irl-driver", {}
     else:
         cav = None
-        make_agent = lambda env: load_agent("mpc-irl", env=env, rho=spec.rho)  # noqa: E731
+        name, options = "mpc-irl", {"rho": spec.rho}
+
+    def make_agent(env):
+        return load_agent(name, env=env, **options)
+
     recorder = _Recorder(len(seeds), cav)
     metrics = run_vectorised(make_agent, seeds, config, n_envs=len(seeds), progress=False, hooks=recorder)
     return _chunk_arrays(spec, episodes, seeds, recorder, metrics, cav)
@@ -209,16 +229,18 @@ def _chunk_arrays(spec, episodes, seeds, recorder: _Recorder, metrics, cav) -> d
         ep += [e] * (len(rows) + 1)
         t += list(range(len(rows) + 1))
         lengths.append(len(rows) + 1)
-    if cav is None:
-        cav_params = np.tile([spec.rho, 3.0], (len(seeds), 1))
-    else:
-        cav_params = cav.T
+    cav_params = np.tile([spec.rho, 3.0], (len(seeds), 1)) if cav is None else cav.T
     arrays = {
-        "obs": np.array(obs, np.float32), "u1": np.array(u1), "u2": np.array(u2),
-        "episode": np.array(ep, np.int64), "t": np.array(t, np.int32),
+        "obs": np.array(obs, np.float32),
+        "u1": np.array(u1),
+        "u2": np.array(u2),
+        "episode": np.array(ep, np.int64),
+        "t": np.array(t, np.int32),
         "offsets": np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
-        "episode_index": np.array(list(episodes), np.int64), "seed": np.array(seeds, np.int64),
-        "driver": recorder.drivers, "cav_params": cav_params,
+        "episode_index": np.array(list(episodes), np.int64),
+        "seed": np.array(seeds, np.int64),
+        "driver": recorder.drivers,
+        "cav_params": cav_params,
     }
     for name in metrics[0]:
         arrays[f"metric_{name}"] = np.array([m[name] for m in metrics])
@@ -231,7 +253,11 @@ def summarize(out: str | Path) -> dict[str, Any]:
     e = data.episodes
     spec = data.manifest["spec"]
     return {
-        "path": str(out), "strategy": spec["strategy"], "episodes": len(data), "steps": int(np.sum(np.diff(data.offsets) - 1)),
-        "unsafe_pct": 100.0 * float(np.mean(e["metric_unsafe"])), "collision_pct": 100.0 * float(np.mean(e["metric_collision"])),
+        "path": str(out),
+        "strategy": spec["strategy"],
+        "episodes": len(data),
+        "steps": int(np.sum(np.diff(data.offsets) - 1)),
+        "unsafe_pct": 100.0 * float(np.mean(e["metric_unsafe"])),
+        "collision_pct": 100.0 * float(np.mean(e["metric_collision"])),
         "mean_travel_time": float(np.nanmean(e["metric_travel_time"])),
     }

@@ -19,11 +19,11 @@ import time
 import numpy as np
 
 from agents import load_agent
-from train.jobs.files import write_json
+from agents.irl import MaxEntIRL, Transitions
 from merge_env.config import make_config
 from merge_env.scenario import Scenario
 from merge_env.vector_env import MergeRampVectorEnv
-from agents.irl import MaxEntIRL, Transitions
+from train.jobs.files import write_json
 
 
 def observe_drivers(n: int, seed: int, steps: int = 200):
@@ -75,8 +75,11 @@ def held_out_action_rms(scenario: Scenario, states, valid, truth, est) -> dict:
     true = scenario.hdv.action(*args, *(x[:, None] for x in truth))
     guess = scenario.hdv.action(*args, est.w1[:, None], est.w2[:, None], truth[2][:, None], est.v_ref[:, None])
     per_driver = np.sqrt(np.nanmean(np.where(mask, (true - guess) ** 2, np.nan), axis=1))
-    return {"median": float(np.median(per_driver)), "p90": float(np.percentile(per_driver, 90)),
-            "overall": float(np.sqrt(np.mean((true - guess)[mask] ** 2)))}
+    return {
+        "median": float(np.median(per_driver)),
+        "p90": float(np.percentile(per_driver, 90)),
+        "overall": float(np.sqrt(np.mean((true - guess)[mask] ** 2))),
+    }
 
 
 def main() -> None:
@@ -90,8 +93,10 @@ def main() -> None:
     for name in ("log10_w1", "log10_w2", "v_ref"):
         r = out[name]
         if r["identifiable"]:
-            print(f"  |{name} error|: median {r['median_abs_error']:.4f}, p90 {r['p90_abs_error']:.4f} "
-                  f"over {r['identifiable']} drivers; not identifiable from the episode: {r['not_identifiable']}")
+            print(
+                f"  |{name} error|: median {r['median_abs_error']:.4f}, p90 {r['p90_abs_error']:.4f} "
+                f"over {r['identifiable']} drivers; not identifiable from the episode: {r['not_identifiable']}"
+            )
         else:
             print(f"  {name}: not identifiable for any driver")
     a = out["action_rms_held_out"]

@@ -7,8 +7,9 @@ depend on how many episodes run side by side.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -80,8 +81,14 @@ class RolloutHooks:
         """Every slot acted on ``observations`` (n, 6); ``info`` is the step's vector-env info."""
 
 
-def run_vectorised(make_agent: Callable[[Any], Agent], seeds: Sequence[int], config: MergeRampConfig,
-                   n_envs: int = 256, progress: bool = True, hooks: RolloutHooks | None = None) -> list[dict[str, Any]]:
+def run_vectorised(
+    make_agent: Callable[[Any], Agent],
+    seeds: Sequence[int],
+    config: MergeRampConfig,
+    n_envs: int = 256,
+    progress: bool = True,
+    hooks: RolloutHooks | None = None,
+) -> list[dict[str, Any]]:
     """Episode metrics for ``seeds`` (in that order), ``n_envs`` episodes stepped together.
 
     ``make_agent(env)`` builds the agent for the vector env; it sees a batch of ``n_envs``
@@ -122,8 +129,9 @@ def run_vectorised(make_agent: Callable[[Any], Agent], seeds: Sequence[int], con
     return results  # type: ignore[return-value]
 
 
-def run_sequential(make_agent: Callable[[gym.Env], Agent], seeds: Sequence[int], config: MergeRampConfig,
-                   progress: bool = True) -> list[dict[str, Any]]:
+def run_sequential(
+    make_agent: Callable[[gym.Env], Agent], seeds: Sequence[int], config: MergeRampConfig, progress: bool = True
+) -> list[dict[str, Any]]:
     """Episode metrics for ``seeds``, one env; for agents that look into the env (the oracle)."""
     env = gym.make("MergeRamp-v0", config=config)
     agent = make_agent(env)

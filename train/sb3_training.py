@@ -35,46 +35,69 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.wrappers import RescaleAction
+from safetensors.torch import save
+from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from tqdm import tqdm
 
 from agents.base import Agent
 from agents.sb3_policy import METADATA, WEIGHTS, SB3Agent, policy_metadata
 from merge_env.config import default_config
-from train.jobs.files import atomic_write, save_figure, write_json
+from train.jobs.files import save_figure, write_bytes, write_json
 from train.jobs.outputs import OutputDir
+from train.rollouts import run_episode
 
 ALGOS = ("ppo", "sac")
 HYPERPARAMETERS: dict[str, dict[str, Any]] = {
-    "ppo": dict(n_steps=256, batch_size=256, gamma=0.99, gae_lambda=0.95, ent_coef=0.0, learning_rate=3e-4,
-                policy_kwargs=dict(net_arch=[64, 64])),
-    "sac": dict(learning_starts=2000, buffer_size=200_000, batch_size=256, gamma=0.99, tau=0.005, train_freq=1,
-                learning_rate=3e-4, policy_kwargs=dict(net_arch=[64, 64])),
+    "ppo": dict(
+        n_steps=256,
+        batch_size=256,
+        gamma=0.99,
+        gae_lambda=0.95,
+        ent_coef=0.0,
+        learning_rate=3e-4,
+        policy_kwargs=dict(net_arch=[64, 64]),
+    ),
+    "sac": dict(
+        learning_starts=2000,
+        buffer_size=200_000,
+        batch_size=256,
+        gamma=0.99,
+        tau=0.005,
+        train_freq=1,
+        learning_rate=3e-4,
+        policy_kwargs=dict(net_arch=[64, 64]),
+    ),
 }
 TRAINING_REWARD = {"collision_penalty": 2000.0, "unsafe_penalty": 20.0}
 EVAL_SEEDS = range(900_000, 900_050)  # fixed evaluation episodes, apart from training and benchmark seeds
 
 
 def _single_env() -> gym.Env:
-    from gymnasium.wrappers import RescaleAction
-    from stable_baselines3.common.monitor import Monitor
-
-    import merge_env  # noqa: F401
-
-    env = gym.make("MergeRamp-v0", reward=TRAINING_REWARD)
+    env = gym.make("merge_env:MergeRamp-v0", reward=TRAINING_REWARD)
     unit = np.ones(1, np.float32)
     return Monitor(RescaleAction(env, -unit, unit), info_keywords=("unsafe", "collision"))
 
 
 def make_training_env(n_envs: int, seed: int, norm_reward: bool):
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-
     venv = DummyVecEnv([_single_env for _ in range(n_envs)])
     venv.seed(seed)
     return VecNormalize(venv, norm_obs=True, norm_reward=norm_reward, gamma=0.99)
 
 
-def train_sb3(algo: str, timesteps: int, n_envs: int, seed: int, out: str | Path, progress: bool = True,
-              tensorboard: bool = False, eval_every: int = 20_000) -> dict[str, Any]:
+def train_sb3(
+    algo: str,
+    timesteps: int,
+    n_envs: int,
+    seed: int,
+    out: str | Path,
+    progress: bool = True,
+    tensorboard: bool = False,
+    eval_every: int = 20_000,
+) -> dict[str, Any]:
     """Train ``algo`` for ``timesteps`` env steps; writes the policy (``policy.json``,
     ``policy.safetensors``), ``curve.json``, ``curve.png`` and SB3 checkpoints under ``out``;
     returns the summary."""
@@ -86,23 +109,33 @@ def train_sb3(algo: str, timesteps: int, n_envs: int, seed: int, out: str | Path
 
 def cls_of(algo: str):
     """The SB3 algorithm class of ``algo``."""
-    from stable_baselines3 import PPO, SAC
-
     return PPO if algo == "ppo" else SAC
 
 
 def _train(cls, algo, timesteps, n_envs, seed, out: Path, progress, tensorboard, eval_every) -> dict[str, Any]:
     venv = make_training_env(n_envs, seed, norm_reward=(algo == "ppo"))
-    model = cls("MlpPolicy", venv, seed=seed, verbose=0, tensorboard_log=str(out / "tb") if tensorboard else None,
-                **HYPERPARAMETERS[algo])
+    model = cls(
+        "MlpPolicy",
+        venv,
+        seed=seed,
+        verbose=0,
+        tensorboard_log=str(out / "tb") if tensorboard else None,
+        **HYPERPARAMETERS[algo],
+    )
     curve = _CurveCallback(venv, eval_every, out, progress, timesteps)
     start = time.perf_counter()
     model.learn(total_timesteps=timesteps, callback=curve)
     seconds = time.perf_counter() - start
     export_policy(model, venv, algo, out)
-    summary = {"algo": algo, "timesteps": timesteps, "n_envs": n_envs, "seed": seed, "train_seconds": seconds,
-               "hyperparameters": {k: v for k, v in HYPERPARAMETERS[algo].items() if k != "policy_kwargs"},
-               "curve": curve.points}
+    summary = {
+        "algo": algo,
+        "timesteps": timesteps,
+        "n_envs": n_envs,
+        "seed": seed,
+        "train_seconds": seconds,
+        "hyperparameters": {k: v for k, v in HYPERPARAMETERS[algo].items() if k != "policy_kwargs"},
+        "curve": curve.points,
+    }
     write_json(out / "curve.json", summary)
     _curve_figure(curve.points, out / "curve.png", algo)
     return summary
@@ -114,8 +147,6 @@ class _CurveCallback(BaseCallback):
 
     def __init__(self, venv, every: int, out: Path, progress: bool, total: int):
         super().__init__()
-        from tqdm import tqdm
-
         self.venv, self.every, self.out = venv, every, out
         self.points: list[dict[str, float]] = []
         self._next = every
@@ -126,7 +157,9 @@ class _CurveCallback(BaseCallback):
         self._bar.refresh()
         if self.num_timesteps >= self._next:
             self._next += self.every
-            self.points.append({"timesteps": self.num_timesteps, **evaluate_fixed(training_agent(self.model, self.venv))})
+            self.points.append(
+                {"timesteps": self.num_timesteps, **evaluate_fixed(training_agent(self.model, self.venv))}
+            )
             point = self.points[-1]
             self._bar.set_postfix(ret=f"{point['mean_return']:.1f}", unsafe=f"{point['unsafe_pct']:.0f}%")
             self.model.save(self.out / "checkpoints" / f"checkpoint-{self.num_timesteps}.zip")
@@ -144,25 +177,30 @@ def training_agent(model, venv) -> SB3Agent:
 
 def export_policy(model, venv, algo: str, out: Path) -> None:
     """Write the pickle-free policy directory of :mod:`agents.sb3_policy` into ``out``."""
-    from safetensors.torch import save
-
     state = {k: v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()}
     data = save(state)
     net_arch = HYPERPARAMETERS[algo]["policy_kwargs"]["net_arch"]
-    meta = policy_metadata(algo, net_arch, venv.observation_space, venv.obs_rms, venv.clip_obs, venv.epsilon,
-                           hashlib.sha256(data).hexdigest())
-    atomic_write(out / WEIGHTS, lambda tmp: Path(tmp).write_bytes(data))
+    meta = policy_metadata(
+        algo,
+        net_arch,
+        venv.observation_space,
+        venv.obs_rms,
+        venv.clip_obs,
+        venv.epsilon,
+        hashlib.sha256(data).hexdigest(),
+    )
+    write_bytes(out / WEIGHTS, data)
     write_json(out / METADATA, meta)
 
 
 def evaluate_fixed(agent: Agent, seeds=EVAL_SEEDS) -> dict[str, float]:
     """Mean return (training reward) and unsafe % of ``agent`` on the fixed evaluation episodes."""
-    from train.rollouts import run_episode
-
     env = gym.make("MergeRamp-v0", reward=TRAINING_REWARD)
     records = [run_episode(env, agent, seed=s) for s in seeds]
-    return {"mean_return": float(np.mean([r.rewards.sum() for r in records])),
-            "unsafe_pct": 100.0 * float(np.mean([r.metrics["unsafe"] for r in records]))}
+    return {
+        "mean_return": float(np.mean([r.rewards.sum() for r in records])),
+        "unsafe_pct": 100.0 * float(np.mean([r.metrics["unsafe"] for r in records])),
+    }
 
 
 def _curve_figure(points, path: Path, algo: str) -> None:

@@ -21,7 +21,8 @@ import re
 import signal
 import socket
 import sys
-from typing import Any, Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
 
 from train.jobs import allocator
 
@@ -31,8 +32,13 @@ BACKENDS = ("process", "ray")
 _PR_SET_PDEATHSIG = 1  # prctl's option number (linux/prctl.h)
 
 
-def run_tasks(fn: Callable[[Any], Any], items: Sequence[Any], workers: int = 1, backend: str = "process",
-              ray_address: str | None = None) -> Iterator[tuple[int, Any]]:
+def run_tasks(
+    fn: Callable[[Any], Any],
+    items: Sequence[Any],
+    workers: int = 1,
+    backend: str = "process",
+    ray_address: str | None = None,
+) -> Iterator[tuple[int, Any]]:
     """``(i, fn(items[i]))`` for every item, in the order they finish.
 
     Args:
@@ -61,8 +67,9 @@ def run_tasks(fn: Callable[[Any], Any], items: Sequence[Any], workers: int = 1, 
 def _run_pool(fn, items, workers: int):
     with _environment(WORKER_ENVIRONMENT):
         # spawn, not fork: a forked child of a process holding threads can deadlock.
-        pool = multiprocessing.get_context("spawn").Pool(min(workers, len(items)), initializer=_worker_init,
-                                                         initargs=(os.getpid(),))
+        pool = multiprocessing.get_context("spawn").Pool(
+            min(workers, len(items)), initializer=_worker_init, initargs=(os.getpid(),)
+        )
     try:
         results = pool.imap_unordered(_call, [(fn, i, item) for i, item in enumerate(items)])
         for _ in items:

@@ -87,8 +87,10 @@ class OutputDir:
         try:
             self._lock.acquire(timeout=0)
         except Timeout:
-            raise OutputError(f"{self.what} {self.path} is in use by another merge-ramp command; "
-                              "wait for it to finish or choose another directory") from None
+            raise OutputError(
+                f"{self.what} {self.path} is in use by another merge-ramp command; "
+                "wait for it to finish or choose another directory"
+            ) from None
         marker = self.path / MARKER
         if not marker.exists():
             write_json(marker, {"command": self.command})

@@ -31,9 +31,11 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from train.jobs.files import atomic_write, write_json
+from agents import load_agent
+from train.jobs.files import write_json, write_text
 from train.ngsim.format import COLUMN, RAW_COLUMNS, format_csv, format_raw
 from train.ngsim.tracks import FOOT, FRAME_MS
+from train.rollouts import run_episode
 
 FIXTURE_DIR = Path(__file__).parent / "data"
 PERIODS = (("trajectories-0400-0415.txt", 1113433135300), ("trajectories-0500-0515.txt", 1113436735300))
@@ -56,13 +58,10 @@ def fixture_files(form: str = "raw") -> list[str]:
 
 def generate_fixture(out: str | Path = FIXTURE_DIR, mergers_per_period: int = 8, seed: int = 0) -> dict:
     """Write the fixture into ``out`` and return its manifest (also ``out/fixture.json``)."""
-    import merge_env  # noqa: F401
-    from agents import load_agent
-    from train.rollouts import run_episode
 
     out = Path(out)
     rng = np.random.default_rng(seed)
-    env = gym.make("MergeRamp-v0", dt=FRAME_MS / 1000.0, max_episode_steps=400)
+    env = gym.make("merge_env:MergeRamp-v0", dt=FRAME_MS / 1000.0, max_episode_steps=400)
     cav = load_agent("idm", env=env)
     z_c = env.unwrapped.config.conflict_point
     manifest = {"seed": seed, "periods": [], "mergers": [], "command": "python -m train.ngsim.fixture"}
@@ -74,25 +73,39 @@ def generate_fixture(out: str | Path = FIXTURE_DIR, mergers_per_period: int = 8,
             episode_seed += 1
             if record.metrics["collision"] or record.states[-1, 3] < z_c + 5.0:
                 continue  # a collision, or the HDV still on the ramp at the end: not a merge
-            merge, made = _episode_vehicles(record.states, z_c, start, next_id, rng, with_stayer=slot == 0,
-                                            with_far=slot % 2 == 1)
+            merge, made = _episode_vehicles(
+                record.states, z_c, start, next_id, rng, with_stayer=slot == 0, with_far=slot % 2 == 1
+            )
             vehicles += made
             next_id = max(v["id"] for v in made) + 1
-            manifest["mergers"].append({"period": name, "merge_time_ms": t0 + (start + merge["frame"] - 1) * FRAME_MS,
-                                        **{k: merge[k] for k in ("ramp_id", "lead_id", "lag_id")}, "episode_seed": episode_seed - 1})
+            manifest["mergers"].append(
+                {
+                    "period": name,
+                    "merge_time_ms": t0 + (start + merge["frame"] - 1) * FRAME_MS,
+                    **{k: merge[k] for k in ("ramp_id", "lead_id", "lag_id")},
+                    "episode_seed": episode_seed - 1,
+                }
+            )
             slot += 1
             start += len(record.states) + GAP_FRAMES
         table = _rows(vehicles, t0, rng)
         tables.append(table)
-        atomic_write(out / name, lambda tmp, t=table: Path(tmp).write_text(format_raw(t)))
+        write_text(out / name, format_raw(table))
         manifest["periods"].append({"file": name, "rows": len(table), "vehicles": len(vehicles)})
-    atomic_write(out / "ngsim-fixture.csv", lambda tmp: Path(tmp).write_text(_csv_text(tables, rng)))
+    write_text(out / "ngsim-fixture.csv", _csv_text(tables, rng))
     write_json(out / "fixture.json", manifest)
     return manifest
 
 
-def _episode_vehicles(states: np.ndarray, z_c: float, start: int, first_id: int, rng: np.random.Generator,
-                      with_stayer: bool, with_far: bool):
+def _episode_vehicles(
+    states: np.ndarray,
+    z_c: float,
+    start: int,
+    first_id: int,
+    rng: np.random.Generator,
+    with_stayer: bool,
+    with_far: bool,
+):
     """The vehicles of one episode (``states`` of MergeRamp-v0, conflict point ``z_c``) as dicts of
     per-frame arrays, frames from ``start``; and the merger's ids and merge frame."""
     n = len(states)
@@ -108,16 +121,31 @@ def _episode_vehicles(states: np.ndarray, z_c: float, start: int, first_id: int,
     merge_frame = int(np.argmax(lane_hdv == 6))
     ids = iter(range(first_id, first_id + 10))
     hdv = {"id": next(ids), "frames": np.arange(n) + start, "x": x_hdv, "y": y_hdv, "v": v_hdv, "lane": lane_hdv}
-    cav = {"id": next(ids), "frames": np.arange(n) + start, "x": x6 + _wander(n, rng, 0.1), "y": y_cav, "v": v_cav,
-           "lane": np.full(n, 6)}
+    cav = {
+        "id": next(ids),
+        "frames": np.arange(n) + start,
+        "x": x6 + _wander(n, rng, 0.1),
+        "y": y_cav,
+        "v": v_cav,
+        "lane": np.full(n, 6),
+    }
     cav_ahead = y_cav[merge_frame] > y_hdv[merge_frame]
     side = -1.0 if cav_ahead else 1.0
-    third = _free_vehicle(next(ids), start, n, merge_frame, y_hdv[merge_frame] + side * rng.uniform(12.0, 25.0),
-                          v_hdv[merge_frame] + rng.uniform(-1.0, 1.0), 6, rng)
+    third = _free_vehicle(
+        next(ids),
+        start,
+        n,
+        merge_frame,
+        y_hdv[merge_frame] + side * rng.uniform(12.0, 25.0),
+        v_hdv[merge_frame] + rng.uniform(-1.0, 1.0),
+        6,
+        rng,
+    )
     front = max(y_cav[merge_frame], third["y"][merge_frame])
     far = _free_vehicle(next(ids), start, n, merge_frame, front + rng.uniform(60.0, 80.0), v_cav[merge_frame], 6, rng)
-    beside = _free_vehicle(next(ids), start, n, merge_frame, y_hdv[merge_frame] + rng.uniform(-3.0, 3.0),
-                           v_hdv[merge_frame], 5, rng)
+    beside = _free_vehicle(
+        next(ids), start, n, merge_frame, y_hdv[merge_frame] + rng.uniform(-3.0, 3.0), v_hdv[merge_frame], 5, rng
+    )
     around = slice(max(merge_frame - 25, 0), merge_frame + 25)
     made = [hdv, cav, third, _take(beside, around)] + ([far] if with_far else [])
     if with_stayer:
@@ -138,8 +166,9 @@ def _wander(n: int, rng: np.random.Generator, scale: float) -> np.ndarray:
     return out
 
 
-def _free_vehicle(vid: int, start: int, n: int, at: int, y_at: float, v_at: float, lane: int,
-                  rng: np.random.Generator) -> dict:
+def _free_vehicle(
+    vid: int, start: int, n: int, at: int, y_at: float, v_at: float, lane: int, rng: np.random.Generator
+) -> dict:
     """A vehicle with a smooth random acceleration that is at ``y_at`` (m) with speed ``v_at``
     (m/s) at frame ``at`` of the episode."""
     dt = FRAME_MS / 1000.0
@@ -197,7 +226,9 @@ def _set_neighbours(rows: np.ndarray) -> None:
     space = np.where(ahead, np.roll(r[:, c["Local_Y"]], -1) - r[:, c["Local_Y"]], 0.0)
     r[:, c["Space_Headway"]] = space
     speed = r[:, c["v_Vel"]]
-    r[:, c["Time_Headway"]] = np.where(ahead, np.divide(space, speed, out=np.full(len(r), 9999.99), where=speed > 0), 0.0)
+    r[:, c["Time_Headway"]] = np.where(
+        ahead, np.divide(space, speed, out=np.full(len(r), 9999.99), where=speed > 0), 0.0
+    )
     rows[order] = r
 
 
@@ -217,7 +248,9 @@ def _csv_text(tables: list[np.ndarray], rng: np.random.Generator) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(FIXTURE_DIR), help=f"output directory (default: {FIXTURE_DIR})")
-    parser.add_argument("--mergers-per-period", type=int, default=8, help="merges in each of the two periods (default: 8)")
+    parser.add_argument(
+        "--mergers-per-period", type=int, default=8, help="merges in each of the two periods (default: 8)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     manifest = generate_fixture(args.out, args.mergers_per_period, args.seed)

@@ -22,14 +22,51 @@ import numpy as np
 from tqdm import tqdm
 
 RAW_COLUMNS = (
-    "Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X", "Global_Y",
-    "v_Length", "v_Width", "v_Class", "v_Vel", "v_Acc", "Lane_ID", "Preceding", "Following",
-    "Space_Headway", "Time_Headway",
+    "Vehicle_ID",
+    "Frame_ID",
+    "Total_Frames",
+    "Global_Time",
+    "Local_X",
+    "Local_Y",
+    "Global_X",
+    "Global_Y",
+    "v_Length",
+    "v_Width",
+    "v_Class",
+    "v_Vel",
+    "v_Acc",
+    "Lane_ID",
+    "Preceding",
+    "Following",
+    "Space_Headway",
+    "Time_Headway",
 )
 CSV_COLUMNS = (
-    "Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X", "Global_Y",
-    "v_length", "v_Width", "v_Class", "v_Vel", "v_Acc", "Lane_ID", "O_Zone", "D_Zone", "Int_ID", "Section_ID",
-    "Direction", "Movement", "Preceding", "Following", "Space_Headway", "Time_Headway", "Location",
+    "Vehicle_ID",
+    "Frame_ID",
+    "Total_Frames",
+    "Global_Time",
+    "Local_X",
+    "Local_Y",
+    "Global_X",
+    "Global_Y",
+    "v_length",
+    "v_Width",
+    "v_Class",
+    "v_Vel",
+    "v_Acc",
+    "Lane_ID",
+    "O_Zone",
+    "D_Zone",
+    "Int_ID",
+    "Section_ID",
+    "Direction",
+    "Movement",
+    "Preceding",
+    "Following",
+    "Space_Headway",
+    "Time_Headway",
+    "Location",
 )
 COLUMN = {name: i for i, name in enumerate(RAW_COLUMNS)}
 
@@ -58,7 +95,7 @@ class RawTable:
         return self.values[:, COLUMN[name]]
 
     @staticmethod
-    def concatenate(tables: list["RawTable"]) -> "RawTable":
+    def concatenate(tables: list[RawTable]) -> RawTable:
         offsets = np.cumsum([0] + [len(t.group_names) for t in tables])[:-1]
         return RawTable(
             values=np.concatenate([t.values for t in tables]).reshape(-1, len(RAW_COLUMNS)),
@@ -126,8 +163,11 @@ def read_csv(path: str | Path, location: str | None = "i-80") -> RawTable:
             locations.append(loc)
     names = sorted(set(locations))
     group = np.searchsorted(np.array(names, dtype=object), np.array(locations, dtype=object)).astype(int)
-    table = RawTable(np.frombuffer(values, dtype=np.float64).reshape(-1, len(RAW_COLUMNS)).copy(), group,
-                     [f"{path}:{n}" for n in names])
+    table = RawTable(
+        np.frombuffer(values, dtype=np.float64).reshape(-1, len(RAW_COLUMNS)).copy(),
+        group,
+        [f"{path}:{n}" for n in names],
+    )
     return _checked(path, table, lambda row: int(lines[row]))
 
 
@@ -155,8 +195,9 @@ def _raise_first_bad_raw(path: Path) -> None:
             if not fields:
                 continue
             if len(fields) != len(RAW_COLUMNS):
-                raise NGSIMFormatError(f"{path}:{number}: expected {len(RAW_COLUMNS)} columns, found {len(fields)}: "
-                                       f"{line.strip()[:80]!r}")
+                raise NGSIMFormatError(
+                    f"{path}:{number}: expected {len(RAW_COLUMNS)} columns, found {len(fields)}: {line.strip()[:80]!r}"
+                )
             _numbers(path, number, fields)
     raise NGSIMFormatError(f"{path}: no rows")
 
@@ -176,9 +217,13 @@ def _checked(path: Path, table: RawTable, line_of) -> RawTable:
     """Reject values no NGSIM row has: non-finite numbers, non-integer identifiers or lanes."""
     v = table.values
     ids = v[:, [COLUMN["Vehicle_ID"], COLUMN["Frame_ID"], COLUMN["Global_Time"], COLUMN["Lane_ID"]]]
-    checks = ((~np.isfinite(v).all(axis=1), "a value is not finite"),
-              ((ids != np.round(ids)).any(axis=1) | (ids <= 0).any(axis=1),
-               "Vehicle_ID, Frame_ID, Global_Time and Lane_ID must be positive integers"))
+    checks = (
+        (~np.isfinite(v).all(axis=1), "a value is not finite"),
+        (
+            (ids != np.round(ids)).any(axis=1) | (ids <= 0).any(axis=1),
+            "Vehicle_ID, Frame_ID, Global_Time and Lane_ID must be positive integers",
+        ),
+    )
     for bad, what in checks:
         if bad.any():
             raise NGSIMFormatError(f"{path}:{line_of(int(np.argmax(bad)))}: {what}")
@@ -186,8 +231,26 @@ def _checked(path: Path, table: RawTable, line_of) -> RawTable:
 
 
 # -- writing (the fixture generator) --------------------------------------------------------------
-_RAW_FORMATS = ("%d", "%d", "%d", "%d", "%.3f", "%.3f", "%.3f", "%.3f", "%.1f", "%.1f", "%d", "%.2f", "%.2f",
-                "%d", "%d", "%d", "%.2f", "%.2f")
+_RAW_FORMATS = (
+    "%d",
+    "%d",
+    "%d",
+    "%d",
+    "%.3f",
+    "%.3f",
+    "%.3f",
+    "%.3f",
+    "%.1f",
+    "%.1f",
+    "%d",
+    "%.2f",
+    "%.2f",
+    "%d",
+    "%d",
+    "%d",
+    "%.2f",
+    "%.2f",
+)
 
 
 def format_raw(values: np.ndarray) -> str:

@@ -52,8 +52,13 @@ class Merger:
         return (self.group, self.ramp_id, self.merge_time_ms)
 
 
-def find_mergers(tracks: Tracks, ramp_lane: int = RAMP_LANE, target_lane: int = TARGET_LANE,
-                 min_frames: int = MIN_FRAMES, counts: dict | None = None) -> list[Merger]:
+def find_mergers(
+    tracks: Tracks,
+    ramp_lane: int = RAMP_LANE,
+    target_lane: int = TARGET_LANE,
+    min_frames: int = MIN_FRAMES,
+    counts: dict | None = None,
+) -> list[Merger]:
     """Every merger of ``tracks`` with a lead and a lag and at least ``min_frames`` common frames,
     in the order of (group, merge time, Vehicle_ID).
 
@@ -78,8 +83,9 @@ def find_mergers(tracks: Tracks, ramp_lane: int = RAMP_LANE, target_lane: int = 
         if merger is not None and len(merger.time_ms) >= min_frames:
             found.append(merger)
     if counts is not None:
-        counts.update(candidates=len(candidates), without_neighbours=lonely,
-                      too_short=len(candidates) - lonely - len(found))
+        counts.update(
+            candidates=len(candidates), without_neighbours=lonely, too_short=len(candidates) - lonely - len(found)
+        )
     return sorted(found, key=lambda m: (m.group, m.merge_time_ms, m.ramp_id))
 
 
@@ -123,7 +129,14 @@ def _sequence(tracks: Tracks, ramp: int, lead: int, lag: int, merge_time_ms: int
     picks = [s.start + np.searchsorted(tracks.time_ms[s], np.arange(t0, t1 + 1, FRAME_MS)) for s in spans]
     inputs = np.stack([col[p] for p in picks for col in (tracks.y, tracks.v, tracks.a)], axis=1)
     ramp_rows = picks[0]
-    return Merger(group=tracks.group_names[tracks.group[ramp]], ramp_id=int(tracks.vehicle_id[ramp]),
-                  lead_id=int(tracks.vehicle_id[lead]), lag_id=int(tracks.vehicle_id[lag]),
-                  merge_time_ms=merge_time_ms, time_ms=tracks.time_ms[ramp_rows],
-                  inputs=inputs, lateral=tracks.x[ramp_rows], longitudinal=tracks.y[ramp_rows])
+    return Merger(
+        group=tracks.group_names[tracks.group[ramp]],
+        ramp_id=int(tracks.vehicle_id[ramp]),
+        lead_id=int(tracks.vehicle_id[lead]),
+        lag_id=int(tracks.vehicle_id[lag]),
+        merge_time_ms=merge_time_ms,
+        time_ms=tracks.time_ms[ramp_rows],
+        inputs=inputs,
+        lateral=tracks.x[ramp_rows],
+        longitudinal=tracks.y[ramp_rows],
+    )

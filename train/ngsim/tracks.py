@@ -15,9 +15,9 @@ known to be inconsistent with the positions, are kept only for reference.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -92,8 +92,11 @@ def clean(table: RawTable) -> Tracks:
     new_track = np.concatenate([[True], ~same | (np.diff(time_ms) > MAX_GAP_MS)])
     track = np.cumsum(new_track) - 1
     columns = {
-        "lane": v[:, COLUMN["Lane_ID"]], "x": v[:, COLUMN["Local_X"]] * FOOT, "y": v[:, COLUMN["Local_Y"]] * FOOT,
-        "v_recorded": v[:, COLUMN["v_Vel"]] * FOOT, "a_recorded": v[:, COLUMN["v_Acc"]] * FOOT,
+        "lane": v[:, COLUMN["Lane_ID"]],
+        "x": v[:, COLUMN["Local_X"]] * FOOT,
+        "y": v[:, COLUMN["Local_Y"]] * FOOT,
+        "v_recorded": v[:, COLUMN["v_Vel"]] * FOOT,
+        "a_recorded": v[:, COLUMN["v_Acc"]] * FOOT,
     }
     track, time_ms, columns, filled = _fill_gaps(track, time_ms, columns)
     starts = np.flatnonzero(np.concatenate([[True], track[1:] != track[:-1]]))
@@ -102,12 +105,30 @@ def clean(table: RawTable) -> Tracks:
     y = smooth(columns["y"], track, SMOOTHING["position"] / dt)
     speed = smooth(central_difference(y, track, dt), track, SMOOTHING["speed"] / dt)
     accel = smooth(central_difference(speed, track, dt), track, SMOOTHING["acceleration"] / dt)
-    report = {"rows_read": int(len(table.values)), "duplicates_dropped": int(duplicate.sum()),
-              "frames_filled": int(filled), "tracks": int(len(starts)), "groups": len(table.group_names)}
-    return Tracks(track=track, time_ms=time_ms, lane=np.round(columns["lane"]).astype(int), x=x, y=y, v=speed, a=accel,
-                  v_recorded=columns["v_recorded"], a_recorded=columns["a_recorded"],
-                  vehicle_id=vehicle[new_track], group=group[new_track], start=starts,
-                  stop=np.append(starts[1:], len(track)), group_names=list(table.group_names), report=report)
+    report = {
+        "rows_read": len(table.values),
+        "duplicates_dropped": int(duplicate.sum()),
+        "frames_filled": int(filled),
+        "tracks": len(starts),
+        "groups": len(table.group_names),
+    }
+    return Tracks(
+        track=track,
+        time_ms=time_ms,
+        lane=np.round(columns["lane"]).astype(int),
+        x=x,
+        y=y,
+        v=speed,
+        a=accel,
+        v_recorded=columns["v_recorded"],
+        a_recorded=columns["a_recorded"],
+        vehicle_id=vehicle[new_track],
+        group=group[new_track],
+        start=starts,
+        stop=np.append(starts[1:], len(track)),
+        group_names=list(table.group_names),
+        report=report,
+    )
 
 
 def _fill_gaps(track: np.ndarray, time_ms: np.ndarray, columns: dict[str, np.ndarray]):
@@ -120,7 +141,7 @@ def _fill_gaps(track: np.ndarray, time_ms: np.ndarray, columns: dict[str, np.nda
     starts = np.flatnonzero(np.concatenate([[True], ~same]))
     stops = np.append(starts[1:], len(track))
     new_track, new_time, new_columns = [], [], {k: [] for k in columns}
-    for k, (a, b) in enumerate(zip(starts, stops)):
+    for _k, (a, b) in enumerate(zip(starts, stops)):
         t = time_ms[a:b]
         grid = np.arange(t[0], t[-1] + 1, FRAME_MS)
         new_track.append(np.full(len(grid), track[a]))
@@ -131,7 +152,12 @@ def _fill_gaps(track: np.ndarray, time_ms: np.ndarray, columns: dict[str, np.nda
             else:
                 new_columns[name].append(np.interp(grid, t, col[a:b]))
     track = np.concatenate(new_track)
-    return track, np.concatenate(new_time), {k: np.concatenate(v) for k, v in new_columns.items()}, len(track) - len(time_ms)
+    return (
+        track,
+        np.concatenate(new_time),
+        {k: np.concatenate(v) for k, v in new_columns.items()},
+        len(track) - len(time_ms),
+    )
 
 
 def smooth(values: np.ndarray, track: np.ndarray, width: float) -> np.ndarray:
