@@ -8,6 +8,10 @@ import numpy as np
 
 from merge_env.config import MergeRampConfig
 
+OBSERVATION_LIMIT = 1e6
+"""Largest magnitude of an observation's entries (m, m/s, m/s^2) an agent accepts: far beyond any
+state of the scenario, and small enough that no agent's arithmetic overflows."""
+
 
 class Agent:
     """Base of every merge-ramp agent.
@@ -41,8 +45,9 @@ class Agent:
             deterministic: accepted for the protocol; merge-ramp agents are deterministic.
 
         Raises:
-            ValueError: for an observation of another shape, a non-numeric or non-finite one, or
-                an ``episode_start`` of another length.
+            ValueError: for an observation of another shape, a non-numeric or non-finite one, one
+                with an entry beyond :data:`OBSERVATION_LIMIT`, or an ``episode_start`` of another
+                length.
         """
         batch, single = observation_batch(observation)
         starts = episode_starts(episode_start, len(batch))
@@ -69,6 +74,10 @@ def observation_batch(observation: Any) -> tuple[np.ndarray, bool]:
     bad = ~np.isfinite(batch).all(axis=1)
     if bad.any():
         raise ValueError(f"observation must be finite; rows {np.flatnonzero(bad).tolist()[:10]} are not")
+    bad = (np.abs(batch) > OBSERVATION_LIMIT).any(axis=1)
+    if bad.any():
+        rows = np.flatnonzero(bad).tolist()[:10]
+        raise ValueError(f"observation entries must be within +-{OBSERVATION_LIMIT:g}; rows {rows} are not")
     return batch, single
 
 

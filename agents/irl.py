@@ -236,10 +236,11 @@ class OnlineIRL:
         n: number of episodes tracked together.
         window: G, steps of history used.
         newton_steps: Newton steps per update.
+        block: episodes fitted together (memory grows with it, the answers do not depend on it).
     """
 
-    def __init__(self, irl: MaxEntIRL, n: int, window: int = 20, newton_steps: int = 2):
-        self.irl, self.window, self.newton_steps = irl, window, newton_steps
+    def __init__(self, irl: MaxEntIRL, n: int, window: int = 20, newton_steps: int = 2, block: int = 256):
+        self.irl, self.window, self.newton_steps, self.block = irl, window, newton_steps, block
         self._history = np.zeros((n, window + 1, 6))  # the last window + 1 states of each episode
         self._count = np.zeros(n, int)
         self.lam = irl.initial_lam(n)
@@ -258,10 +259,14 @@ class OnlineIRL:
         ready = np.flatnonzero(self.irl.informative(t).any(axis=1))
         if not len(ready):
             return
-        sub, lam = t.take(ready), self.lam[ready]
-        for _ in range(self.newton_steps):
-            lam = self.irl.newton_step(lam, sub)[0]
-        self.lam[ready] = lam
+        # In blocks: the quadrature's temporaries grow with the episodes fitted at once, and the
+        # episodes are independent, so a block's answer does not depend on the others.
+        for start in range(0, len(ready), self.block):
+            rows = ready[start : start + self.block]
+            sub, lam = t.take(rows), self.lam[rows]
+            for _ in range(self.newton_steps):
+                lam = self.irl.newton_step(lam, sub)[0]
+            self.lam[rows] = lam
 
     @property
     def drivers(self) -> np.ndarray:

@@ -8,7 +8,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from merge_env.driver import PRESETS, Driver, DriverDistribution
+from merge_env.driver import PRESETS, SPEED_RANGE, WEIGHT_RANGE, Driver, DriverDistribution
 
 
 class ConfigError(ValueError):
@@ -179,40 +179,51 @@ def _set_interval(obj, name: str, lo=-math.inf, hi=math.inf) -> tuple[float, flo
     return pair
 
 
+# The ranges within which every quantity of an episode stays finite (a double integrator over at
+# most MAX_STEPS steps, and the driver's cubic); far beyond any road scenario, so they only refuse
+# values the simulation cannot represent.
+MAX_DISTANCE = 1e4  # m
+MAX_SPEED = SPEED_RANGE[1]  # m/s
+MAX_ACCEL = 100.0  # m/s^2
+MAX_STEPS = 10_000_000
+MAX_WEIGHT = 1e12  # reward weights and penalties
+
+
 def _validate(c: MergeRampConfig) -> None:
     _number("dt", c.dt, 0.0, 10.0, lo_open=True)
-    _number("conflict_point", c.conflict_point, 0.0, lo_open=True)
-    _number("exit_distance", c.exit_distance, 0.0, lo_open=True)
-    if not (isinstance(c.max_episode_steps, int) and c.max_episode_steps >= 1):
-        raise ConfigError(f"max_episode_steps must be an integer >= 1, got {c.max_episode_steps!r}")
-    u1 = _set_interval(c, "cav_accel")
-    v1 = _set_interval(c, "cav_speed", 0.0)
-    u2 = _set_interval(c, "hdv_accel")
+    _number("conflict_point", c.conflict_point, 0.0, MAX_DISTANCE, lo_open=True)
+    _number("exit_distance", c.exit_distance, 0.0, MAX_DISTANCE, lo_open=True)
+    if not (isinstance(c.max_episode_steps, int) and 1 <= c.max_episode_steps <= MAX_STEPS):
+        raise ConfigError(f"max_episode_steps must be an integer in [1, {MAX_STEPS}], got {c.max_episode_steps!r}")
+    u1 = _set_interval(c, "cav_accel", -MAX_ACCEL, MAX_ACCEL)
+    v1 = _set_interval(c, "cav_speed", 0.0, MAX_SPEED)
+    u2 = _set_interval(c, "hdv_accel", -MAX_ACCEL, MAX_ACCEL)
     if not (u1[0] < 0.0 < u1[1] and u2[0] < 0.0 < u2[1]):
         raise ConfigError(f"cav_accel and hdv_accel must contain 0 strictly inside, got {u1} and {u2}")
-    _number("hdv_min_speed", c.hdv_min_speed, 0.0)
+    _number("hdv_min_speed", c.hdv_min_speed, 0.0, MAX_SPEED)
     _set_interval(c, "init_z1", 0.0, c.conflict_point)
     _set_interval(c, "init_z2", 0.0, c.conflict_point)
     _set_interval(c, "init_v1", v1[0], v1[1])
-    _set_interval(c, "init_v2", c.hdv_min_speed)
+    _set_interval(c, "init_v2", c.hdv_min_speed, MAX_SPEED)
     _validate_driver(c)
-    _number("eps", c.eps, 0.0, lo_open=True)
-    _number("r_collision", c.r_collision, 0.0)
-    _number("r_safe", c.r_safe, c.r_collision)
+    _number("eps", c.eps, 0.0, MAX_DISTANCE, lo_open=True)
+    _number("r_collision", c.r_collision, 0.0, MAX_DISTANCE)
+    _number("r_safe", c.r_safe, c.r_collision, MAX_DISTANCE)
     r = c.reward
     for name in ("omega1", "omega2", "unsafe_penalty", "collision_penalty"):
-        _number(f"reward.{name}", getattr(r, name), 0.0)
-    _number("reward.scale", r.scale, 0.0, lo_open=True)
+        _number(f"reward.{name}", getattr(r, name), 0.0, MAX_WEIGHT)
+    _number("reward.scale", r.scale, 1.0 / MAX_WEIGHT, MAX_WEIGHT)
     if r.v_max is not None:
-        _number("reward.v_max", r.v_max, 0.0)
+        _number("reward.v_max", r.v_max, 0.0, MAX_SPEED)
 
 
 def _validate_driver(c: MergeRampConfig) -> None:
     d = c.driver_distribution
+    lo, hi = (math.log10(w) for w in WEIGHT_RANGE)
     for name in ("log10_w1", "log10_w2"):
-        object.__setattr__(d, name, _interval(f"driver_distribution.{name}", getattr(d, name), -12.0, 12.0))
-    object.__setattr__(d, "v_ref", _interval("driver_distribution.v_ref", d.v_ref, 0.0))
-    _number("driver_distribution.w3", d.w3, 0.0, lo_open=True)
+        object.__setattr__(d, name, _interval(f"driver_distribution.{name}", getattr(d, name), lo, hi))
+    object.__setattr__(d, "v_ref", _interval("driver_distribution.v_ref", d.v_ref, *SPEED_RANGE))
+    _number("driver_distribution.w3", d.w3, *WEIGHT_RANGE)
     if isinstance(c.driver, str) and c.driver not in PRESETS:
         raise ConfigError(f"driver must be None, a dict of weights or one of {sorted(PRESETS)}, got {c.driver!r}")
     if c.driver is not None and not isinstance(c.driver, (str, Mapping, Driver)):

@@ -29,6 +29,11 @@ if TYPE_CHECKING:  # config.py imports this module
     from merge_env.config import MergeRampConfig
 
 
+WEIGHT_RANGE = (1e-12, 1e12)
+"""Allowed driver weights ``w1``, ``w2``, ``w3``: within it the driver's cubic stays finite."""
+SPEED_RANGE = (0.0, 100.0)
+"""Allowed speeds, m/s: desired speeds and the scenario's speed bounds."""
+
 W3 = 1e3
 """The conflict weight ``w3`` that normalises the other two: a driver's style is its ``w1``, ``w2``
 and ``v_ref`` at this ``w3``."""
@@ -53,12 +58,15 @@ class Driver:
     def __post_init__(self) -> None:
         for name in ("w1", "w2", "w3", "v_ref"):
             object.__setattr__(self, name, float(getattr(self, name)))
+        lo, hi = WEIGHT_RANGE
         for name in ("w1", "w2", "w3"):
             value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"driver weight {name} must be finite and > 0, got {value!r}")
-        if not (math.isfinite(self.v_ref) and self.v_ref >= 0.0):
-            raise ValueError(f"driver v_ref must be finite and >= 0 m/s, got {self.v_ref!r}")
+            if not lo <= value <= hi:  # NaN fails too
+                raise ValueError(f"driver weight {name} must be in [{lo:g}, {hi:g}], got {value!r}")
+        if not SPEED_RANGE[0] <= self.v_ref <= SPEED_RANGE[1]:
+            raise ValueError(
+                f"driver v_ref must be in [{SPEED_RANGE[0]:g}, {SPEED_RANGE[1]:g}] m/s, got {self.v_ref!r}"
+            )
 
     def to_dict(self) -> dict[str, float]:
         """The driver as ``{"w1", "w2", "w3", "v_ref"}``, the form of ``reset(options=...)``."""

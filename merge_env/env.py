@@ -42,12 +42,16 @@ def scalar_action(action) -> float:
     """The CAV's commanded acceleration from a shape-(1,) array or a scalar.
 
     Raises:
-        ValueError: for any other shape, or a NaN or infinite value.
+        ValueError: for any other shape, a non-numeric dtype (complex, bool, object, string), or a NaN or
+            infinite value.
     """
-    if type(action) is np.ndarray and action.shape == (1,):
+    if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
         u = float(action[0])
     else:
-        arr = np.asarray(action, dtype=np.float64)
+        raw = np.asarray(action)
+        if raw.dtype.kind not in "iuf":
+            raise ValueError(f"action must be a real number (m/s^2), got dtype {raw.dtype}")
+        arr = raw.astype(np.float64)
         if arr.shape not in ((1,), ()):
             raise ValueError(f"action must have shape (1,) (the CAV's acceleration), got shape {arr.shape}")
         u = float(arr.reshape(()))

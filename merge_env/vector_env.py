@@ -69,6 +69,7 @@ class MergeRampVectorEnv(VectorEnv):
         self._stats = EpisodeStats(*np.zeros((len(EpisodeStats._fields), n)))  # rows are views
         self._needs_reset = np.ones(n, dtype=bool)
         self._started = False
+        self._driver_view = self._driver_snapshot()
 
     # ----------------------------------------------------------------------------------- reset
     def reset(self, *, seed: int | Sequence[int] | None = None, options: dict | None = None):
@@ -78,9 +79,12 @@ class MergeRampVectorEnv(VectorEnv):
         scalars or (N,) arrays), applied to every reset sub-env.
         """
         options = dict(options or {})
-        mask = np.asarray(options.pop("reset_mask", np.ones(self.num_envs, bool)), dtype=bool)
-        if mask.shape != (self.num_envs,):
-            raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {mask.shape}")
+        mask = np.asarray(options.pop("reset_mask", np.ones(self.num_envs, bool)))
+        if mask.dtype != bool or mask.shape != (self.num_envs,):
+            raise ValueError(
+                f"options['reset_mask'] must be bools of shape ({self.num_envs},), got {mask.dtype} of shape {mask.shape}"
+            )
+        self._check_batched_options(options)
         seeds = self._seeds(seed)
         for i in np.flatnonzero(mask):
             if seeds[i] is not None or not self._started:
@@ -88,6 +92,25 @@ class MergeRampVectorEnv(VectorEnv):
         self._started = True
         self._reset_envs(mask, options)
         return self._observation(), self._reset_info()
+
+    def _check_batched_options(self, options: dict) -> None:
+        """Per-sub-env reset options must have one row per sub-env."""
+        n = self.num_envs
+        state = options.get("state")
+        if state is not None:
+            arr = np.asarray(state)
+            if arr.dtype.kind not in "iuf" or arr.shape not in ((4,), (n, 4)):
+                raise ValueError(
+                    f"options['state'] must be numbers of shape (4,) or ({n}, 4), got {arr.dtype} of shape {arr.shape}"
+                )
+        driver = options.get("driver")
+        if isinstance(driver, dict):
+            for key, value in driver.items():
+                arr = np.asarray(value)
+                if arr.dtype.kind not in "iuf" or arr.shape not in ((), (n,)):
+                    raise ValueError(
+                        f"options['driver'][{key!r}] must be a number or {n} numbers, got {arr.dtype} of shape {arr.shape}"
+                    )
 
     def _seeds(self, seed) -> list:
         if seed is None:
@@ -121,7 +144,10 @@ class MergeRampVectorEnv(VectorEnv):
             field[idx] = value
         self._needs_reset[idx] = False
         # Drivers change only here; step infos share this snapshot instead of copying each step.
-        self._driver_view = {k: self._driver[i].copy() for i, k in enumerate(("w1", "w2", "w3", "v_ref"))}
+        self._driver_view = self._driver_snapshot()
+
+    def _driver_snapshot(self) -> dict[str, np.ndarray]:
+        return {k: self._driver[i].copy() for i, k in enumerate(("w1", "w2", "w3", "v_ref"))}
 
     # ------------------------------------------------------------------------------------ step
     def step(self, actions):
@@ -199,7 +225,10 @@ class MergeRampVectorEnv(VectorEnv):
 
 
 def _batched_action(actions, n: int) -> np.ndarray:
-    arr = np.asarray(actions, dtype=np.float64)
+    raw = np.asarray(actions)
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"actions must be real numbers (m/s^2), got dtype {raw.dtype}")
+    arr = raw.astype(np.float64)
     if arr.shape not in ((n, 1), (n,)):
         raise ValueError(f"actions must have shape ({n}, 1) or ({n},), got shape {arr.shape}")
     arr = arr.reshape(n)

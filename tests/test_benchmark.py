@@ -5,7 +5,8 @@ import os
 
 import pytest
 
-from evaluate.benchmark import benchmark
+from evaluate.benchmark import BenchmarkError, benchmark
+from train.jobs.outputs import OutputDir, OutputError
 
 TIMING = {"decision_ms_median", "decision_ms_p95"}
 
@@ -94,3 +95,56 @@ def test_an_unreachable_ray_cluster_is_a_clear_error(tmp_path):
 def test_unknown_backend_is_refused(tmp_path):
     with pytest.raises(ValueError, match="unknown backend 'dask'"):
         benchmark(["idm"], [0.6], episodes=1, out=tmp_path, backend="dask")
+
+
+def _csv_without_timing(path):
+    with open(path) as f:
+        return [[v for k, v in row.items() if k not in TIMING] for row in csv.DictReader(f)]
+
+
+def test_a_run_grown_into_the_same_out_is_the_clean_run(tmp_path):
+    grown, clean = tmp_path / "grown", tmp_path / "clean"
+    benchmark(["idm", "mpc-cv"], [0.6], episodes=150, seed=5, out=grown, progress=False)
+    benchmark(["idm", "mpc-cv"], [0.6], episodes=300, seed=5, out=grown, progress=False)
+    benchmark(["idm", "mpc-cv"], [0.6], episodes=300, seed=5, out=clean, progress=False)
+    assert (grown / "episodes.csv").read_bytes() == (clean / "episodes.csv").read_bytes()
+    assert _csv_without_timing(grown / "table.csv") == _csv_without_timing(clean / "table.csv")
+    assert [r[2] for r in _csv_without_timing(grown / "table.csv")] == ["300", "300"]
+    stale = [p.name for p in (grown / "chunks").glob("*_105-154_*")]
+    assert len(stale) == 2  # the partial chunks of the first run stay on disk, unused
+
+
+def test_a_corrupt_or_empty_chunk_is_refused_by_name(tmp_path):
+    benchmark(["idm"], [0.6], episodes=20, out=tmp_path, progress=False)
+    chunk = next((tmp_path / "chunks").glob("idm_*.json"))
+    text = chunk.read_text()
+    chunk.write_text(text[: len(text) // 2])
+    with pytest.raises(BenchmarkError, match=f"{chunk.name}: corrupt benchmark chunk"):
+        benchmark(["idm"], [0.6], episodes=20, out=tmp_path, progress=False)
+    chunk.write_text('{"key": "x", "records": [], "decision_s": []}')
+    with pytest.raises(BenchmarkError, match=f"{chunk.name}: not the chunk its name says"):
+        benchmark(["idm"], [0.6], episodes=20, out=tmp_path, progress=False)
+
+
+def test_a_second_run_on_a_locked_out_is_refused(tmp_path):
+    with OutputDir(tmp_path, "benchmark"), pytest.raises(OutputError, match="in use by another merge-ramp command"):
+        benchmark(["idm"], [0.6], episodes=5, out=tmp_path, progress=False)
+    assert not (tmp_path / "chunks").exists()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"episodes": 0}, "episodes must be an integer >= 1"),
+        ({"episodes": -5}, "episodes must be an integer >= 1"),
+        ({"workers": 0}, "workers must be an integer >= 1"),
+        ({"ray_address": "auto"}, "--ray-address is for --backend ray"),
+        ({"rhos": [7.0]}, r"rho must be in \[0, 5\] s"),
+        ({"agents": ["nope"]}, "unknown agent 'nope'"),
+    ],
+)
+def test_bad_arguments_are_refused_before_any_work(tmp_path, kwargs, message):
+    args = {"agents": ["idm"], "rhos": [0.6], "episodes": 5, "out": tmp_path / "out", "progress": False, **kwargs}
+    with pytest.raises(ValueError, match=message):
+        benchmark(**args)
+    assert not (tmp_path / "out").exists()

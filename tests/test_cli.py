@@ -1,6 +1,7 @@
 """The merge-ramp command line."""
 
 import json
+import os
 import platform
 
 import pytest
@@ -148,3 +149,96 @@ def test_the_long_jobs_allocator_settings_take_on_glibc():
     if platform.libc_ver()[0] != "glibc":
         pytest.skip("mallopt is glibc's")
     assert allocator.keep_freed_memory()
+
+
+def _one_line_error(capsys, argv, expected):
+    """``main(argv)`` fails with exit 2 and one line on stderr that contains ``expected``."""
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:
+        raise SystemExit(main(argv))
+    err = capsys.readouterr().err.strip().splitlines()
+    err = [line for line in err if "it/s]" not in line and "%|" not in line]  # progress bars
+    assert exit_info.value.code == 2 and len(err) == 1 and expected in err[0], err
+    assert "Traceback" not in err[0]
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["benchmark", "--episodes", "0"], "--episodes: must be an integer >= 1, got 0"),
+        (["benchmark", "--episodes", "-5"], "--episodes: must be an integer >= 1, got -5"),
+        (["benchmark", "--workers", "0"], "--workers: must be an integer >= 1, got 0"),
+        (["benchmark", "--rho", "9"], "--rho: must be in [0, 5] s, got 9"),
+        (["benchmark", "--rho", "nan"], "--rho: must be finite"),
+        (["benchmark", "--ray-address", "auto"], "--ray-address is for --backend ray"),
+        (["benchmark", "--agents", "nobody"], "invalid choice: 'nobody'"),
+        (["train-ais", "--dataset", "x", "--out", "m.pt", "--epochs", "0"], "--epochs: must be an integer >= 1"),
+        (["generate", "--strategy", "safe", "--out", "d", "--workers", "0"], "--workers: must be an integer >= 1"),
+        (["simulate", "--model", ""], "--model: must not be empty"),
+        (["simulate", "--seed", "x"], "--seed: must be an integer, got 'x'"),
+    ],
+)
+def test_every_bad_argument_is_one_line(tmp_path, monkeypatch, capsys, argv, expected):
+    monkeypatch.chdir(tmp_path)
+    _one_line_error(capsys, argv, expected)
+    assert not any(tmp_path.iterdir()), "nothing is written for a refused command"
+
+
+def test_a_bad_dataset_is_one_line(tmp_path, capsys):
+    readme = tmp_path / "README.md"
+    readme.write_text("# not a dataset\n")
+    _one_line_error(
+        capsys,
+        ["evaluate-ais", "--model", "safe", "--dataset", str(readme), "--out", str(tmp_path / "e")],
+        "README.md: not a merge-ramp dataset",
+    )
+    data = tmp_path / "data"
+    assert main(["generate", "--strategy", "exploratory", "--episodes", "10", "--out", str(data)]) == 0
+    manifest = json.loads((data / "manifest.json").read_text())
+    del manifest["num_chunks"]
+    (data / "manifest.json").write_text(json.dumps(manifest))
+    _one_line_error(
+        capsys,
+        ["train-ais", "--dataset", str(data), "--out", str(tmp_path / "m.pt")],
+        "manifest lacks or mistypes ['num_chunks']",
+    )
+
+
+def test_a_truncated_benchmark_chunk_is_one_line_naming_it(tmp_path, capsys):
+    out = tmp_path / "b"
+    assert main(["benchmark", "--agents", "idm", "--episodes", "5", "--out", str(out)]) == 0
+    chunk = next((out / "chunks").glob("*.json"))
+    chunk.write_text(chunk.read_text()[:40])
+    _one_line_error(
+        capsys,
+        ["benchmark", "--agents", "idm", "--episodes", "5", "--out", str(out)],
+        f"{chunk.name}: corrupt benchmark chunk",
+    )
+
+
+def test_outputs_are_checked_before_any_work(tmp_path, capsys):
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("mine")
+    locked = tmp_path / "readonly"
+    locked.mkdir()
+    locked.chmod(0o500)
+    dataset = tmp_path / "data"
+    assert main(["generate", "--strategy", "exploratory", "--episodes", "10", "--out", str(dataset)]) == 0
+    cases = [
+        (["train-ais", "--dataset", str(dataset), "--out", str(a_file)], "exists and is not an AIS checkpoint"),
+        (["train-ais", "--dataset", str(dataset), "--out", str(tmp_path)], "is a directory"),
+        (["ngsim", "--out", str(a_file)], "is an existing file"),
+        (["ngsim", "--out", str(dataset)], "holds the output of `merge-ramp generate`"),
+        (["benchmark", "--agents", "idm", "--out", str(dataset)], "holds the output of `merge-ramp generate`"),
+        (["train-sb3", "--algo", "ppo", "--out", str(a_file)], "is an existing file"),
+        (["simulate", "--out", str(a_file)], "is a file, not a directory"),
+    ]
+    if os.geteuid() != 0:  # root writes anywhere
+        cases += [
+            (["benchmark", "--agents", "idm", "--out", str(locked)], "is not writable"),
+            (["ngsim", "--out", str(locked / "sub")], "is not writable"),
+        ]
+    for argv, expected in cases:
+        _one_line_error(capsys, argv, expected)
+    assert a_file.read_text() == "mine"
+    locked.chmod(0o700)

@@ -66,25 +66,30 @@ def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+MANIFEST_KEYS = {"spec": dict, "env_config": dict, "num_chunks": int, "chunks": dict}
+
+
 def read_manifest(path: str | Path) -> dict[str, Any]:
-    """The manifest of the dataset at ``path``, checked for format and schema version."""
-    file = Path(path) / MANIFEST
+    """The manifest of the dataset at ``path``, checked for format, schema version and keys."""
+    path = Path(path)
+    if not path.is_dir():
+        raise DatasetError(f"{path}: not a merge-ramp dataset (a dataset is a directory)")
+    file = path / MANIFEST
     try:
         manifest = json.loads(file.read_text())
     except FileNotFoundError:
         raise DatasetError(f"{path}: not a merge-ramp dataset (no {MANIFEST})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{file}: corrupt manifest ({err})") from None
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise DatasetError(f"{file}: unreadable manifest ({type(err).__name__})") from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-        raise DatasetError(
-            f"{file}: not a merge-ramp dataset manifest (format {manifest.get('format')!r})"
-            if isinstance(manifest, dict)
-            else f"{file}: not a merge-ramp dataset manifest"
-        )
+        raise DatasetError(f"{file}: not a merge-ramp dataset manifest")
     if manifest.get("schema_version") != SCHEMA_VERSION:
         raise DatasetError(
             f"{file}: schema version {manifest.get('schema_version')!r}; this code reads {SCHEMA_VERSION}"
         )
+    bad = [k for k, kind in MANIFEST_KEYS.items() if not isinstance(manifest.get(k), kind)]
+    if bad:
+        raise DatasetError(f"{file}: manifest lacks or mistypes {bad}")
     return manifest
 
 
@@ -94,6 +99,8 @@ def read_chunk(path: Path, expected_sha256: str) -> dict[str, np.ndarray]:
         data = path.read_bytes()
     except FileNotFoundError:
         raise DatasetError(f"{path}: chunk listed in the manifest is missing") from None
+    except OSError as err:
+        raise DatasetError(f"{path}: unreadable chunk ({err.strerror})") from None
     if sha256(data) != expected_sha256:
         raise DatasetError(f"{path}: checksum mismatch (the file is truncated or was altered)")
     try:

@@ -21,8 +21,11 @@ import re
 import signal
 import socket
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
+
+from tqdm import tqdm
 
 from train.jobs import allocator
 
@@ -95,6 +98,9 @@ def _call(task):
 
 def _worker_init(parent: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # tqdm's default lock is a multiprocessing semaphore, which a terminated worker would leak
+    # (and the resource tracker warn of); a worker's bars are never shared with another process.
+    tqdm.set_lock(threading.RLock())
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):
             libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
