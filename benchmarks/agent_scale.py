@@ -3,8 +3,9 @@
     python benchmarks/agent_scale.py [--agent mpc-irl] [--sizes 100 1000 10000]
 
 Each size runs in a fresh process (so that its peak resident memory is its own): a vector env of
-that many episodes, ``--warmup`` decisions, then the mean of the next ``--calls`` decisions.  The ratios to the smallest batch, printed side by side, show whether time and memory
-per observation stay flat.
+that many episodes, ``--warmup`` decisions, then the mean of the next ``--calls`` decisions.  The
+ratios to the smallest batch, printed side by side, show whether time and memory per observation
+stay flat.
 """
 
 from __future__ import annotations

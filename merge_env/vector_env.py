@@ -82,7 +82,8 @@ class MergeRampVectorEnv(VectorEnv):
         mask = np.asarray(options.pop("reset_mask", np.ones(self.num_envs, bool)))
         if mask.dtype != bool or mask.shape != (self.num_envs,):
             raise ValueError(
-                f"options['reset_mask'] must be bools of shape ({self.num_envs},), got {mask.dtype} of shape {mask.shape}"
+                f"options['reset_mask'] must be bools of shape ({self.num_envs},), "
+                f"got {mask.dtype} of shape {mask.shape}"
             )
         self._check_batched_options(options)
         seeds = self._seeds(seed)
@@ -109,7 +110,8 @@ class MergeRampVectorEnv(VectorEnv):
                 arr = np.asarray(value)
                 if arr.dtype.kind not in "iuf" or arr.shape not in ((), (n,)):
                     raise ValueError(
-                        f"options['driver'][{key!r}] must be a number or {n} numbers, got {arr.dtype} of shape {arr.shape}"
+                        f"options['driver'][{key!r}] must be a number or {n} numbers, "
+                        f"got {arr.dtype} of shape {arr.shape}"
                     )
 
     def _seeds(self, seed) -> list:

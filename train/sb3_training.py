@@ -122,6 +122,7 @@ def _train(cls, algo, timesteps, n_envs, seed, out: Path, progress, tensorboard,
         tensorboard_log=str(out / "tb") if tensorboard else None,
         **HYPERPARAMETERS[algo],
     )
+    (out / "checkpoints").mkdir(exist_ok=True)
     curve = _CurveCallback(venv, eval_every, out, progress, timesteps)
     start = time.perf_counter()
     model.learn(total_timesteps=timesteps, callback=curve)
