@@ -62,15 +62,12 @@ class AISConfig:
 
 
 PRESETS = {
-    # the paper: Linear(6,8)-ReLU-Linear(8,16)-ReLU-GRU(16->4); Linear(4+1,2)-ReLU-Linear(2,4)-ReLU-Linear(4,H)
+    # the paper's: Linear(6,8)-ReLU-Linear(8,16)-ReLU-GRU(16->4); Linear(4+1,2)-ReLU-Linear(2,4)-ReLU-Linear(4,H)
     "paper": AISConfig(),
-    # Chosen on validation RMSE (README, "The AIS world model"): 64 wide beats the paper's sizes,
-    # 128 wide gives nothing more.  ``condition_on_plan=True`` halves the RMSE again (the error is
-    # mostly the HDV's reaction to CAV actions the decoder is not told about) but made the
-    # closed loop less safe at rho = 0.6, so it stays an option.
+    # chosen on validation RMSE (docs/ais.md)
     "default": AISConfig(encoder=(64, 64), state_dim=32, decoder=(64, 64)),
-    # DESIGN.md section 5, the paper's NGSIM network: Linear(9,8)-ReLU-Linear(8,16)-ReLU-GRU(16->24);
-    # Linear(24+3,32)-ReLU-Linear(32,64)-ReLU-Linear(64,2); 10 Hz, H = 1.
+    # the paper's NGSIM network (docs/specification.md, section 7): Linear(9,8)-ReLU-Linear(8,16)-ReLU-
+    # GRU(16->24); Linear(24+3,32)-ReLU-Linear(32,64)-ReLU-Linear(64,2); 10 Hz, H = 1.
     "ngsim": AISConfig(
         obs_dim=9, encoder=(8, 16), state_dim=24, decoder=(32, 64), horizon=1, outputs=2, actions=3, dt=0.1
     ),

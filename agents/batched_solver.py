@@ -186,25 +186,19 @@ class BatchedSolver:
             step (the barrier needs a strictly feasible start; guesses often sit on a bound).
         centring: a barrier problem counts as solved, and ``mu`` shrinks, once the Newton
             decrement (objective units) is below ``centring * mu`` and every product
-            ``lambda slack`` is within ``complementarity * mu`` of ``mu``.  On the 3300
-            problems of ``patience``, 1e4 takes 3 % fewer Newton steps than 1e3, with the same
-            answers; 3e4 leaves 2 more problems above IPOPT's.
+            ``lambda slack`` is within ``complementarity * mu`` of ``mu``.
         complementarity: see ``centring``.
         dual_spread: the multipliers are kept within ``[mu / (k slack), k mu / slack]``, ``k``
             this factor, so that they cannot drift from the barrier path (IPOPT's safeguard).
         projection: in a projected step, how close to its bound an action or a speed may come,
             as a fraction of its distance now (see :meth:`_line_search`); ``None``: no projected
-            steps.  On 1000 random problems (``random_instances(1000, seed=0)``) it takes a
-            start from hard braking from 17.4 Newton steps (mean) to 10.6, and one from full
-            acceleration from 6.6 to 5.9.
+            steps.  It saves most of the Newton steps of starts that cross the box (hard braking
+            ending near full acceleration), one action at a time otherwise.
 
         patience: a start still running this many Newton steps after another start of its
             problem converged, and whose objective is still above that start's, is abandoned;
-            ``None``: never.  The last few starts cost a whole step of numpy calls each: on the
-            benchmark's 1000 problems this cuts the loop from 40 steps to 22 and the time by
-            about a quarter.  On 3300 random problems from two starts (``random_instances``
-            with seeds 0, 2 and 11) it leaves 3 above IPOPT's best-of-starts objective (at most
-            9e-3 relative), against 2 without.
+            ``None``: never.  The last few starts of a batch cost a whole step of numpy calls
+            each, so abandoning hopeless ones shortens the loop (docs/performance.md).
 
     Attributes:
         failed_starts: starts that did not converge, over the solver's life (abandoned ones apart).

@@ -1,4 +1,4 @@
-"""Maximum-entropy IRL of the human driver model (DESIGN.md section 2.1), offline and online.
+"""Maximum-entropy IRL of the human driver model (docs/specification.md, section 2), offline and online.
 
 The driver's action distribution is ``p(u | theta) ∝ exp(-beta J(u))`` over its feasible interval,
 with ``J = w1 phi1 + w2 phi2 + w3 phi3`` and ``w3`` fixed.  ``beta`` is the driver's rationality:

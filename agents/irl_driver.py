@@ -10,7 +10,7 @@ from merge_env.driver import DriverDistribution, DriverModel
 
 
 class IRLDriverAgent(Agent):
-    """The CAV drives like an IRL human driver (DESIGN.md section 2.1) within the CAV's bounds,
+    """The CAV drives like an IRL human driver (docs/specification.md, section 2) within the CAV's bounds,
     treating the HDV as the other vehicle, with weights drawn afresh for every episode.
 
     Args:

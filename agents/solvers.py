@@ -202,9 +202,8 @@ class SqpSolver(CasadiSolver):
     """CasADi's ``sqpmethod`` with qpOASES, falling back to IPOPT for a start where it fails.
 
     Where the Hessian is not positive definite (the conflict term is concave near the conflict
-    point) its negative eigenvalues are clipped.  On 300 random instances from zeros that takes
-    2 iterations (median) and fails 9 times, against 7 iterations and 57 failures when a
-    multiple of the identity is added instead (``regularize``), at the same objectives.
+    point) its negative eigenvalues are clipped, which takes fewer iterations and fails less
+    often than adding a multiple of the identity (docs/performance.md).
     """
 
     name = "sqp"

@@ -96,8 +96,9 @@ def prediction_figure(model, one, title: str, times: int = 5) -> Figure:
         valid = mask[t]
         err.plot(t * cfg.dt + k_dt[valid], (residual[t] - targets[t])[valid], "-o", ms=3, color=f"C{i}")
     err.axhline(0.0, color="0.3", lw=1)
+    err.set_yscale("symlog", linthresh=0.05)  # linear within 5 cm, so that late, small errors show
     ax.set_ylabel("HDV position z2 (m)")
-    err.set_ylabel("prediction error (m)")
+    err.set_ylabel("prediction error (m, symlog)")
     err.set_xlabel("time (s)")
     for a in (ax, err):
         a.grid(alpha=0.3)

@@ -41,7 +41,7 @@ DriverSpec = str | Mapping[str, float] | Driver | None
 
 @dataclass(frozen=True)
 class MergeRampConfig:
-    """Everything that defines a MergeRamp-v0 scenario (DESIGN.md section 2; SI units).
+    """Everything that defines a MergeRamp-v0 scenario (docs/specification.md, section 1; SI units).
 
     Pass any field to ``gymnasium.make("MergeRamp-v0", field=value)``; nested ``driver_distribution``
     and ``reward`` also accept dicts of their own fields.
@@ -130,7 +130,7 @@ def make_config(config: MergeRampConfig | Mapping[str, Any] | None = None, **ove
 
 
 def default_config() -> MergeRampConfig:
-    """The paper's scenario (DESIGN.md section 2)."""
+    """The paper's scenario (docs/specification.md, section 1)."""
     return MergeRampConfig()
 
 

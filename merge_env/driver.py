@@ -1,7 +1,7 @@
 """The IRL human driver: a feature-based cost minimised in closed form each step.
 
 The driver picks its acceleration ``u`` as the minimiser of ``w1 phi1 + w2 phi2 + w3 phi3`` over
-a one-step horizon, assuming the other vehicle keeps its current speed (DESIGN.md section 2.1)::
+a one-step horizon, assuming the other vehicle keeps its current speed (docs/specification.md, section 2)::
 
     phi1(u) = u^2
     phi2(u) = (v + dt u - v_ref)^2

@@ -61,7 +61,7 @@ def scalar_action(action) -> float:
 
 
 class MergeRampEnv(gym.Env):
-    """The on-ramp merging scenario of DESIGN.md section 2.
+    """The on-ramp merging scenario of docs/specification.md, section 1.
 
     Observation: ``y_t = (z1, v1, u1_prev, z2, v2, u2_prev)``, float32 (m, m/s, m/s^2); the same six
     numbers at float64 are ``info["state"]``.  Action: the CAV's acceleration in

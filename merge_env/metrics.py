@@ -1,4 +1,4 @@
-"""Safety and performance metrics of an episode (DESIGN.md section 2.2).
+"""Safety and performance metrics of an episode (docs/specification.md, section 3).
 
 The running statistics are an immutable :class:`EpisodeStats` of floats (single env) or arrays
 (vector env), advanced by :func:`update_stats` and turned into the metric names of the
@@ -99,7 +99,7 @@ def crossing_order(t_cav, t_hdv, xp=NUMPY):
 
 
 def episode_metrics(stats: EpisodeStats, r_safe: float, r_collision: float, xp=NUMPY) -> dict:
-    """The metrics of DESIGN.md section 2.2 from the statistics at the episode's end.
+    """The metrics of docs/specification.md, section 3 from the statistics at the episode's end.
 
     ``travel_time`` is the exact time the CAV reaches ``z_end`` within its last step (NaN if it
     never did); ``pet`` is the time between the first vehicle reaching ``z_c`` and the second

@@ -1,4 +1,4 @@
-"""The per-step reward of DESIGN.md section 2.3, split into its terms."""
+"""The per-step reward of docs/specification.md, section 4, split into its terms."""
 
 from __future__ import annotations
 

@@ -38,7 +38,7 @@ class StepOutcome(NamedTuple):
 
 
 class Scenario:
-    """The equations of MergeRamp-v0 for a given config (DESIGN.md section 2)."""
+    """The equations of MergeRamp-v0 for a given config (docs/specification.md, section 1)."""
 
     def __init__(self, config: MergeRampConfig):
         self.config = config

@@ -45,6 +45,7 @@ def test_mmd_surrogate_is_mse_minus_a_constant():
         torch.testing.assert_close(mmd_surrogate(pred, target), mse - (target**2).mean())
 
 
+@pytest.mark.slow
 def test_tiny_model_overfits_tiny_dataset(tiny):
     from train.ais_training import fit_normalisation, predictions
 

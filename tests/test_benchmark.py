@@ -23,6 +23,7 @@ def run(tmp_path_factory):
     return out, summary
 
 
+@pytest.mark.slow
 def test_every_row_sees_the_same_episodes(run):
     out, _ = run
     with open(out / "episodes.csv") as f:
@@ -34,6 +35,7 @@ def test_every_row_sees_the_same_episodes(run):
     assert len(seeds) == 3 and all(s == seeds[0] for s in seeds) and seeds[0] == [str(7 + i) for i in range(130)]
 
 
+@pytest.mark.slow
 def test_tables_agree_with_the_episode_records(run):
     out, summary = run
     with open(out / "episodes.csv") as f:
@@ -47,6 +49,7 @@ def test_tables_agree_with_the_episode_records(run):
     assert [r["safe"] for r in _table(out / "table.csv")] == [str(r["safe"]) for r in summary["rows"]]
 
 
+@pytest.mark.slow
 def test_resume_and_workers_give_the_same_table(run, tmp_path):
     out, _ = run
     import shutil
@@ -70,6 +73,7 @@ def test_ipopt_loop_check_agrees_with_the_batched_path(tmp_path):
     assert check["same_outcomes"] == 4 and check["speed_ratio"] > 0
 
 
+@pytest.mark.slow
 def test_ray_backend_gives_the_process_pool_table(tmp_path):
     pytest.importorskip("ray")
     local = benchmark(["mpc-cv", "idm"], [0.6], episodes=30, seed=11, workers=2, out=tmp_path / "local", progress=False)
@@ -102,6 +106,7 @@ def _csv_without_timing(path):
         return [[v for k, v in row.items() if k not in TIMING] for row in csv.DictReader(f)]
 
 
+@pytest.mark.slow
 def test_a_run_grown_into_the_same_out_is_the_clean_run(tmp_path):
     grown, clean = tmp_path / "grown", tmp_path / "clean"
     benchmark(["idm", "mpc-cv"], [0.6], episodes=150, seed=5, out=grown, progress=False)

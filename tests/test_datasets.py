@@ -35,6 +35,7 @@ def test_same_bytes_whatever_the_workers_and_after_an_interruption(exploratory, 
     assert _bytes(tmp_path / "resumed") == _bytes(exploratory)
 
 
+@pytest.mark.slow
 def test_safe_strategy_is_deterministic_across_workers(tmp_path):
     spec = GenerationSpec("safe", 4, seed=11, chunk_size=2)
     generate(spec, tmp_path / "a", progress=False)

@@ -19,7 +19,7 @@ the same bytes.  Its arrays (``S`` step rows, ``E`` episodes):
 ``seed``           (E,) i64      the env seed of each episode (``reset(seed=...)``)
 ``driver``         (E, 4) f64    the HDV's ``(w1, w2, w3, v_ref)``
 ``cav_params``     (E, P) f64    the CAV policy's parameters (names in the manifest)
-``metric_<name>``  (E,)          the episode metrics of DESIGN.md section 2.2
+``metric_<name>``  (E,)          the episode metrics of docs/specification.md, section 3
 =================  ============  =============================================================
 """
 

@@ -1,6 +1,6 @@
 """Dataset generation: episodes of a CAV strategy against the IRL human driver, in chunks.
 
-Strategies (DESIGN.md section 4):
+Strategies (docs/specification.md, section 6):
 
 - ``safe``: ``mpc-irl``, the MPC against an online IRL estimate of the HDV (Le & Malikopoulos).
 - ``exploratory``: ``irl-driver``, the CAV as an IRL driver with weights drawn per episode from

@@ -1,4 +1,6 @@
-"""Reading and writing the two forms the public NGSIM trajectory data is distributed in (DESIGN.md 7).
+"""Reading and writing the two forms the public NGSIM trajectory data is distributed in.
+
+The columns are those of docs/specification.md, section 9.
 
 * **raw**: the per-period text files (``trajectories-0400-0415.txt`` ...): whitespace-separated,
   no header, the 18 columns of :data:`RAW_COLUMNS`; one file is one recording period.

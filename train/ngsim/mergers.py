@@ -1,6 +1,6 @@
 """Merging vehicles in NGSIM tracks, with the two main-lane vehicles each one merges between.
 
-On I-80 the on-ramp is lane 7 (DESIGN.md section 7).  A *merger* is a track that starts in the
+On I-80 the on-ramp is lane 7 (docs/specification.md, section 9).  A *merger* is a track that starts in the
 ramp lane and ends in the target lane (6).  Its *merge frame* is its first frame in the target
 lane; at that frame its *lead* is the nearest target-lane vehicle ahead of it (larger Local_Y)
 and its *lag* the nearest one behind.  The sequence is every frame at which all three vehicles
