@@ -17,7 +17,6 @@ import numpy as np
 from agents.env_view import EnvView
 from agents.irl import MaxEntIRL, OnlineIRL
 from agents.mpc_problem import MPCConfig
-from merge_env.backend import NUMPY
 from merge_env.config import MergeRampConfig
 from merge_env.scenario import Scenario
 
@@ -108,13 +107,8 @@ class IRLPredictor:
 def rollout_hdv(scenario: Any, states: np.ndarray, drivers: np.ndarray, plans: np.ndarray):
     """HDV positions and speeds (n, H) when the CAV follows ``plans`` (n, H) from ``states`` (n, 6)
     and each HDV drives as ``drivers`` ``(w1, w2, w3, v_ref)`` (4, n) in ``scenario``."""
-    state = tuple(states.T)
-    stats = scenario.initial_stats(state[0], state[3], NUMPY)
-    z2_hat, v2_hat = np.empty(plans.shape), np.empty(plans.shape)
-    for k in range(plans.shape[1]):
-        state, stats = scenario.step(state, stats, plans[:, k], tuple(drivers), NUMPY)[:2]
-        z2_hat[:, k], v2_hat[:, k] = state[3], state[4]
-    return z2_hat, v2_hat
+    cav_z, cav_v = scenario.cav_rollout(states[:, 0], states[:, 1], plans)
+    return scenario.hdv_rollout(states[:, 3], states[:, 4], cav_z, cav_v, tuple(drivers))
 
 
 class AISPredictor:

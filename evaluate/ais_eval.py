@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -10,26 +11,33 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from agents.ais_model import load_checkpoint
+from agents.bayes import PosteriorConfig
 from agents.shipped import ais_path
-from evaluate.ais_floor import first_step_floor
+from evaluate.bayes_floor import bayes_floor, summarise
 from train.ais_training import episode_batch, predictions, rmse, split_indices
 from train.dataset import fingerprint, load_dataset
 from train.jobs.files import save_figure
 
 
 def evaluate_ais(
-    model_ref: str, dataset: str, figure: str | None = None, floor_samples: int = 0, progress: bool = True
+    model_ref: str,
+    dataset: str,
+    figure: str | None = None,
+    floor: bool = True,
+    particles: int = 256,
+    progress: bool = True,
 ) -> dict[str, Any]:
-    """RMSE (m) of the HDV positions predicted by ``model_ref`` (a checkpoint path or a shipped
-    name) on ``dataset``'s held-out episodes: its test split if the model was trained on this
-    dataset, else every episode.
+    """How well ``model_ref`` (a checkpoint path or a shipped name) predicts the HDV on
+    ``dataset``'s held-out episodes: its test split if the model was trained on this dataset,
+    else every episode.
 
-    Besides the RMSE over all targets (``rmse``) it gives ``rmse_after_first_step``, without the
-    predictions made at ``t = 0``, before any action of the HDV has been seen.  With
-    ``floor_samples``, also ``rmse_floor``: the RMSE of a predictor perfect everywhere but at
-    ``t = 0``, where it is as good as the HDV's spread over its possible drivers allows (see
-    :mod:`evaluate.ais_floor`); no predictor that sees only ``y_0`` there does better.
-    Optionally saves the Fig. 3-style figure of one episode.
+    Returns the RMSE (m) over all targets, per horizon step, per episode step and without the
+    predictions made at ``t = 0``; ``metrics``: RMSE, ADE, FDE and the miss rate at 2 m of the
+    model and of constant velocity; and with ``floor``, the Bayes floor
+    (:mod:`evaluate.bayes_floor`, ``particles`` per episode) with the model's ratio to it,
+    bootstrap intervals, and the posterior's calibration.  ``figure`` (a path) gets the paper's
+    Fig. 3 for one episode, and beside it (``..._by_step``) the RMSE per episode step against the
+    floor's band.
     """
     path = ais_path(model_ref)
     model, meta = load_checkpoint(path)
@@ -46,16 +54,84 @@ def evaluate_ais(
         **rmse(model, batch),
     }
     out.update(_by_episode_step(model, batch))
-    if floor_samples:
-        floor = first_step_floor(data, episodes, model.config.horizon, samples=floor_samples, progress=progress)
-        out["rmse_floor"] = float(np.sqrt(floor["sum_squared"] / out["targets"]))
-        out["first_step_spread_per_step"] = np.sqrt(floor["mse_per_step"]).tolist()
-        out["floor_samples"] = floor_samples
+    with torch.no_grad():
+        error = (predictions(model, batch) - batch.targets).double().numpy()
+    targets, mask = batch.targets.double().numpy(), batch.mask.numpy() > 0
+    out["metrics"] = {"model": forecast_metrics(error, mask), "constant_velocity": forecast_metrics(-targets, mask)}
+    bands = None
+    if floor:
+        f = bayes_floor(data, episodes, model.config.horizon, PosteriorConfig(particles=particles), progress=progress)
+        t = mask.shape[1]
+        floor_error = f.mean[:, :t] - targets
+        out["floor"] = summarise(error**2, floor_error**2, mask)
+        out["floor"]["constant_velocity"] = summarise(targets**2, floor_error**2, mask)["overall"]
+        out["metrics"]["floor"] = forecast_metrics(floor_error, mask)
+        out["calibration"] = {
+            "mse": float(np.mean(floor_error[mask] ** 2)),
+            "mean_variance": float(np.mean(f.variance[:, :t][mask])),
+            "particles": particles,
+        }
+        bands = per_step_band(floor_error**2, mask)
     if figure:
         longest = int(batch.mask[..., 0].sum(1).argmax())
         save_figure(prediction_figure(model, batch.take([longest]), f"AIS ({meta['preset']}) on {dataset}"), figure)
-        out["figure"] = figure
+        out["figure"] = str(figure)
+        by_step = Path(figure).with_name(Path(figure).stem + "_by_step" + Path(figure).suffix)
+        save_figure(by_step_figure(error, targets, mask, bands, f"AIS ({meta['preset']}) on {dataset}"), by_step)
+        out["figure_by_step"] = str(by_step)
     return out
+
+
+def forecast_metrics(error: np.ndarray, mask: np.ndarray, miss_distance: float = 2.0) -> dict[str, float]:
+    """RMSE, ADE (mean absolute error over the horizon), FDE (at the horizon's last step, over
+    predictions whose horizon is complete) and the miss rate (FDE above ``miss_distance`` m) of
+    prediction errors (E, T, H), m."""
+    final = mask[..., -1]
+    fde = np.abs(error[..., -1][final])
+    return {
+        "rmse": float(np.sqrt(np.mean(error[mask] ** 2))),
+        "ade": float(np.mean(np.abs(error[mask]))),
+        "fde": float(np.mean(fde)),
+        f"miss_rate_{miss_distance:g}m": float(np.mean(fde > miss_distance)),
+    }
+
+
+def per_step_band(sq: np.ndarray, mask: np.ndarray, resamples: int = 500, seed: int = 0) -> dict[str, np.ndarray]:
+    """Per episode step: the RMSE of squared errors ``sq`` (E, T, H) and its 95 % bootstrap band
+    (episodes resampled)."""
+    m = mask.astype(float)
+    num, den = (sq * m).sum(2), m.sum(2)  # (E, T)
+    draws = np.random.default_rng(seed).integers(0, len(m), (resamples, len(m)))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        boot = np.sqrt(num[draws].sum(1) / den[draws].sum(1))  # (resamples, T)
+        rmse_t = np.sqrt(num.sum(0) / den.sum(0))
+    return {"rmse": rmse_t, "low": np.nanpercentile(boot, 2.5, axis=0), "high": np.nanpercentile(boot, 97.5, axis=0)}
+
+
+def by_step_figure(error: np.ndarray, targets: np.ndarray, mask: np.ndarray, floor_band, title: str) -> Figure:
+    """RMSE of the predictions made at each episode step: the model, constant velocity, and the
+    Bayes floor with its 95 % band."""
+    fig = Figure(figsize=(7, 4), constrained_layout=True)
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    m = mask.astype(float)
+    steps = np.flatnonzero(m.sum((0, 2)) >= 10 * mask.shape[2])  # steps with at least 10 predictions
+    for sq, label, style in ((error**2, "AIS model", "-"), (targets**2, "constant velocity", ":")):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            curve = np.sqrt((sq * m).sum((0, 2)) / m.sum((0, 2)))
+        ax.plot(steps, curve[steps], style, label=label)
+    if floor_band is not None:
+        ax.plot(steps, floor_band["rmse"][steps], color="k", lw=1, label="Bayes floor")
+        ax.fill_between(
+            steps, floor_band["low"][steps], floor_band["high"][steps], color="k", alpha=0.15, label="floor, 95 % band"
+        )
+    ax.set_yscale("log")
+    ax.set_xlabel("episode step t of the prediction")
+    ax.set_ylabel("RMSE over the horizon (m)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    return fig
 
 
 def _by_episode_step(model, batch) -> dict[str, Any]:

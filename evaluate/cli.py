@@ -296,23 +296,34 @@ def _evaluate_ais(args: argparse.Namespace) -> int:
     figure = check_output_file(args.figure or Path(args.out) / f"{name}_on_{Path(args.dataset).name}.png", "--figure")
     if args.json:
         check_output_file(args.json, "--json")
-    r = evaluate_ais(args.model, args.dataset, figure, floor_samples=args.floor_samples)
-    print(
-        f"{r['model']} ({r['preset']}) on {r['dataset']}, {r['split']}: {r['episodes']} episodes, "
-        f"RMSE {r['rmse']:.4f} m"
-    )
-    print("  per horizon step (m): " + " ".join(f"{x:.3f}" for x in r["rmse_per_step"]))
-    print(f"  without the predictions at t = 0 (no HDV action seen yet): {r['rmse_after_first_step']:.4f} m")
-    print(
-        "  of the predictions made at t = 0, 1, 2, ... steps (m): "
-        + " ".join(f"{x:.3f}" for x in r["rmse_per_time"][:8])
-    )
-    if args.floor_samples:
+    r = evaluate_ais(args.model, args.dataset, figure, floor=not args.no_floor, particles=args.particles)
+    print(f"{r['model']} ({r['preset']}) on {r['dataset']}, {r['split']}: {r['episodes']} episodes")
+    for name, m in r["metrics"].items():
         print(
-            f"  floor, a predictor perfect but at t = 0 ({args.floor_samples} drivers an episode): "
-            f"{r['rmse_floor']:.4f} m"
+            f"  {name:18s} RMSE {m['rmse']:.3f} m, ADE {m['ade']:.3f} m, FDE {m['fde']:.3f} m, "
+            f"miss rate (FDE > 2 m) {100 * m['miss_rate_2m']:.1f} %"
         )
-    print(f"figure: {figure}")
+    print("  model RMSE per horizon step (m): " + " ".join(f"{x:.3f}" for x in r["rmse_per_step"]))
+    if "floor" in r:
+        for part, label in (("overall", "all targets"), ("after_first_step", "without t = 0")):
+            f = r["floor"][part]
+            print(
+                f"  {label}: model {f['rmse']:.3f} m, Bayes floor {f['floor']:.3f} m "
+                f"(95 % {f['floor_ci95'][0]:.3f}-{f['floor_ci95'][1]:.3f}), "
+                f"ratio {f['ratio']:.2f} (95 % {f['ratio_ci95'][0]:.2f}-{f['ratio_ci95'][1]:.2f})"
+            )
+        print(f"  constant velocity: {r['floor']['constant_velocity']['ratio']:.2f} times the floor")
+        steps = r["floor"]["per_episode_step"]
+        print(
+            "  floor per episode step t = 0, 1, 2, 3, 5, 10 (m): "
+            + " ".join(f"{steps['floor'][t]:.3f}" for t in (0, 1, 2, 3, 5, 10) if t < len(steps["floor"]))
+        )
+        c = r["calibration"]
+        print(
+            f"  posterior calibration: mean squared error {c['mse']:.4f} m^2, "
+            f"mean variance {c['mean_variance']:.4f} m^2"
+        )
+    print(f"figures: {figure}, {r['figure_by_step']}")
     if args.json:
         write_json(args.json, r)
     return 0
@@ -354,12 +365,13 @@ def _add_ais(sub) -> None:
     ev.add_argument("--out", default="ais-eval", help="directory of the Fig. 3-style figure (default: ais-eval)")
     ev.add_argument("--figure", help="figure path instead")
     ev.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    ev.add_argument("--no-floor", action="store_true", help="skip the Bayes floor (about a minute per 200 episodes)")
     ev.add_argument(
-        "--floor-samples",
-        type=non_negative_int,
-        default=0,
+        "--particles",
+        type=positive_int,
+        default=256,
         metavar="K",
-        help="also the RMSE floor set by the first step, from K drivers an episode (0: skip; 32 is enough)",
+        help="posterior particles per episode for the floor (default: 256)",
     )
     ev.set_defaults(run=_evaluate_ais)
 

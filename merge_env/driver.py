@@ -200,6 +200,18 @@ class DriverModel:
         phi1, phi2, phi3 = self.features(u, z, v, z_other, v_other, v_ref, xp)
         return w1 * phi1 + w2 * phi2 + w3 * phi3
 
+    def cost_derivatives(self, u, z, v, z_other, v_other, w1, w2, w3, v_ref):
+        """``dJ/du`` and ``d^2J/du^2`` of the cost at acceleration ``u`` (numpy arrays)."""
+        dt = self.dt
+        c = 0.5 * dt * dt
+        gap_other = z_other + dt * v_other - self.z_c
+        a = gap_other * gap_other + self.eps
+        g = z + dt * v + c * u - self.z_c
+        r = a + g * g
+        first = 2.0 * w1 * u + 2.0 * w2 * dt * (v + dt * u - v_ref) - 2.0 * w3 * c * g / r
+        second = 2.0 * w1 + 2.0 * w2 * dt * dt - 2.0 * w3 * c * c * (a - g * g) / (r * r)
+        return first, second
+
     def feasible_interval(self, v, xp=NUMPY):
         """``(lo, hi)``: the accelerations within bounds that keep the speed within bounds."""
         return feasible_interval(v, self.u_min, self.u_max, self.v_min, self.v_max, self.dt, xp)

@@ -147,6 +147,30 @@ class Scenario:
             speed_limited=u1a != u1,
         )
 
+    def hdv_rollout(self, z2, v2, cav_z, cav_v, driver: tuple, xp=NUMPY):
+        """The HDV's positions and speeds after each of ``H`` steps, (..., H) each, when the CAV is
+        at ``(cav_z[..., k], cav_v[..., k])`` at the start of step ``k`` (m, m/s) and the HDV,
+        starting at ``(z2, v2)``, drives as ``driver`` ``(w1, w2, w3, v_ref)``: the HDV's part of
+        :meth:`step`, against a CAV trajectory given in advance."""
+        c = self.config
+        zs, vs = [], []
+        for k in range(np.shape(cav_z)[-1]):
+            u2 = self.hdv.action(z2, v2, cav_z[..., k], cav_v[..., k], *driver, xp=xp)
+            z2, v2, _ = bounded_step(z2, v2, u2, *c.hdv_accel, c.hdv_min_speed, math.inf, c.dt, xp)
+            zs.append(z2)
+            vs.append(v2)
+        return np.stack(zs, axis=-1), np.stack(vs, axis=-1)
+
+    def cav_rollout(self, z1, v1, plan, xp=NUMPY):
+        """The CAV's positions and speeds at the start of each step of ``plan`` (..., H), m/s^2,
+        from ``(z1, v1)``, each acceleration limited as :meth:`step` limits it."""
+        c = self.config
+        zs, vs = np.empty(np.shape(plan)), np.empty(np.shape(plan))
+        for k in range(np.shape(plan)[-1]):
+            zs[..., k], vs[..., k] = z1, v1
+            z1, v1, _ = bounded_step(z1, v1, plan[..., k], *c.cav_accel, *c.cav_speed, c.dt, xp)
+        return zs, vs
+
 
 def _as_driver(value) -> Driver:
     if isinstance(value, Driver):

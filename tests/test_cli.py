@@ -129,18 +129,19 @@ def test_generate_train_and_evaluate_ais(tmp_path, capsys):
                 str(tmp_path / "f.png"),
                 "--json",
                 str(out),
-                "--floor-samples",
-                "4",
+                "--particles",
+                "32",
             ]
         )
         == 0
     )
     result = json.loads(out.read_text())
     assert result["split"] == "test" and len(result["rmse_per_step"]) == 10 and result["rmse"] > 0
-    assert result["rmse_after_first_step"] > 0 and result["rmse_floor"] > 0
+    assert result["rmse_after_first_step"] > 0 and result["floor"]["overall"]["floor"] > 0
     assert len(result["rmse_per_time"]) > 10 and all(x >= 0 for x in result["rmse_per_time"])
-    assert len(result["first_step_spread_per_step"]) == 10
-    assert (tmp_path / "f.png").stat().st_size > 10_000
+    assert len(result["floor"]["per_horizon_step"]["floor"]) == 10
+    assert set(result["metrics"]) == {"model", "constant_velocity", "floor"}
+    assert (tmp_path / "f.png").stat().st_size > 10_000 and (tmp_path / "f_by_step.png").stat().st_size > 10_000
     assert main(["evaluate-ais", "--model", "nonexistent", "--dataset", str(data)]) == 2
     assert "unknown AIS model" in capsys.readouterr().err
 
