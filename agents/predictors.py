@@ -14,6 +14,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from agents.bayes import DriverPosterior, PosteriorConfig
 from agents.env_view import EnvView
 from agents.irl import MaxEntIRL, OnlineIRL
 from agents.mpc_problem import MPCConfig
@@ -104,6 +105,57 @@ class IRLPredictor:
         return rollout_hdv(self.scenario, np.asarray(observations, float), self.online.drivers, plans)
 
 
+class BayesPredictor:
+    """The Bayes-optimal prediction: the mean, over the posterior of the HDV driver's style given
+    its actions so far (:class:`~agents.bayes.DriverPosterior`), of the HDV rolled out against the
+    plans.  It knows the driver model class and the prior over styles, not the driver.
+
+    Each episode's particles are seeded from its first observation, so an episode gets the same
+    prediction whichever batch it runs in.
+
+    Args:
+        scenario: the scenario the HDV lives in.
+        config: the posterior's sampling settings.
+        seed: mixed into every episode's seed.
+    """
+
+    def __init__(self, scenario: Scenario, config: PosteriorConfig | None = None, seed: int = 0):
+        self.scenario, self.config, self.seed = scenario, config or PosteriorConfig(particles=64), seed
+        self.posterior: DriverPosterior | None = None
+        self._last: np.ndarray | None = None
+        self.variance: np.ndarray | None = None  # of the last prediction's positions (n, H), m^2
+
+    def reset(self, observations: np.ndarray, mask: np.ndarray) -> None:
+        n = len(observations)
+        if self.posterior is None or self.posterior.n != n:
+            c = self.scenario.config
+            self.posterior = DriverPosterior(self.scenario.hdv, c.driver_distribution, n, self.config)
+            self._last, mask = np.array(observations, float), np.ones(n, bool)
+        keys = [
+            (self.seed, *np.frombuffer(o.astype(np.float32).tobytes(), np.uint32).tolist())
+            for o in np.asarray(observations)[mask]
+        ]
+        self.posterior.reset(mask, keys)
+        self._fresh = np.asarray(mask, bool).copy()
+
+    def update(self, observations: np.ndarray) -> None:
+        obs = np.asarray(observations, float)
+        prev = self._last
+        # The HDV's action of the last step is in this observation, from the state of the last.
+        self.posterior.observe(prev[:, 3], prev[:, 4], prev[:, 0], prev[:, 1], obs[:, 5], ~self._fresh)
+        self._last, self._fresh = obs.copy(), np.zeros(len(obs), bool)
+
+    def predict(self, observations: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n, h = plans.shape
+        k = self.posterior.config.particles
+        states = np.repeat(np.asarray(observations, float), k, axis=0)
+        drivers = np.stack([d.reshape(-1) for d in self.posterior.drivers()])
+        z, v = rollout_hdv(self.scenario, states, drivers, np.repeat(plans, k, axis=0))
+        z, v = z.reshape(n, k, h), v.reshape(n, k, h)
+        self.variance = z.var(axis=1)  # of the positions: the prediction's own uncertainty, m^2
+        return z.mean(axis=1), v.mean(axis=1)
+
+
 def rollout_hdv(scenario: Any, states: np.ndarray, drivers: np.ndarray, plans: np.ndarray):
     """HDV positions and speeds (n, H) when the CAV follows ``plans`` (n, H) from ``states`` (n, 6)
     and each HDV drives as ``drivers`` ``(w1, w2, w3, v_ref)`` (4, n) in ``scenario``."""
@@ -149,20 +201,22 @@ class AISPredictor:
         return z, np.maximum(v, 0.0)
 
 
-PREDICTORS = ("cv", "oracle", "irl", "ais")
+PREDICTORS = ("cv", "oracle", "irl", "ais", "bayes")
 
 
 def make_predictor(kind: str, env: Any, scenario: MergeRampConfig, mpc: MPCConfig, ais: Any = None) -> Predictor:
     """The HDV predictor ``kind`` for an MPC agent of ``mpc`` in ``scenario``.
 
     Args:
-        kind: ``cv``, ``oracle`` (reads ``env``), ``irl`` or ``ais`` (with the model ``ais``).
+        kind: ``cv``, ``oracle`` (reads ``env``), ``irl``, ``bayes`` or ``ais`` (with the model ``ais``).
         env: the env the agent controls (only the oracle reads it).
     """
     if kind == "oracle":
         return OraclePredictor(env)
     if kind == "irl":
         return IRLPredictor(Scenario(scenario))
+    if kind == "bayes":
+        return BayesPredictor(Scenario(scenario))
     if kind == "ais":
         if ais.config.horizon != mpc.horizon:
             raise ValueError(

@@ -167,6 +167,12 @@ _register_mpc(
     "impc-ais-exploratory", "ais", 3, "the same with the model of the exploratory dataset", model="exploratory"
 )
 _register_mpc("mpc-irl", "irl", 3, "iterative MPC against an online IRL estimate of the HDV (the safe strategy)")
+_register_mpc(
+    "mpc-bayes",
+    "bayes",
+    3,
+    "iterative MPC with the Bayes-optimal predictor: the posterior over the driver's style (knows the class)",
+)
 _register_mpc("mpc-cv", "cv", 1, "MPC with a constant-velocity HDV")
 _register_mpc(
     "mpc-oracle", "oracle", 3, "iterative MPC with the env's true driver (privileged, an upper bound)", privileged=True

@@ -1,41 +1,102 @@
-"""The Bayes floor of HDV prediction: the error of the best predictor there can be.
+"""The Bayes floor of HDV prediction, and any history-based predictor scored the same way.
 
-That predictor knows the driver model class and the prior over its styles, and conditions on
-everything observed so far: at episode step ``t`` its prediction of ``z2_{t+k}`` is the mean, over
-the posterior of the driver's style given the HDV's actions up to ``t``
-(:class:`agents.bayes.DriverPosterior`), of the HDV's position when each style drives against the
-CAV's recorded future.  The CAV's future is used to roll the drivers forward, not as evidence,
-which is exact for any predictor whose plan is made from the history alone (an MPC's is).  No
-predictor of the same inputs has a lower expected squared error on these targets.
+The best predictor there can be knows the driver model class and the prior over its styles, and
+conditions on everything observed so far: at episode step ``t`` its prediction of ``z2_{t+k}`` is
+the mean, over the posterior of the driver's style given the HDV's actions up to ``t``, of the
+HDV's position when each style drives against the CAV's future
+(:class:`agents.predictors.BayesPredictor`).  The CAV's recorded future is used to roll the
+drivers forward, not as evidence, which is exact for any predictor whose plan is made from the
+history alone (an MPC's is).  No predictor of the same inputs has a lower expected squared error
+on these targets.
 
-:func:`bayes_floor` gives, per target, the posterior mean and variance; its squared error against
-the recorded position is the floor's, and a calibrated posterior has the two agree on average.
+:func:`score_predictor` runs any :class:`agents.predictors.Predictor` through recorded episodes
+in the same way (the online IRL estimate, constant velocity, ...); :func:`bayes_floor` is it for
+the Bayes predictor, with the posterior's variance, which a calibrated posterior matches to the
+floor's squared error on average.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
-from agents.bayes import DriverPosterior, PosteriorConfig
+from agents.bayes import PosteriorConfig
+from agents.predictors import BayesPredictor, Predictor
 from merge_env.config import make_config
-from merge_env.driver import DriverDistribution, DriverModel
+from merge_env.driver import DriverDistribution
 from merge_env.scenario import Scenario
 from train.dataset import Dataset
 
 
 @dataclass
-class FloorTargets:
-    """Per episode, step ``t`` and horizon step ``k`` (E, T, H): the posterior-mean prediction of
-    ``z2_{t+k}`` as a displacement beyond constant velocity (m, as the AIS model's targets), its
-    posterior variance (m^2), and where a target exists."""
+class PredictorScores:
+    """Per episode, step ``t`` and horizon step ``k`` (E, T, H): a predictor's prediction of
+    ``z2_{t+k}`` as a displacement beyond constant velocity (m, as the AIS model's targets), the
+    variance it gives it (m^2; the Bayes predictor only), and where a target exists."""
 
     mean: np.ndarray
-    variance: np.ndarray
+    variance: np.ndarray | None
     mask: np.ndarray
+
+
+def score_predictor(
+    make: Callable[[Scenario], Predictor],
+    data: Dataset,
+    episodes: np.ndarray,
+    horizon: int,
+    prior: DriverDistribution | None = None,
+    block: int = 50,
+    progress: bool = True,
+    desc: str = "predictor",
+) -> PredictorScores:
+    """Run the predictor ``make(scenario)`` through ``data``'s ``episodes``, step by step, and
+    collect its predictions for the CAV's recorded future actions.
+
+    Args:
+        prior: the style distribution the scenario (and so a Bayes predictor) assumes (default:
+            the dataset's own).
+        block: episodes run together (results do not depend on it).
+    """
+    config = make_config(data.manifest["spec"]["config"])
+    if prior is not None:
+        config = dataclasses.replace(config, driver_distribution=prior)
+    scenario = Scenario(config)
+    rows = [data.episode(int(i)) for i in episodes]
+    shape = (len(rows), max(len(r["obs"]) for r in rows), horizon)
+    has_variance = hasattr(make(scenario), "variance")
+    out = PredictorScores(np.zeros(shape), np.zeros(shape) if has_variance else None, np.zeros(shape, bool))
+    for start in tqdm(range(0, len(rows), block), disable=not progress, desc=desc, leave=False):
+        _score_block(make(scenario), scenario, rows[start : start + block], horizon, out, start)
+    return out
+
+
+def _score_block(predictor, scenario: Scenario, rows, horizon: int, out: PredictorScores, first: int) -> None:
+    n = len(rows)
+    lengths = np.array([len(r["obs"]) for r in rows])
+    obs = np.zeros((n, lengths.max(), 6))
+    plans = np.zeros((n, lengths.max() + horizon))
+    for e, r in enumerate(rows):
+        obs[e, : lengths[e]] = r["obs"]
+        obs[e, lengths[e] :] = r["obs"][-1]  # past an episode's end: its targets are masked
+        plans[e, : lengths[e]] = np.nan_to_num(r["u1"])
+    k = np.arange(1, horizon + 1)
+    k_dt = scenario.config.dt * k
+    for t in range(lengths.max() - 1):
+        # An ended episode's slot restarts at each step, so that the padding is never evidence.
+        predictor.reset(obs[:, t], (t == 0) | (t >= lengths - 1))
+        predictor.update(obs[:, t])
+        z2, _ = predictor.predict(obs[:, t], plans[:, t : t + horizon])
+        live = np.flatnonzero(t < lengths - 1)
+        rows_ = first + live
+        out.mean[rows_, t] = (z2 - (obs[:, t, 3:4] + k_dt * obs[:, t, 4:5]))[live]
+        if out.variance is not None:
+            out.variance[rows_, t] = predictor.variance[live]
+        out.mask[rows_, t] = (t + k)[None, :] < lengths[live, None]
 
 
 def bayes_floor(
@@ -44,65 +105,14 @@ def bayes_floor(
     horizon: int,
     config: PosteriorConfig | None = None,
     prior: DriverDistribution | None = None,
-    seed: int = 0,
     block: int = 50,
     progress: bool = True,
-) -> FloorTargets:
-    """The Bayes-optimal predictions for ``data``'s ``episodes`` over ``horizon`` steps.
-
-    Args:
-        config: how the posterior is sampled.
-        prior: the style distribution the predictor assumes (default: the dataset's own).
-        seed: with each episode's index, seeds its particles (independent of the batching).
-        block: episodes whose posteriors are sampled together.
-    """
-    scenario = Scenario(make_config(data.manifest["spec"]["config"]))
-    prior = prior or scenario.config.driver_distribution
-    rows = [data.episode(int(i)) for i in episodes]
-    t_max = max(len(r["obs"]) for r in rows)
-    out = FloorTargets(
-        *(np.zeros((len(rows), t_max, horizon)) for _ in range(2)), np.zeros((len(rows), t_max, horizon), bool)
-    )
-    for start in tqdm(range(0, len(rows), block), disable=not progress, desc="Bayes floor", leave=False):
-        part = slice(start, start + block)
-        _floor_block(scenario, prior, rows[part], episodes[part], horizon, config, seed, out, part)
-    return out
-
-
-def _floor_block(scenario, prior, rows, episodes, horizon, config, seed, out: FloorTargets, part: slice) -> None:
-    n = len(rows)
-    lengths = np.array([len(r["obs"]) for r in rows])
-    t_max = lengths.max()
-    obs = np.zeros((n, t_max + horizon, 6))
-    u1, u2 = np.zeros((n, t_max + horizon)), np.zeros((n, t_max + horizon))
-    for e, r in enumerate(rows):
-        obs[e, : lengths[e]] = r["obs"]
-        obs[e, lengths[e] :] = r["obs"][-1]  # past the end: targets are masked
-        u1[e, : lengths[e]], u2[e, : lengths[e]] = np.nan_to_num(r["u1"]), np.nan_to_num(r["u2"])
-    posterior = DriverPosterior(DriverModel.for_hdv(scenario.config), prior, n, config)
-    posterior.reset(np.ones(n, bool), [(seed, int(i)) for i in episodes])
-    k_dt = scenario.config.dt * np.arange(1, horizon + 1)
-    kk = np.arange(1, horizon + 1)
-    for t in range(t_max - 1):
-        if t:  # the HDV's action of step t-1, from the state it saw then
-            prev = obs[:, t - 1]
-            posterior.observe(prev[:, 3], prev[:, 4], prev[:, 0], prev[:, 1], u2[:, t - 1], t < lengths)
-        live = np.flatnonzero(t < lengths - 1)
-        z2, _ = _predict(scenario, posterior, obs, live, t, horizon)
-        cv = obs[live, t, 3:4] + k_dt * obs[live, t, 4:5]
-        rows_ = np.arange(part.start, part.start + n)[live]
-        out.mean[rows_, t] = z2.mean(axis=1) - cv
-        out.variance[rows_, t] = z2.var(axis=1)
-        out.mask[rows_, t] = (t + kk)[None, :] < lengths[live, None]
-
-
-def _predict(scenario, posterior, obs, live, t, horizon):
-    """Each particle's HDV positions and speeds (m, K, H) of the episodes ``live`` from step ``t``,
-    the CAV at its recorded positions and speeds."""
-    cav = obs[live, t : t + horizon]  # (m, H, 6)
-    drivers = posterior.drivers(live)  # each (m, K)
-    return scenario.hdv_rollout(
-        obs[live, t, 3][:, None], obs[live, t, 4][:, None], cav[:, None, :, 0], cav[:, None, :, 1], drivers
+) -> PredictorScores:
+    """The Bayes-optimal predictions for ``data``'s ``episodes`` over ``horizon`` steps, with the
+    posterior's variance (``config``: how it is sampled, 256 particles by default)."""
+    config = config or PosteriorConfig()
+    return score_predictor(
+        lambda s: BayesPredictor(s, config), data, episodes, horizon, prior, block, progress, desc="Bayes floor"
     )
 
 
