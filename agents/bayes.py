@@ -40,6 +40,7 @@ class PosteriorConfig:
         ess_fraction: the effective sample size each tempering level keeps, as a fraction of K.
         moves: Metropolis moves after each resampling.
         max_levels: tempering levels per observation at most (then the rest is taken at once).
+        block: episodes updated together (memory grows with it; the answers do not depend on it).
     """
 
     particles: int = 256
@@ -47,6 +48,7 @@ class PosteriorConfig:
     ess_fraction: float = 0.5
     moves: int = 3
     max_levels: int = 100
+    block: int = 128
 
     def __post_init__(self) -> None:
         if not (isinstance(self.particles, int) and self.particles >= 2):
@@ -127,11 +129,12 @@ class DriverPosterior:
         thin = self.config.action_noise <= SURFACE_NOISE
         first = idx[interior & ~self._interior_seen[idx] & thin]
         self._interior_seen[idx[interior]] = True
-        if len(first):
-            self._onto_surface(first)
         rest = np.setdiff1d(idx, first)
-        if len(rest):
-            self._temper(rest)
+        # In blocks: the temporaries grow with episodes x particles x history, and the episodes
+        # are independent, so a block's answer does not depend on the others.
+        for part, update in ((first, self._onto_surface), (rest, self._temper)):
+            for start in range(0, len(part), self.config.block):
+                update(part[start : start + self.config.block])
 
     def _log_likelihoods(self, idx: np.ndarray, x: np.ndarray, last_only: bool = False) -> np.ndarray:
         """Per particle (len(idx), K): the log-likelihood of each episode's newest observation

@@ -16,7 +16,6 @@ import numpy as np
 
 from agents.bayes import DriverPosterior, PosteriorConfig
 from agents.env_view import EnvView
-from agents.irl import MaxEntIRL, OnlineIRL
 from agents.mpc_problem import MPCConfig
 from merge_env.config import MergeRampConfig
 from merge_env.scenario import Scenario
@@ -79,32 +78,6 @@ class OraclePredictor:
         return rollout_hdv(self._scenario, state, self._view.drivers(), plans)
 
 
-class IRLPredictor:
-    """The HDV driven by its online IRL estimate (moving horizon), rolled out against the plans.
-
-    Args:
-        scenario: the scenario the HDV lives in (its driver model and bounds).
-        window: steps of history behind each estimate.
-        newton_steps: Newton steps per update.
-    """
-
-    def __init__(self, scenario: Any, window: int = 20, newton_steps: int = 2):
-        self.scenario, self.window, self.newton_steps = scenario, window, newton_steps
-        self._irl = MaxEntIRL.for_hdv(scenario.config)
-        self.online = None
-
-    def reset(self, observations: np.ndarray, mask: np.ndarray) -> None:
-        if self.online is None or len(self.online.lam) != len(observations):
-            self.online = OnlineIRL(self._irl, len(observations), self.window, self.newton_steps)
-        self.online.reset(mask)
-
-    def update(self, observations: np.ndarray) -> None:
-        self.online.update(observations)
-
-    def predict(self, observations: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return rollout_hdv(self.scenario, np.asarray(observations, float), self.online.drivers, plans)
-
-
 class BayesPredictor:
     """The Bayes-optimal prediction: the mean, over the posterior of the HDV driver's style given
     its actions so far (:class:`~agents.bayes.DriverPosterior`), of the HDV rolled out against the
@@ -118,6 +91,8 @@ class BayesPredictor:
         config: the posterior's sampling settings.
         seed: mixed into every episode's seed.
     """
+
+    reports_variance = True  # ``variance`` holds the last prediction's posterior variance
 
     def __init__(self, scenario: Scenario, config: PosteriorConfig | None = None, seed: int = 0):
         self.scenario, self.config, self.seed = scenario, config or PosteriorConfig(particles=64), seed
@@ -154,6 +129,21 @@ class BayesPredictor:
         z, v = z.reshape(n, k, h), v.reshape(n, k, h)
         self.variance = z.var(axis=1)  # of the positions: the prediction's own uncertainty, m^2
         return z.mean(axis=1), v.mean(axis=1)
+
+
+class IRLPredictor(BayesPredictor):
+    """The HDV driven by one estimate of its style, rolled out against the plans: the posterior
+    mean of ``(log10 w1, log10 w2, v_ref)`` given its actions so far (Bayesian IRL,
+    :class:`~agents.bayes.DriverPosterior`).  A point estimate, so cheaper and less exact than
+    :class:`BayesPredictor`, which averages the rollouts of the whole posterior.
+    """
+
+    reports_variance = False
+
+    def predict(self, observations: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        style = self.posterior.x.mean(axis=1, keepdims=True)  # (n, 1, 3)
+        drivers = np.stack([d[:, 0] for d in self.posterior.drivers_of(style)])
+        return rollout_hdv(self.scenario, np.asarray(observations, float), drivers, plans)
 
 
 def rollout_hdv(scenario: Any, states: np.ndarray, drivers: np.ndarray, plans: np.ndarray):

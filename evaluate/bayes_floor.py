@@ -68,7 +68,7 @@ def score_predictor(
     scenario = Scenario(config)
     rows = [data.episode(int(i)) for i in episodes]
     shape = (len(rows), max(len(r["obs"]) for r in rows), horizon)
-    has_variance = hasattr(make(scenario), "variance")
+    has_variance = getattr(make(scenario), "reports_variance", False)
     out = PredictorScores(np.zeros(shape), np.zeros(shape) if has_variance else None, np.zeros(shape, bool))
     for start in tqdm(range(0, len(rows), block), disable=not progress, desc=desc, leave=False):
         _score_block(make(scenario), scenario, rows[start : start + block], horizon, out, start)

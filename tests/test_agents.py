@@ -15,6 +15,7 @@ def test_registry_names_and_errors():
         "mpc-cv",
         "mpc-oracle",
         "mpc-irl",
+        "mpc-bayes",
         "irl-driver",
         "impc-ais-safe",
         "impc-ais-exploratory",
@@ -85,4 +86,4 @@ def test_mpc_irl_runs_an_episode():
     agent = load_agent("mpc-irl", env=env)
     record = run_episode(env, agent, seed=4)
     assert np.all((record.actions >= -3.0) & (record.actions <= 2.0)) and agent.fallbacks == 0
-    assert agent.predictor.online.drivers.shape == (4, 1)
+    assert agent.predictor.posterior.x.shape == (1, 64, 3)

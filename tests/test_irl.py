@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from agents.irl import MaxEntIRL, OnlineIRL, Transitions, driver_to_lam
+from agents.predictors import IRLPredictor
 from merge_env.config import default_config
+from train.irl import MaxEntIRL, Transitions, driver_to_lam
 from train.irl_recovery import observe_drivers
 
 IRL = MaxEntIRL.for_hdv(default_config())
@@ -82,18 +83,24 @@ def test_offline_irl_recovers_identifiable_drivers():
         assert np.mean(errors[ok, k] <= tolerance) >= 0.9
 
 
-def test_online_irl_improves_on_the_prior():
+def test_the_online_estimate_improves_on_the_prior():
     states, _valid, truth, scenario = observe_drivers(8, seed=3, steps=60)
-    online = OnlineIRL(IRL, 8, window=20)
-    online.reset(np.ones(8, bool))
-    prior = online.drivers.copy()
+    online = IRLPredictor(scenario)
+    online.reset(states[:, 0], np.ones(8, bool))
+    prior = _point(online)
     for t in range(40):
+        online.reset(states[:, t], np.zeros(8, bool))
         online.update(states[:, t])
     s = states[:, 40:60]
     args = (s[..., 3], s[..., 4], s[..., 0], s[..., 1])
     true = scenario.hdv.action(*args, *(x[:, None] for x in truth))
 
-    def rms(d):
-        return np.sqrt(np.mean((scenario.hdv.action(*args, *(x[:, None] for x in d)) - true) ** 2))
+    def rms(d):  # per driver; a driver whose actions sat at a bound stays unidentified, so the median
+        return np.sqrt(np.mean((scenario.hdv.action(*args, *(x[:, None] for x in d)) - true) ** 2, axis=1))
 
-    assert rms(online.drivers) < 0.5 * rms(prior)
+    assert np.median(rms(_point(online))) < 0.1 * np.median(rms(prior))
+
+
+def _point(predictor):
+    style = predictor.posterior.x.mean(axis=1, keepdims=True)
+    return np.stack([d[:, 0] for d in predictor.posterior.drivers_of(style)])

@@ -19,10 +19,10 @@ import time
 import numpy as np
 
 from agents import load_agent
-from agents.irl import MaxEntIRL, Transitions
 from merge_env.config import make_config
 from merge_env.scenario import Scenario
 from merge_env.vector_env import MergeRampVectorEnv
+from train.irl import MaxEntIRL, Transitions
 from train.jobs.files import write_json
 
 

@@ -1,4 +1,4 @@
-"""Maximum-entropy IRL of the human driver model (docs/specification.md, section 2), offline and online.
+"""Maximum-entropy IRL of the human driver model (docs/specification.md, section 2), offline.
 
 The driver's action distribution is ``p(u | theta) ∝ exp(-beta J(u))`` over its feasible interval,
 with ``J = w1 phi1 + w2 phi2 + w3 phi3`` and ``w3`` fixed.  ``beta`` is the driver's rationality:
@@ -225,54 +225,6 @@ class MaxEntIRL:
         at_bound = np.stack([_near(w1, W_BOUNDS), _near(w2, W_BOUNDS), _near(v_ref, V_REF_BOUNDS)], axis=1)
         identifiable = (stderr <= np.array(self.max_stderr)) & ~at_bound
         return Estimate(w1, w2, v_ref, beta, -nll / steps, stderr, identifiable)
-
-
-class OnlineIRL:
-    """Moving-horizon IRL (after Le & Malikopoulos): each step, a few Newton steps on the last
-    ``window`` observed steps, warm-started from the previous estimate; for n episodes at once.
-
-    Args:
-        irl: the estimator.
-        n: number of episodes tracked together.
-        window: G, steps of history used.
-        newton_steps: Newton steps per update.
-        block: episodes fitted together (memory grows with it, the answers do not depend on it).
-    """
-
-    def __init__(self, irl: MaxEntIRL, n: int, window: int = 20, newton_steps: int = 2, block: int = 256):
-        self.irl, self.window, self.newton_steps, self.block = irl, window, newton_steps, block
-        self._history = np.zeros((n, window + 1, 6))  # the last window + 1 states of each episode
-        self._count = np.zeros(n, int)
-        self.lam = irl.initial_lam(n)
-
-    def reset(self, mask: np.ndarray) -> None:
-        """Forget the episodes in ``mask`` (n,) and return them to the prior."""
-        self._count[mask] = 0
-        self.lam[mask] = self.irl.initial_lam(int(np.sum(mask)))
-
-    def update(self, states: np.ndarray) -> None:
-        """Add the states ``y_t`` (n, 6) just observed and refine the estimates."""
-        self._history = np.concatenate([self._history[:, 1:], np.asarray(states, float)[:, None]], axis=1)
-        self._count += 1
-        filled = np.arange(self.window + 1)[None, :] >= self.window + 1 - self._count[:, None]
-        t = Transitions.from_states(self._history, filled)
-        ready = np.flatnonzero(self.irl.informative(t).any(axis=1))
-        if not len(ready):
-            return
-        # In blocks: the quadrature's temporaries grow with the episodes fitted at once, and the
-        # episodes are independent, so a block's answer does not depend on the others.
-        for start in range(0, len(ready), self.block):
-            rows = ready[start : start + self.block]
-            sub, lam = t.take(rows), self.lam[rows]
-            for _ in range(self.newton_steps):
-                lam = self.irl.newton_step(lam, sub)[0]
-            self.lam[rows] = lam
-
-    @property
-    def drivers(self) -> np.ndarray:
-        """Current estimates ``(w1, w2, w3, v_ref)`` (4, n)."""
-        w1, w2, v_ref, _ = lam_to_driver(self.lam)
-        return np.stack([w1, w2, np.full_like(w1, self.irl.w3), v_ref])
 
 
 def driver_to_lam(w1, w2, v_ref, beta=1.0) -> np.ndarray:
