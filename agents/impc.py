@@ -19,8 +19,8 @@ class IterativeMPCAgent(Agent):
     call per iteration, so the ``batched`` solver handles a whole vector env at once.  An
     iteration whose prediction equals the previous one's is skipped, since its problem is the
     one just solved (so ``cv``, which ignores the plan, solves once whatever ``j_max``).  A failed
-    solve applies the braking fallback; :attr:`last_info` reports it per call and
-    :attr:`fallbacks` counts them.
+    solve applies the braking fallback; :attr:`last_info` reports it per call (with the plans
+    made, (N, H)) and :attr:`fallbacks` counts them.
 
     Args:
         config: the scenario.
@@ -74,7 +74,12 @@ class IterativeMPCAgent(Agent):
             self.solves += int(todo.sum())
         self._previous = plans
         self.fallbacks += int(failed.sum())
-        self.last_info = {"solver_failed": failed, "objective": objective, "fallbacks_total": self.fallbacks}
+        self.last_info = {
+            "solver_failed": failed,
+            "objective": objective,
+            "fallbacks_total": self.fallbacks,
+            "plans": plans,
+        }
         return plans[:, 0].copy()
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):

@@ -102,10 +102,13 @@ def per_step_band(sq: np.ndarray, mask: np.ndarray, resamples: int = 500, seed: 
     m = mask.astype(float)
     num, den = (sq * m).sum(2), m.sum(2)  # (E, T)
     draws = np.random.default_rng(seed).integers(0, len(m), (resamples, len(m)))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        boot = np.sqrt(num[draws].sum(1) / den[draws].sum(1))  # (resamples, T)
-        rmse_t = np.sqrt(num.sum(0) / den.sum(0))
-    return {"rmse": rmse_t, "low": np.nanpercentile(boot, 2.5, axis=0), "high": np.nanpercentile(boot, 97.5, axis=0)}
+    seen = den.sum(0) > 0
+    out = {key: np.full(m.shape[1], np.nan) for key in ("rmse", "low", "high")}
+    with np.errstate(invalid="ignore", divide="ignore"):  # a resample may miss a late step
+        boot = np.sqrt(num[draws][:, :, seen].sum(1) / den[draws][:, :, seen].sum(1))
+    out["rmse"][seen] = np.sqrt(num.sum(0)[seen] / den.sum(0)[seen])
+    out["low"][seen], out["high"][seen] = np.nanpercentile(boot, [2.5, 97.5], axis=0)
+    return out
 
 
 def by_step_figure(error: np.ndarray, targets: np.ndarray, mask: np.ndarray, floor_band, title: str) -> Figure:
@@ -115,7 +118,8 @@ def by_step_figure(error: np.ndarray, targets: np.ndarray, mask: np.ndarray, flo
     FigureCanvasAgg(fig)
     ax = fig.subplots()
     m = mask.astype(float)
-    steps = np.flatnonzero(m.sum((0, 2)) >= 10 * mask.shape[2])  # steps with at least 10 predictions
+    count = m.sum((0, 2))
+    steps = np.flatnonzero(count >= min(10 * mask.shape[2], count.max()))  # 10 predictions or more
     for sq, label, style in ((error**2, "AIS model", "-"), (targets**2, "constant velocity", ":")):
         with np.errstate(invalid="ignore", divide="ignore"):
             curve = np.sqrt((sq * m).sum((0, 2)) / m.sum((0, 2)))

@@ -55,7 +55,19 @@ def test_dataset_contents(exploratory):
     np.testing.assert_allclose(ep["u1"][:-1], ep["obs"][1:, 2], rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(ep["u2"][:-1], ep["obs"][1:, 5], rtol=1e-6, atol=1e-6)
     assert data.episodes["driver"].shape == (12, 4) and data.episodes["cav_params"].shape == (12, 4)
-    assert set(data.as_torch()) == {"obs", "u1", "u2", "episode", "t"}
+    assert set(data.as_torch()) == {"obs", "u1", "u2", "plan", "episode", "t"}
+    # the exploratory CAV plans one step: its action, held over the horizon
+    np.testing.assert_array_equal(ep["plan"][:-1], np.repeat(ep["u1"][:-1, None], 10, axis=1))
+
+
+def test_the_safe_strategys_plans_are_recorded_and_begin_with_the_applied_action(tmp_path):
+    out = tmp_path / "safe"
+    generate(GenerationSpec("safe", 4, seed=3, chunk_size=4), out, progress=False)
+    data = load_dataset(out)
+    ep = data.episode(1)
+    assert ep["plan"].shape == (len(ep["obs"]), 10) and np.all(np.isnan(ep["plan"][-1]))
+    np.testing.assert_allclose(ep["plan"][:-1, 0], ep["u1"][:-1], atol=1e-9)  # within the speed bounds
+    assert not np.allclose(ep["plan"][:-1, 1:], ep["u1"][1:, None][: len(ep["u1"]) - 1])  # not the future
 
 
 def test_altered_truncated_and_foreign_files_are_refused(exploratory, tmp_path):

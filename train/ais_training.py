@@ -98,9 +98,25 @@ def episode_batch(data: Dataset, episodes: np.ndarray, config: AISConfig) -> Epi
         z2 = o[np.minimum(future, n - 1), 3]
         targets[e, :n] = np.where(valid, z2 - (o[:, 3:4] + config.dt * k * o[:, 4:5]), 0.0)
         mask[e, :n] = valid
-        plan_rows = np.minimum(np.arange(n)[:, None] + np.arange(config.action_dim), n - 1)
-        actions[e, :n] = u1[plan_rows]
+        actions[e, :n] = _decoder_actions(r, u1, config)
     return EpisodeBatch(*(torch.from_numpy(x) for x in (obs, actions, targets, mask)))
+
+
+def _decoder_actions(episode: dict, u1: np.ndarray, config: AISConfig) -> np.ndarray:
+    """(T, action_dim): the CAV's action at each step, or with ``condition_on_plan`` its plan.
+
+    The plan is the one the CAV made at that step (recorded from schema version 2 on).  Older
+    datasets have none, and their recorded future actions stand in, which carry the HDV's future
+    wherever the CAV reacted to it (docs/ais.md).
+    """
+    n = len(u1)
+    if config.condition_on_plan and "plan" in episode:
+        plan = np.nan_to_num(episode["plan"])
+        if plan.shape[1] < config.action_dim:
+            raise ValueError(f"the dataset's plans have {plan.shape[1]} steps; the model needs {config.action_dim}")
+        return plan[:, : config.action_dim]
+    rows = np.minimum(np.arange(n)[:, None] + np.arange(config.action_dim), n - 1)
+    return u1[rows]
 
 
 def fit_normalisation(model: AISModel, batch: EpisodeBatch) -> None:

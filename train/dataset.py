@@ -12,6 +12,8 @@ the same bytes.  Its arrays (``S`` step rows, ``E`` episodes):
 =================  ============  =============================================================
 ``obs``            (S, 6) f32    ``y_t`` for t = 0..T of each episode, its final state included
 ``u1``, ``u2``     (S,) f64      CAV and HDV accelerations applied at ``t`` (NaN on final rows)
+``plan``           (S, H) f64    the CAV's plan at ``t``, its first action applied (NaN on final
+                                 rows; schema version 2 on)
 ``episode``        (S,) i64      global episode index of the row
 ``t``              (S,) i32      step index within the episode
 ``offsets``        (E+1,) i64    row offsets of the chunk's episodes
@@ -36,9 +38,11 @@ from typing import Any
 import numpy as np
 
 FORMAT = "merge-ramp-dataset"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+READABLE_VERSIONS = (1, 2)  # version 1 lacks the plans
 MANIFEST = "manifest.json"
 STEP_KEYS = ("obs", "u1", "u2", "episode", "t")
+PLAN_KEY = "plan"  # (S, H): the CAV's plan at each step, from schema version 2
 EPISODE_KEYS = ("episode_index", "seed", "driver", "cav_params")
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
@@ -83,9 +87,9 @@ def read_manifest(path: str | Path) -> dict[str, Any]:
         raise DatasetError(f"{file}: unreadable manifest ({type(err).__name__})") from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         raise DatasetError(f"{file}: not a merge-ramp dataset manifest")
-    if manifest.get("schema_version") != SCHEMA_VERSION:
+    if manifest.get("schema_version") not in READABLE_VERSIONS:
         raise DatasetError(
-            f"{file}: schema version {manifest.get('schema_version')!r}; this code reads {SCHEMA_VERSION}"
+            f"{file}: schema version {manifest.get('schema_version')!r}; this code reads {list(READABLE_VERSIONS)}"
         )
     bad = [k for k, kind in MANIFEST_KEYS.items() if not isinstance(manifest.get(k), kind)]
     if bad:
@@ -117,7 +121,8 @@ def _check_shapes(path: Path, a: dict[str, np.ndarray]) -> None:
     if missing:
         raise DatasetError(f"{path}: missing arrays {missing}")
     s, e = len(a["obs"]), len(a["seed"])
-    bad = [k for k in STEP_KEYS if len(a[k]) != s] + [k for k in EPISODE_KEYS if len(a[k]) != e]
+    steps = STEP_KEYS + ((PLAN_KEY,) if PLAN_KEY in a else ())
+    bad = [k for k in steps if len(a[k]) != s] + [k for k in EPISODE_KEYS if len(a[k]) != e]
     if a["obs"].shape[1:] != (6,) or bad or a["offsets"].shape != (e + 1,) or a["offsets"][-1] != s:
         raise DatasetError(f"{path}: inconsistent array shapes {sorted(set(bad) | {'obs', 'offsets'})}")
 
@@ -167,8 +172,9 @@ def load_dataset(path: str | Path, allow_partial: bool = False) -> Dataset:
     parts = [read_chunk(path / name, chunks[name]) for name in expected if name in chunks]
     if not parts:
         raise DatasetError(f"{path}: no finished chunks")
-    steps = {k: np.concatenate([p[k] for p in parts]) for k in STEP_KEYS}
-    episode_keys = [k for k in parts[0] if k not in STEP_KEYS and k != "offsets"]
+    step_keys = STEP_KEYS + ((PLAN_KEY,) if all(PLAN_KEY in p for p in parts) else ())
+    steps = {k: np.concatenate([p[k] for p in parts]) for k in step_keys}
+    episode_keys = [k for k in parts[0] if k not in step_keys and k != "offsets"]
     episodes = {k: np.concatenate([p[k] for p in parts]) for k in episode_keys}
     lengths = np.concatenate([np.diff(p["offsets"]) for p in parts])
     return Dataset(manifest, steps, episodes, np.concatenate([[0], np.cumsum(lengths)]))

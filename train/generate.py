@@ -45,6 +45,7 @@ from train.jobs.outputs import OutputDir
 from train.rollouts import RolloutHooks, run_vectorised
 
 STRATEGIES = ("safe", "exploratory")
+PLAN_STEPS = 10  # the safe strategy's MPC horizon: the width of the recorded plans
 DEFAULT_SEED = 1_000_000  # far from the benchmark's seeds 0..4999, so no episode is in both
 
 
@@ -173,13 +174,15 @@ CAV_PARAMS = {"safe": ["rho", "j_max"], "exploratory": ["w1", "w2", "w3", "v_ref
 class _Recorder(RolloutHooks):
     """Keeps each episode's rows; sets the exploratory CAV's weights as its episodes begin."""
 
-    def __init__(self, n: int, cav_drivers: np.ndarray | None):
+    def __init__(self, n: int, cav_drivers: np.ndarray | None, horizon: int):
         self.rows: list[list[tuple]] = [[] for _ in range(n)]
+        self.horizon, self.agent = horizon, None
         self.final: list[np.ndarray | None] = [None] * n
         self.drivers = np.zeros((n, 4))
         self.cav_drivers = cav_drivers
 
     def on_start(self, agent, slots, owner) -> None:
+        self.agent = agent
         if self.cav_drivers is not None:
             mask = np.zeros(len(owner), bool)
             mask[slots] = True
@@ -187,10 +190,13 @@ class _Recorder(RolloutHooks):
 
     def on_step(self, owner, observations, info) -> None:
         state, driver = info["state"], info["driver"]
+        # The MPC's plan; an IRL-driver CAV plans one step, its action held.
+        plans = getattr(self.agent, "last_info", {}).get("plans")
         for i in np.flatnonzero(owner >= 0):
             if not self.rows[owner[i]]:
                 self.drivers[owner[i]] = [driver[k][i] for k in ("w1", "w2", "w3", "v_ref")]
-            self.rows[owner[i]].append((observations[i], state[i, 2], state[i, 5]))
+            plan = plans[i] if plans is not None else np.full(self.horizon, state[i, 2])
+            self.rows[owner[i]].append((observations[i], state[i, 2], state[i, 5], plan))
             self.final[owner[i]] = state[i]
 
 
@@ -204,12 +210,12 @@ def make_chunk(spec: GenerationSpec, index: int) -> dict[str, np.ndarray]:
         name, options = "irl-driver", {}
     else:
         cav = None
-        name, options = "mpc-irl", {"rho": spec.rho}
+        name, options = "mpc-irl", {"rho": spec.rho, "horizon": PLAN_STEPS}
 
     def make_agent(env):
         return load_agent(name, env=env, **options)
 
-    recorder = _Recorder(len(seeds), cav)
+    recorder = _Recorder(len(seeds), cav, PLAN_STEPS)
     metrics = run_vectorised(make_agent, seeds, config, n_envs=len(seeds), progress=False, hooks=recorder)
     return _chunk_arrays(spec, episodes, seeds, recorder, metrics, cav)
 
@@ -220,10 +226,11 @@ def _exploratory_driver(config: MergeRampConfig, seed: int, episode: int) -> np.
 
 
 def _chunk_arrays(spec, episodes, seeds, recorder: _Recorder, metrics, cav) -> dict[str, np.ndarray]:
-    obs, u1, u2, ep, t, lengths = [], [], [], [], [], []
+    obs, u1, u2, plan, ep, t, lengths = [], [], [], [], [], [], []
     for k, e in enumerate(episodes):
         rows = recorder.rows[k]
         obs += [r[0] for r in rows] + [recorder.final[k].astype(np.float32)]
+        plan += [r[3] for r in rows] + [np.full(PLAN_STEPS, np.nan)]
         u1 += [r[1] for r in rows] + [np.nan]
         u2 += [r[2] for r in rows] + [np.nan]
         ep += [e] * (len(rows) + 1)
@@ -234,6 +241,7 @@ def _chunk_arrays(spec, episodes, seeds, recorder: _Recorder, metrics, cav) -> d
         "obs": np.array(obs, np.float32),
         "u1": np.array(u1),
         "u2": np.array(u2),
+        "plan": np.array(plan, np.float64).reshape(-1, PLAN_STEPS),
         "episode": np.array(ep, np.int64),
         "t": np.array(t, np.int32),
         "offsets": np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
