@@ -22,6 +22,7 @@ from agents.mpc_problem import RHO_RANGE
 from agents.shipped import AIS_MODELS
 from evaluate.benchmark import benchmark
 from evaluate.closed_loop import closed_loop
+from evaluate.falsify import falsify
 from evaluate.plots import episode_figure
 from evaluate.report import markdown_table
 from merge_env import __version__
@@ -531,6 +532,40 @@ def _add_closed_loop(sub) -> None:
     c.set_defaults(run=_closed_loop)
 
 
+def _falsify(args: argparse.Namespace) -> int:
+    if args.json:
+        check_output_file(args.json, "--json")
+    s = falsify(args.agent, args.rho, args.budget, args.seed, args.out, population=args.population)
+    for name, label in (("cma", "CMA-ES"), ("random", "random sampling")):
+        r = s[name]
+        first = r["episodes_to_first_unsafe"]
+        print(
+            f"{label:16s} smallest min_conflict_distance {r['best_distance']:.3f} m; {r['unsafe_found']} unsafe "
+            f"episodes of {args.budget}; first unsafe after {first if first else 'none within the budget'}"
+        )
+    w = s["worst"][0]
+    print(
+        f"worst episode: reset(options={w['options']}) -> {w['metrics']['min_conflict_distance']:.3f} m, "
+        f"{w['metrics']['order']}"
+    )
+    print(f"summary.json, evaluations.json, progress.png and worst_episode.png in {args.out}/")
+    if args.json:
+        write_json(args.json, s)
+    return 0
+
+
+def _add_falsify(sub) -> None:
+    f = sub.add_parser("falsify", help="search the benchmark's initial states and drivers for an agent's worst episode")
+    f.add_argument("--agent", required=True, choices=available_agents(), metavar="AGENT", help="a registered agent")
+    f.add_argument("--rho", type=rho_value, help="an MPC agent's " + RHO_HELP + " (default: 1.0)")
+    f.add_argument("--budget", type=positive_int, default=2000, help="episodes the search may run (default: 2000)")
+    f.add_argument("--population", type=positive_int, default=32, help="episodes a CMA-ES generation (default: 32)")
+    f.add_argument("--seed", type=non_negative_int, default=0, help="the search's seed (default: 0)")
+    f.add_argument("--out", default="falsify", help="output directory; a rerun resumes it (default: falsify)")
+    f.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
+    f.set_defaults(run=_falsify)
+
+
 # -- NGSIM ---------------------------------------------------------------------------------------
 def _ngsim(args: argparse.Namespace) -> int:
     from evaluate.ngsim_validation import validate_ngsim  # torch
@@ -605,7 +640,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"merge-ramp {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for add in (_add_simulate, _add_generate, _add_ais, _add_sb3, _add_benchmark, _add_closed_loop, _add_ngsim):
+    for add in (
+        _add_simulate,
+        _add_generate,
+        _add_ais,
+        _add_sb3,
+        _add_benchmark,
+        _add_closed_loop,
+        _add_falsify,
+        _add_ngsim,
+    ):
         add(sub)
     return parser
 

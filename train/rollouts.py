@@ -88,6 +88,7 @@ def run_vectorised(
     n_envs: int = 256,
     progress: bool = True,
     hooks: RolloutHooks | None = None,
+    options: Sequence[dict] | None = None,
 ) -> list[dict[str, Any]]:
     """Episode metrics for ``seeds`` (in that order), ``n_envs`` episodes stepped together.
 
@@ -95,6 +96,7 @@ def run_vectorised(
     observations each step, with ``episode_start`` set for the slots that began a new episode.
     Slots left without a seed at the end keep running a spare episode whose result is dropped
     (the batch keeps its shape).  The schedule depends only on ``seeds`` and ``n_envs``.
+    ``options``, one per seed, are each episode's reset options (``"state"`` and ``"driver"``).
     """
     seeds = [int(s) for s in seeds]
     hooks = hooks or RolloutHooks()
@@ -103,7 +105,7 @@ def run_vectorised(
     agent = make_agent(env)
     owner = np.arange(n)  # index into seeds of each slot's episode (-1: spare)
     next_seed = n
-    obs, _ = env.reset(seed=seeds[:n])
+    obs, _ = env.reset(seed=seeds[:n], options=_slot_options(options, owner))
     start = np.ones(n, bool)
     hooks.on_start(agent, np.arange(n), owner)
     results: list[dict[str, Any] | None] = [None] * len(seeds)
@@ -124,9 +126,23 @@ def run_vectorised(
                     bar.update()
                 owner[i], next_seed = (next_seed, next_seed + 1) if next_seed < len(seeds) else (-1, next_seed)
                 reseed[i] = seeds[owner[i]] if owner[i] >= 0 else 0
-            obs, _ = env.reset(seed=reseed, options={"reset_mask": done})
+            obs, _ = env.reset(seed=reseed, options={"reset_mask": done, **_slot_options(options, owner)})
             hooks.on_start(agent, np.flatnonzero(done), owner)
     return results  # type: ignore[return-value]
+
+
+def _slot_options(options: Sequence[dict] | None, owner: np.ndarray) -> dict:
+    """Batched reset options, one row per slot, from each slot's episode's own (spare slots
+    replay the first episode's; rows of slots not being reset are ignored)."""
+    if options is None:
+        return {}
+    chosen = [options[max(o, 0)] for o in owner]
+    out: dict[str, Any] = {}
+    if any("state" in o for o in chosen):
+        out["state"] = np.array([o["state"] for o in chosen], float)
+    if any("driver" in o for o in chosen):
+        out["driver"] = {k: np.array([o["driver"][k] for o in chosen], float) for k in chosen[0]["driver"]}
+    return out
 
 
 def run_sequential(
