@@ -26,10 +26,11 @@ def evaluate_ais(
     floor: bool = True,
     particles: int = 256,
     progress: bool = True,
+    split: str = "auto",
 ) -> dict[str, Any]:
     """How well ``model_ref`` (a checkpoint path or a shipped name) predicts the HDV on
-    ``dataset``'s held-out episodes: its test split if the model was trained on this dataset,
-    else every episode.
+    ``dataset``'s held-out episodes: with ``split="auto"`` its test split if the model was trained
+    on this dataset, else every episode; ``"test"`` or ``"all"`` choose.
 
     Returns the RMSE (m) over all targets, per horizon step, per episode step and without the
     predictions made at ``t = 0``; ``metrics``: RMSE, ADE, FDE and the miss rate at 2 m of the
@@ -43,13 +44,17 @@ def evaluate_ais(
     model, meta = load_checkpoint(path)
     data = load_dataset(dataset)
     same = meta["extra"].get("dataset_fingerprint") == fingerprint(data.manifest)
-    episodes = split_indices(data, "test" if same else "all")
+    if split not in ("auto", "test", "all"):
+        raise ValueError(f"split must be auto, test or all, got {split!r}")
+    chosen = ("test" if same else "all") if split == "auto" else split
+    episodes = split_indices(data, chosen)
     batch = episode_batch(data, episodes, model.config)
     out = {
         "model": str(path),
         "preset": meta["preset"],
         "dataset": str(dataset),
-        "split": "test" if same else "all (not the training dataset)",
+        "split": chosen if same or chosen == "test" else "all (not the training dataset)",
+        "training_data": same,
         "episodes": len(episodes),
         **rmse(model, batch),
     }

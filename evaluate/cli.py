@@ -297,7 +297,9 @@ def _evaluate_ais(args: argparse.Namespace) -> int:
     figure = check_output_file(args.figure or Path(args.out) / f"{name}_on_{Path(args.dataset).name}.png", "--figure")
     if args.json:
         check_output_file(args.json, "--json")
-    r = evaluate_ais(args.model, args.dataset, figure, floor=not args.no_floor, particles=args.particles)
+    r = evaluate_ais(
+        args.model, args.dataset, figure, floor=not args.no_floor, particles=args.particles, split=args.split
+    )
     print(f"{r['model']} ({r['preset']}) on {r['dataset']}, {r['split']}: {r['episodes']} episodes")
     for name, m in r["metrics"].items():
         print(
@@ -366,6 +368,13 @@ def _add_ais(sub) -> None:
     ev.add_argument("--out", default="ais-eval", help="directory of the Fig. 3-style figure (default: ais-eval)")
     ev.add_argument("--figure", help="figure path instead")
     ev.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    ev.add_argument(
+        "--split",
+        choices=["auto", "test", "all"],
+        default="auto",
+        help="episodes scored: auto (the test split of the model's own training data, else all), test "
+        "(episode_index %% 10 == 8) or all (default: auto)",
+    )
     ev.add_argument("--no-floor", action="store_true", help="skip the Bayes floor (about a minute per 200 episodes)")
     ev.add_argument(
         "--particles",
