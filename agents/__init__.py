@@ -2,7 +2,15 @@
 
 from agents.base import Agent
 from agents.baselines import ConstantSpeedAgent, IDMAgent, IDMParams
-from agents.registry import AgentSpec, agent_spec, available_agents, benchmark_agents, load_agent, register_agent
+from agents.registry import (
+    AgentSpec,
+    agent_spec,
+    available_agents,
+    benchmark_agents,
+    load_agent,
+    register_agent,
+    unregister_agent,
+)
 
 __all__ = [
     "Agent",
@@ -15,4 +23,5 @@ __all__ = [
     "benchmark_agents",
     "load_agent",
     "register_agent",
+    "unregister_agent",
 ]

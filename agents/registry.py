@@ -63,6 +63,12 @@ def register_agent(name: str, factory: Callable[..., Agent], description: str = 
     return spec
 
 
+def unregister_agent(name: str) -> None:
+    """Remove ``name`` from the registry (an agent registered for an experiment or a test)."""
+    agent_spec(name)
+    del _REGISTRY[name]
+
+
 def available_agents() -> list[str]:
     """Names accepted by :func:`load_agent`, sorted."""
     return sorted(_REGISTRY)

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from agents import Agent, register_agent
+from agents import Agent, register_agent, unregister_agent
 from agents.env_view import config_of
 from evaluate.falsify import falsify
 
@@ -24,14 +24,20 @@ class PlantedCorner(Agent):
         return -3.0 + 5.0 * boldness
 
 
-register_agent(
-    "planted-corner", lambda env=None, config=None: PlantedCorner(config_of(env, config)), in_benchmark=False
-)
+def _planted(env=None, config=None):
+    return PlantedCorner(config_of(env, config))
+
+
+@pytest.fixture
+def planted():
+    register_agent("planted-corner", _planted, in_benchmark=False)
+    yield "planted-corner"
+    unregister_agent("planted-corner")
 
 
 @pytest.mark.slow
-def test_the_falsifier_finds_the_planted_corner_and_random_sampling_does_worse(tmp_path):
-    s = falsify("planted-corner", budget=480, seed=3, out=tmp_path / "a", population=24, progress=False)
+def test_the_falsifier_finds_the_planted_corner_and_random_sampling_does_worse(tmp_path, planted):
+    s = falsify(planted, budget=480, seed=3, out=tmp_path / "a", population=24, progress=False)
     _, _, z2, v2 = s["worst"][0]["options"]["state"]
     assert s["worst"][0]["metrics"]["unsafe"] and z2 < 5.0 and v2 > 11.5
     assert s["cma"]["unsafe_found"] > 3 * max(s["random"]["unsafe_found"], 1)
