@@ -220,21 +220,19 @@ class DriverPosterior:
         idx, x, logw = idx[found], x[found], logw[found]
         if not len(idx):
             return
-        w = np.exp(logw - logw.max(axis=1, keepdims=True))
-        cdf = np.cumsum(w / w.sum(axis=1, keepdims=True), axis=1)
-        for row, i in enumerate(idx):
-            positions = (self._rngs[i].random() + np.arange(k)) / k
-            self.x[i] = x[row, np.minimum(np.searchsorted(cdf[row], positions), m - 1)]
+        self._resample(idx, logw, x)
         self._metropolis(idx)
 
-    def _resample(self, idx: np.ndarray, logw: np.ndarray) -> None:
-        """Systematic resampling of the episodes ``idx`` by ``logw`` (m, K)."""
+    def _resample(self, idx: np.ndarray, logw: np.ndarray, pool: np.ndarray | None = None) -> None:
+        """Systematic resampling: K particles for each episode of ``idx`` from its ``pool`` of
+        candidates (m, M, 3; default its own particles) by their log-weights ``logw`` (m, M)."""
         k = self.config.particles
+        pool = self.x[idx] if pool is None else pool
         w = np.exp(logw - logw.max(axis=1, keepdims=True))
         cdf = np.cumsum(w / w.sum(axis=1, keepdims=True), axis=1)
         for row, i in enumerate(idx):
             positions = (self._rngs[i].random() + np.arange(k)) / k
-            self.x[i] = self.x[i, np.minimum(np.searchsorted(cdf[row], positions), k - 1)]
+            self.x[i] = pool[row, np.minimum(np.searchsorted(cdf[row], positions), pool.shape[1] - 1)]
 
     def _metropolis(self, idx: np.ndarray) -> None:
         """Random-walk Metropolis moves of the episodes ``idx``, the target every observation so far.
