@@ -149,16 +149,15 @@ def test_vector_env_steps_or_refuses_on_any_action(actions):
             venv.step(actions)
 
 
-CHEAP_AGENTS = ["idm", "constant-speed", "irl-driver", "mpc-cv", "ppo", "sac"]
-
-
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
-    st.sampled_from(CHEAP_AGENTS),
+    st.sampled_from(available_agents()),
     hnp.arrays(np.float64, st.tuples(st.integers(1, 4), st.just(6)), elements=any_float | st.floats(-2e6, 2e6)),
 )
 def test_every_agent_acts_within_bounds_or_refuses(name, observations):
-    agent = load_agent(name)
+    env = MergeRampVectorEnv(len(observations))  # the oracle reads it; the others plan with its config
+    env.reset(seed=0)
+    agent = load_agent(name, env=env)
     if not np.all(np.isfinite(observations)):
         with pytest.raises(ValueError, match="observation must be finite"):
             agent.predict(observations)
