@@ -172,7 +172,7 @@ _register_mpc(
 _register_mpc(
     "impc-ais-exploratory", "ais", 3, "the same with the model of the exploratory dataset", model="exploratory"
 )
-_register_mpc("mpc-irl", "irl", 3, "iterative MPC against an online IRL estimate of the HDV (the safe strategy)")
+_register_mpc("mpc-irl", "irl", 3, "iterative MPC against a point estimate of the HDV driver's style (safe strategy)")
 _register_mpc(
     "mpc-bayes",
     "bayes",
