@@ -7,6 +7,7 @@ import numpy as np
 from agents.base import Agent
 from agents.mpc_problem import MPCConfig
 from agents.predictors import Predictor
+from agents.shield import SafetyShield
 from merge_env.config import MergeRampConfig
 
 
@@ -29,16 +30,26 @@ class IterativeMPCAgent(Agent):
         solver: a solver built for ``mpc`` (see :func:`agents.solvers.make_solver`).
         j_max: iterations of predict-then-solve per step (>= 1).
         batch_solver: the solver for batches of more than one observation (default ``solver``).
+        shield: a :class:`~agents.shield.SafetyShield` that replaces an action starting no plan
+            it verifies safe (None: the paper's MPC).
     """
 
     def __init__(
-        self, config: MergeRampConfig, predictor: Predictor, mpc: MPCConfig, solver, j_max: int = 1, batch_solver=None
+        self,
+        config: MergeRampConfig,
+        predictor: Predictor,
+        mpc: MPCConfig,
+        solver,
+        j_max: int = 1,
+        batch_solver=None,
+        shield: SafetyShield | None = None,
     ):
         super().__init__(config)
         if not (isinstance(j_max, int) and j_max >= 1):
             raise ValueError(f"j_max must be an integer >= 1, got {j_max!r}")
         self.mpc, self.predictor, self.solver, self.j_max = mpc, predictor, solver, j_max
         self.batch_solver = solver if batch_solver is None else batch_solver
+        self.shield = shield
         self._previous = np.zeros((0, mpc.horizon))  # each slot's last plan (zeros: none yet)
         self.fallbacks = 0
         self.solves = 0
@@ -80,7 +91,12 @@ class IterativeMPCAgent(Agent):
             "fallbacks_total": self.fallbacks,
             "plans": plans,
         }
-        return plans[:, 0].copy()
+        if self.shield is None:
+            return plans[:, 0].copy()
+        self.shield.observe(observations, episode_start)
+        actions = self.shield.filter(observations, plans)
+        self.last_info.update(self.shield.last_info)
+        return actions
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
         """SB3's protocol; without ``episode_start``, a call continues the episodes already seen."""

@@ -19,8 +19,10 @@ from agents.irl_driver import IRLDriverAgent
 from agents.mpc_problem import MPCConfig
 from agents.predictors import make_predictor
 from agents.sb3_policy import load_sb3_agent
+from agents.shield import PosteriorDrivers, SafetyShield, ShieldConfig, TrueDriver
 from agents.shipped import load_ais, sb3_policy_dir
 from agents.solvers import make_solver
+from merge_env.scenario import Scenario
 
 
 @dataclass(frozen=True)
@@ -31,7 +33,8 @@ class AgentSpec:
         name: the name ``load_agent`` takes.
         factory: ``factory(env=None, config=None, **options) -> Agent``.
         description: one line for listings.
-        takes_rho: an MPC agent: it takes ``rho`` (s), ``horizon`` (steps), ``solver`` and ``j_max``.
+        takes_rho: an MPC agent: it takes ``rho`` (s), ``horizon`` (steps), ``solver``, ``j_max``
+            and ``shield`` (True or a :class:`~agents.shield.ShieldConfig`: the safety shield).
         takes_model: it takes ``model=`` (a shipped AIS model name or a checkpoint path).
         takes_path: it takes ``path=`` (a trained policy directory).
         privileged: it reads the env's true state and driver, so it needs ``env=``.
@@ -111,7 +114,7 @@ def _irl_driver(env=None, config=None, seed: int | None = None) -> Agent:
     return IRLDriverAgent(config_of(env, config), seed=seed)
 
 
-def _mpc(predictor: str, default_j_max: int, default_model: str | None = None):
+def _mpc(predictor: str, default_j_max: int, default_model: str | None = None, default_shield: bool = False):
     def factory(
         env=None,
         config=None,
@@ -119,6 +122,7 @@ def _mpc(predictor: str, default_j_max: int, default_model: str | None = None):
         solver: str = "auto",
         j_max: int = default_j_max,
         model: str | None = default_model,
+        shield: bool | ShieldConfig = default_shield,
         **mpc,
     ) -> Agent:
         if model is not None and predictor != "ais":
@@ -129,18 +133,27 @@ def _mpc(predictor: str, default_j_max: int, default_model: str | None = None):
             mpc.setdefault("horizon", ais.config.horizon)
         mpc_cfg = MPCConfig.from_env(scenario, rho=rho, **mpc)
         hdv = make_predictor(predictor, env, scenario, mpc_cfg, ais)
-        if solver == "auto":  # SQP for one episode, the batched solver for a batch of them
-            return IterativeMPCAgent(
-                scenario,
-                hdv,
-                mpc_cfg,
-                make_solver("sqp", mpc_cfg),
-                j_max=j_max,
-                batch_solver=make_solver("batched", mpc_cfg),
-            )
-        return IterativeMPCAgent(scenario, hdv, mpc_cfg, make_solver(solver, mpc_cfg), j_max=j_max)
+        # SQP for one episode, the batched solver for a batch of them
+        one = make_solver("sqp" if solver == "auto" else solver, mpc_cfg)
+        batch = make_solver("batched", mpc_cfg) if solver == "auto" else one
+        guard = _shield(shield, predictor, env, scenario)
+        return IterativeMPCAgent(scenario, hdv, mpc_cfg, one, j_max=j_max, batch_solver=batch, shield=guard)
 
     return factory
+
+
+def _shield(option: bool | ShieldConfig, predictor: str, env, scenario) -> SafetyShield | None:
+    """The safety shield an MPC agent's ``shield=`` asks for: the oracle verifies against the true
+    driver, the others against particles of the posterior over the driver's style."""
+    if option is False or option is None:
+        return None
+    if option is True:
+        option = ShieldConfig()
+    if not isinstance(option, ShieldConfig):
+        raise ValueError(f"shield must be True, False or a ShieldConfig, got {option!r}")
+    equations = Scenario(scenario)
+    hypotheses = TrueDriver(env) if predictor == "oracle" else PosteriorDrivers(equations, option.posterior)
+    return SafetyShield(equations, hypotheses, option)
 
 
 def _sb3(name: str):
@@ -154,15 +167,17 @@ def _sb3(name: str):
 def _register_mpc(
     name: str, predictor: str, j_max: int, description: str, model: str | None = None, **flags: Any
 ) -> None:
-    register_agent(
-        name,
-        _mpc(predictor, j_max, model),
-        description,
-        takes_rho=True,
-        takes_model=predictor == "ais",
-        default_model=model,
-        **flags,
-    )
+    """Register the MPC agent ``name`` and, as ``name-shielded``, the same with the safety shield."""
+    for suffix, shield in (("", False), ("-shielded", True)):
+        register_agent(
+            name + suffix,
+            _mpc(predictor, j_max, model, shield),
+            description + (", with the safety shield" if shield else ""),
+            takes_rho=True,
+            takes_model=predictor == "ais",
+            default_model=model,
+            **(flags | {"in_benchmark": False} if shield else flags),
+        )
 
 
 # Registration order is the benchmark's row order.

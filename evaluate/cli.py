@@ -74,6 +74,13 @@ def finite_float(text: str) -> float:
     return value
 
 
+def positive_float(text: str) -> float:
+    value = finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text}")
+    return value
+
+
 def rho_value(text: str) -> float:
     value = finite_float(text)
     if not RHO_RANGE[0] <= value <= RHO_RANGE[1]:
@@ -281,6 +288,8 @@ def _train_ais(args: argparse.Namespace) -> int:
         patience=args.patience,
         log_dir=args.tensorboard,
         horizon=args.horizon,
+        batch_size=args.batch_size,
+        minutes=args.minutes,
     )
     print(
         f"{args.preset} AIS model ({s['parameters']} parameters) on {s['strategy']} data: {s['epochs']} epochs in "
@@ -351,6 +360,10 @@ def _add_ais(sub) -> None:
         "--condition-on-plan",
         action="store_true",
         help="give the decoder the CAV's H planned actions instead of its first one",
+    )
+    tr.add_argument("--batch-size", type=positive_int, default=32, help="episodes per gradient step (default: 32)")
+    tr.add_argument(
+        "--minutes", type=positive_float, help="wall-clock budget; no epoch starts after it (default: no limit)"
     )
     tr.add_argument("--tensorboard", metavar="DIR", help="write TensorBoard logs to DIR (needs tensorboard)")
     tr.add_argument(

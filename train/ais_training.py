@@ -164,8 +164,10 @@ def train(
     seed: int = 0,
     log_dir: str | None = None,
     progress: bool = True,
+    minutes: float | None = None,
 ):
-    """Train a model of ``config`` on ``data``'s training split, early-stopped on validation RMSE.
+    """Train a model of ``config`` on ``data``'s training split, early-stopped on validation RMSE
+    (see :func:`fit` for the arguments).
 
     Returns:
         ``(model, history)``: the best model (by validation RMSE) and the per-epoch figures.
@@ -174,7 +176,7 @@ def train(
     model = AISModel(config)
     train_batch = episode_batch(data, split_indices(data, "train"), config)
     val_batch = episode_batch(data, split_indices(data, "validation"), config)
-    return fit(model, train_batch, val_batch, epochs, batch_size, lr, patience, seed, log_dir, progress)
+    return fit(model, train_batch, val_batch, epochs, batch_size, lr, patience, seed, log_dir, progress, minutes)
 
 
 def fit(
@@ -188,6 +190,7 @@ def fit(
     seed: int = 0,
     log_dir: str | None = None,
     progress: bool = True,
+    minutes: float | None = None,
 ):
     """Fit ``model``'s normalisation and weights to ``train_batch`` with Adam on the MMD surrogate,
     keeping the weights of the best validation RMSE and stopping after ``patience`` epochs without
@@ -199,6 +202,7 @@ def fit(
         lr: Adam's initial learning rate (halved on a validation plateau).
         seed: the order of the batches.
         log_dir: TensorBoard log directory, if any.
+        minutes: wall-clock budget; no epoch starts after it is spent (None: no limit).
 
     Returns:
         ``(model, history)``: the best model and the per-epoch figures.
@@ -244,6 +248,8 @@ def fit(
             since_best += 1
             if since_best >= patience:
                 break
+        if minutes is not None and time.perf_counter() - start > 60.0 * minutes:
+            break
     model.load_state_dict(best)
     model.eval()
     if writer is not None:
@@ -272,10 +278,13 @@ def train_from_dataset(
     log_dir: str | None = None,
     progress: bool = True,
     horizon: int | None = None,
+    batch_size: int = 32,
+    minutes: float | None = None,
 ) -> dict:
     """Train the ``preset`` model on the dataset directory ``dataset`` and write checkpoint ``out``
     (``condition_on_plan`` turns the option on for a preset that has it off; ``horizon``, in
-    steps, replaces the preset's H, for an MPC of that horizon).
+    steps, replaces the preset's H, for an MPC of that horizon; ``batch_size`` episodes per
+    gradient step; ``minutes`` of wall clock at most).
 
     Returns the summary written into the checkpoint: training figures, the test-split RMSE and
     the dataset's fingerprint.
@@ -289,7 +298,15 @@ def train_from_dataset(
         overrides["horizon"] = horizon
     config = make_config(preset, dt=float(data.manifest["env_config"]["dt"]), **overrides)
     model, history = train(
-        data, config, epochs=epochs, patience=patience, seed=seed, log_dir=log_dir, progress=progress
+        data,
+        config,
+        epochs=epochs,
+        batch_size=batch_size,
+        patience=patience,
+        seed=seed,
+        log_dir=log_dir,
+        progress=progress,
+        minutes=minutes,
     )
     test = rmse(model, episode_batch(data, split_indices(data, "test"), config))
     summary = {
@@ -303,6 +320,7 @@ def train_from_dataset(
         "test_rmse_per_step": test["rmse_per_step"],
         "parameters": sum(p.numel() for p in model.parameters()),
         "seed": seed,
+        "batch_size": batch_size,
     }
     save_checkpoint(model, out, preset, summary)
     return summary

@@ -1,0 +1,223 @@
+"""A safety shield for the MPC agents: every applied action starts a plan verified safe.
+
+The MPC (any predictor) proposes a plan over its horizon ``H``.  The shield extends it to a longer
+window of ``W`` steps and checks it, with the scenario's own equations, against each driver
+hypothesis: the HDV of every hypothesis is rolled out against the CAV's candidate trajectory, as
+the env would step it.  A candidate is *verified* when, for every hypothesis, the conflict
+distance stays at least ``r_safe + margin`` over the window and the window ends in a state that
+is safe for ever: the CAV able to brake to a stop short of ``z_c - r_safe``, or past
+``z_c + r_safe``, or the HDV past ``z_c + r_safe`` (positions never decrease, and a CAV held at
+``z1 <= z_c - r_safe`` is ``r_safe`` from the conflict whatever the HDV does).
+
+Candidates, in order of preference: the MPC's plan with its last action held, the MPC's plan then
+hard braking, the plan chosen at the previous step shifted by one with hard braking appended,
+full acceleration, hard braking.  The first verified one is applied; if none is, the one whose
+worst conflict distance is largest (``last_info["shield_verified"]`` says which happened).
+
+What it guarantees: if the HDV drives as one of the hypotheses at every step, and a verified
+candidate exists at the first step, every episode is safe.  The previous step's verified plan,
+shifted with braking appended, is verified again (the appended braking keeps the terminal set),
+so a verified candidate exists at every later step.  The oracle's hypothesis is the true driver,
+so for it the guarantee holds for every driver of the model class.  The others' hypotheses are
+particles of the posterior over the driver's style given its actions so far
+(:class:`~agents.bayes.DriverPosterior`): the guarantee then holds for drivers the particles
+represent, which is approximate early in an episode (docs/mpc.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from agents.bayes import PosteriorConfig
+from agents.env_view import EnvView
+from agents.predictors import BayesPredictor
+from merge_env.scenario import Scenario
+
+STOP_SLACK = 0.1  # m: a discrete braking step travels up to this much more than v^2 / (2 a)
+LIVE_SPEED = 1.0  # m/s: an HDV in the band moving at least this fast is taken to be leaving it
+LIVE_GAP = 2.0  # m: an HDV standing this far short of the band leaves room to cross in front of it
+
+
+@dataclass(frozen=True)
+class ShieldConfig:
+    """The shield's settings.
+
+    Attributes:
+        window: steps each candidate plan is verified over (``W``; 30 steps = 6 s at 0.2 s).
+        margin: distance kept above ``r_safe`` in the window, m.
+        posterior: how the non-oracle agents' hypotheses, particles of the posterior over the
+            driver's style, are sampled: fewer and coarser than the Bayes predictor's, since they
+            are checked against every candidate at every step.
+    """
+
+    window: int = 30
+    margin: float = 0.1
+    posterior: PosteriorConfig = field(default_factory=lambda: PosteriorConfig(particles=16, moves=1))
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.window, int) and self.window >= 1):
+            raise ValueError(f"shield window must be an integer >= 1 step, got {self.window!r}")
+        if not (np.isfinite(self.margin) and self.margin >= 0):
+            raise ValueError(f"shield margin must be a finite number >= 0 m, got {self.margin!r}")
+
+
+class Hypotheses(Protocol):
+    """The HDV drivers the shield verifies against, and the state they start from."""
+
+    def reset(self, observations: np.ndarray, mask: np.ndarray) -> None: ...
+
+    def update(self, observations: np.ndarray) -> None: ...
+
+    def states(self, observations: np.ndarray) -> np.ndarray:
+        """The state of each episode (n, 6), float64."""
+        ...
+
+    def drivers(self) -> np.ndarray:
+        """``(w1, w2, w3, v_ref)`` of each episode's hypotheses, (4, n, K)."""
+        ...
+
+
+class TrueDriver:
+    """The env's own driver and exact state (privileged: the oracle's hypotheses)."""
+
+    def __init__(self, env: Any):
+        self._view = EnvView(env)
+
+    def reset(self, observations: np.ndarray, mask: np.ndarray) -> None:
+        pass
+
+    def update(self, observations: np.ndarray) -> None:
+        pass
+
+    def states(self, observations: np.ndarray) -> np.ndarray:
+        return self._view.states()
+
+    def drivers(self) -> np.ndarray:
+        return self._view.drivers()[:, :, None]
+
+
+class PosteriorDrivers:
+    """Particles of the posterior over the driver's style given its actions so far.
+
+    Args:
+        source: a Bayes or IRL predictor whose posterior to read (the agent's own, updated by the
+            agent), or None to keep one of ``particles`` particles here.
+    """
+
+    def __init__(self, scenario: Scenario, config: PosteriorConfig, source: BayesPredictor | None = None):
+        self._own = source is None
+        self._bayes = BayesPredictor(scenario, config, seed=1) if self._own else source
+
+    def reset(self, observations: np.ndarray, mask: np.ndarray) -> None:
+        if self._own:
+            self._bayes.reset(observations, mask)
+
+    def update(self, observations: np.ndarray) -> None:
+        if self._own:
+            self._bayes.update(observations)
+
+    def states(self, observations: np.ndarray) -> np.ndarray:
+        return np.asarray(observations, float)
+
+    def drivers(self) -> np.ndarray:
+        return np.stack(self._bayes.posterior.drivers())
+
+
+class SafetyShield:
+    """Replaces an MPC action that starts no verified plan (see the module's docstring).
+
+    Args:
+        scenario: the scenario's equations.
+        hypotheses: the drivers verified against.
+        config: the window, margin and particles.
+    """
+
+    def __init__(self, scenario: Scenario, hypotheses: Hypotheses, config: ShieldConfig | None = None):
+        self.scenario, self.hypotheses = scenario, hypotheses
+        self.config = config or ShieldConfig()
+        c = scenario.config
+        self._brake, self._full = float(c.cav_accel[0]), float(c.cav_accel[1])
+        self._plan = np.zeros((0, self.config.window))  # each episode's last chosen plan
+        self.overrides = 0
+        self.last_info: dict = {}
+
+    def observe(self, observations: np.ndarray, episode_start: np.ndarray) -> None:
+        """Take each episode's new observation (n, 6), starting those in ``episode_start`` (n,);
+        call before :meth:`filter` at each step."""
+        mask = np.asarray(episode_start, bool)
+        n = len(observations)
+        if len(self._plan) != n:
+            self._plan = np.full((n, self.config.window), self._brake)
+            mask = np.ones(n, bool)
+        self._plan[mask] = self._brake
+        self.hypotheses.reset(observations, mask)
+        self.hypotheses.update(observations)
+
+    def filter(self, observations: np.ndarray, plans: np.ndarray) -> np.ndarray:
+        """The action to apply in each episode (n,), m/s^2, given the MPC's ``plans`` (n, H)."""
+        c = self.scenario.config
+        n = len(plans)
+        candidates = self.candidates(plans)
+        states = self.hypotheses.states(observations)
+        # Once either vehicle is r_safe past the conflict point it stays so: nothing to check.
+        todo = np.flatnonzero(np.max(states[:, [0, 3]], axis=1) < c.conflict_point + c.r_safe)
+        worst = np.full((n, candidates.shape[1]), np.inf)
+        verified = np.ones((n, candidates.shape[1]), bool)
+        if len(todo):
+            drivers = self.hypotheses.drivers()[:, todo]
+            worst[todo], terminal = self.check(states[todo], drivers, candidates[todo])
+            verified[todo] = terminal & (worst[todo] >= c.r_safe + self.config.margin)
+        # argmax takes the first verified candidate in preference order, else the largest worst case
+        choice = np.where(verified.any(axis=1), np.argmax(verified, axis=1), np.argmax(worst, axis=1))
+        self._plan = candidates[np.arange(n), choice]
+        override = self._plan[:, 0] != plans[:, 0]
+        self.overrides += int(override.sum())
+        self.last_info = {
+            "shield_verified": verified.any(axis=1),
+            "shield_override": override,
+            "shield_worst_distance": worst[np.arange(n), choice],
+        }
+        return self._plan[:, 0].copy()
+
+    def candidates(self, plans: np.ndarray) -> np.ndarray:
+        """The candidate plans (n, 5, W), in order of preference (see the module's docstring)."""
+        n, h = plans.shape
+        w = self.config.window
+        if h > w:
+            raise ValueError(f"the shield's window ({w} steps) is shorter than the MPC's horizon ({h})")
+        tail = w - h
+        held = np.concatenate([plans, np.repeat(plans[:, -1:], tail, axis=1)], axis=1)
+        braked = np.concatenate([plans, np.full((n, tail), self._brake)], axis=1)
+        shifted = np.concatenate([self._plan[:, 1:], np.full((n, 1), self._brake)], axis=1)
+        return np.stack([held, braked, shifted, np.full((n, w), self._full), np.full((n, w), self._brake)], axis=1)
+
+    def check(self, states: np.ndarray, drivers: np.ndarray, candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per episode and candidate, each (n, C): the smallest conflict distance over the window
+        and the hypotheses (m), and whether the window ends in the terminal set for every
+        hypothesis."""
+        c = self.scenario.config
+        n, n_cand, w = candidates.shape
+        k = drivers.shape[2]
+        # CAV trajectory per candidate: positions at the start of each step, then after the last
+        plan = np.concatenate([candidates, np.zeros((n, n_cand, 1))], axis=2)
+        cav_z, cav_v = self.scenario.cav_rollout(states[:, 0, None], states[:, 1, None], plan)
+        # every candidate against every hypothesis: (n, C, K, ...)
+        z2 = np.broadcast_to(states[:, 3, None, None], (n, n_cand, k))
+        v2 = np.broadcast_to(states[:, 4, None, None], (n, n_cand, k))
+        d = tuple(np.broadcast_to(x[:, None, :], (n, n_cand, k)) for x in drivers)
+        hdv_z, hdv_v = self.scenario.hdv_rollout(
+            z2, v2, cav_z[:, :, None, :w], cav_v[:, :, None, :w], d
+        )  # after steps 1..W
+        z1 = cav_z[:, :, None, 1:]
+        distance = np.sqrt((z1 - c.conflict_point) ** 2 + (hdv_z - c.conflict_point) ** 2).min(axis=-1)
+        z1_end, v1_end = cav_z[:, :, -1], cav_v[:, :, -1]
+        stoppable = z1_end + v1_end**2 / (2 * -self._brake) + STOP_SLACK <= c.conflict_point - c.r_safe
+        cav_past = z1_end >= c.conflict_point + c.r_safe
+        hdv_past = hdv_z[..., -1] >= c.conflict_point + c.r_safe
+        # A CAV waiting short of the band is safe, but waits for ever if the HDV stops inside it.
+        hdv_clear = (hdv_z[..., -1] <= c.conflict_point - c.r_safe - LIVE_GAP) | (hdv_v[..., -1] >= LIVE_SPEED)
+        terminal = cav_past[:, :, None] | hdv_past | (stoppable[:, :, None] & hdv_clear)
+        return distance.min(axis=2), terminal.all(axis=2)
