@@ -9,6 +9,9 @@ MODELS_DIR = Path(__file__).parent / "models"
 AIS_MODELS = {
     "safe": "ais-safe.pt",
     "exploratory": "ais-exploratory.pt",
+    # trained on 8000 episodes each, within 1.02 times the Bayes floor (docs/ais.md)
+    "safe-8000": "ais-safe-8000.pt",
+    "exploratory-8000": "ais-exploratory-8000.pt",
     "safe-paper": "ais-safe-paper.pt",
     "exploratory-paper": "ais-exploratory-paper.pt",
     "safe-plan": "ais-safe-plan.pt",
