@@ -166,10 +166,15 @@ class SafetyShield:
         todo = np.flatnonzero(np.max(states[:, [0, 3]], axis=1) < c.conflict_point + c.r_safe)
         worst = np.full((n, candidates.shape[1]), np.inf)
         verified = np.ones((n, candidates.shape[1]), bool)
-        if len(todo):
-            drivers = self.hypotheses.drivers()[:, todo]
-            worst[todo], terminal = self.check(states[todo], drivers, candidates[todo])
-            verified[todo] = terminal & (worst[todo] >= c.r_safe + self.config.margin)
+        worst[todo], verified[todo] = -np.inf, False
+        drivers = self.hypotheses.drivers()
+        # In order of preference, each candidate only where none before it was verified.
+        for j in range(candidates.shape[1]):
+            if not len(todo):
+                break
+            w, terminal = self.check(states[todo], drivers[:, todo], candidates[todo, j : j + 1])
+            worst[todo, j], verified[todo, j] = w[:, 0], terminal[:, 0] & (w[:, 0] >= c.r_safe + self.config.margin)
+            todo = todo[~verified[todo, j]]
         # argmax takes the first verified candidate in preference order, else the largest worst case
         choice = np.where(verified.any(axis=1), np.argmax(verified, axis=1), np.argmax(worst, axis=1))
         self._plan = candidates[np.arange(n), choice]

@@ -7,10 +7,18 @@ import gymnasium as gym
 from merge_env.config import default_config
 
 ENV_ID = "MergeRamp-v0"
+SUMO_ENV_ID = "MergeRampSumo-v0"
 
 
 def register_envs() -> None:
-    """Register ``MergeRamp-v0`` and its vector env; idempotent."""
+    """Register ``MergeRamp-v0`` and its vector env, and ``MergeRampSumo-v0`` (whose constructor
+    needs the ``sumo`` extra); idempotent."""
+    if SUMO_ENV_ID not in gym.registry:
+        gym.register(
+            id=SUMO_ENV_ID,
+            entry_point="merge_env.sumo.env:MergeRampSumoEnv",
+            max_episode_steps=default_config().max_episode_steps,
+        )
     if ENV_ID in gym.registry:
         return
     gym.register(

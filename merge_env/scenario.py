@@ -122,10 +122,20 @@ class Scenario:
         The HDV chooses its acceleration from the same state, simultaneously with the CAV.
         """
         c = self.config
-        z1, v1, u1_prev, z2, v2, _ = state
+        z1, v1, _, z2, v2, _ = state
         u2 = self.hdv.action(z2, v2, z1, v1, *driver, xp=xp)
-        z1n, v1n, u1a = bounded_step(z1, v1, u1, *c.cav_accel, *c.cav_speed, c.dt, xp)
         z2n, v2n, u2a = bounded_step(z2, v2, u2, *c.hdv_accel, c.hdv_min_speed, math.inf, c.dt, xp)
+        return self.advance(state, stats, u1, (z2n, v2n, u2a), xp)
+
+    def advance(self, state: tuple, stats: EpisodeStats, u1, hdv_next: tuple, xp=NUMPY) -> StepOutcome:
+        """The step from ``state`` in which the CAV applies ``u1`` (box-clipped, m/s^2) and the HDV
+        ends at ``hdv_next = (z2', v2', u2_applied)``, however its move was decided (the IRL
+        driver of :meth:`step`, or another simulator's): the CAV's dynamics, the metrics and the
+        reward, composed once."""
+        c = self.config
+        z1, v1, u1_prev, z2, v2, _ = state
+        z2n, v2n, u2a = hdv_next
+        z1n, v1n, u1a = bounded_step(z1, v1, u1, *c.cav_accel, *c.cav_speed, c.dt, xp)
         distance = conflict_distance(z1n, z2n, c.conflict_point, xp)
         stats = update_stats(
             stats,

@@ -1,0 +1,232 @@
+"""MergeRampSumo-v0: MergeRamp-v0 with a SUMO vehicle as the HDV.
+
+The observation, action, termination, metrics, reward and reset options are MergeRamp-v0's: the
+CAV's move, the metrics and the reward come from :meth:`merge_env.scenario.Scenario.advance`, and
+only the HDV's move comes from SUMO (through libsumo, in this process). The CAV is a SUMO vehicle
+with SUMO's own models switched off (speed mode 0), told each step the speed that the CAV's
+acceleration gives it; with SUMO's ballistic position update its position is the double
+integrator's. The HDV is a vehicle of a :class:`~merge_env.sumo.drivers.SumoDriver` type, which
+yields at the junction as SUMO's junction model decides.
+
+libsumo holds one simulation per process, so one MergeRampSumo-v0 env can run in a process at a
+time: the env that reset last owns it, and another one that steps is refused.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from merge_env.backend import SCALAR
+from merge_env.config import MergeRampConfig
+from merge_env.dynamics import bounded_step
+from merge_env.env import MergeRampEnv, scalar_action
+from merge_env.reward import total_reward
+from merge_env.sumo import require_libsumo, sumo_home
+from merge_env.sumo.drivers import SumoDriver, SumoDriverDistribution
+from merge_env.sumo.network import Network, build_network, hdv_type, measure
+
+SUMO_SEED_MODULUS = 2**31 - 1  # SUMO reads --seed as a signed 32-bit integer
+
+
+class _Simulation:
+    """The process's libsumo simulation, shared by the envs of this process."""
+
+    def __init__(self) -> None:
+        self.libsumo = require_libsumo()
+        self.started = False
+        self.owner: int | None = None
+        self.networks: dict[Path, Network] = {}
+        self.directory: Path | None = None
+        self._ids = itertools.count()
+
+    def load(self, directory: Path, config: MergeRampConfig, seed: int) -> Network:
+        """(Re)start SUMO on the network in ``directory`` with ``seed`` for its random numbers."""
+        args = [
+            "-n",
+            str(directory / "net.net.xml"),
+            "-r",
+            str(directory / "types.rou.xml"),
+            "--step-length",
+            repr(config.dt),
+            "--step-method.ballistic",
+            "true",
+            "--seed",
+            str(seed % SUMO_SEED_MODULUS),
+            "--collision.action",
+            "none",
+            "--time-to-teleport",
+            "-1",
+            "--no-step-log",
+            "true",
+            "--no-warnings",
+            "true",
+        ]
+        os.environ.setdefault("SUMO_HOME", sumo_home())
+        if self.started:
+            self.libsumo.load(args)
+        else:
+            self.libsumo.start([str(Path(sumo_home()) / "bin" / "sumo"), *args])
+            self.started = True
+        self.directory = directory
+        if directory not in self.networks:
+            self.networks[directory] = measure(directory, self.libsumo, config)
+        return self.networks[directory]
+
+    def new_pair(self) -> tuple[str, str]:
+        """Fresh vehicle ids for an episode's CAV and HDV."""
+        k = next(self._ids)
+        return f"cav.{k}", f"hdv.{k}"
+
+
+_SIMULATION: _Simulation | None = None
+
+
+def simulation() -> _Simulation:
+    """This process's libsumo simulation (started on first use)."""
+    global _SIMULATION
+    if _SIMULATION is None:
+        _SIMULATION = _Simulation()
+    return _SIMULATION
+
+
+class MergeRampSumoEnv(MergeRampEnv):
+    """The scenario of MergeRamp-v0 with the HDV driven by SUMO.
+
+    ``reset(seed=s)`` restarts SUMO with a seed drawn from ``s``, so the same seed gives the same
+    episode; ``reset()`` without a seed goes on in the running simulation. ``options`` may fix
+    ``"state": (z1, v1, z2, v2)`` and ``"driver"``: a :class:`SumoDriver` or a dict of its fields.
+    ``info["driver"]`` is the episode's driver as such a dict.
+
+    Args:
+        render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+        config: a :class:`~merge_env.config.MergeRampConfig` or a dict of its fields (its driver
+            fields are not used: the HDV is SUMO's).
+        drivers: the distribution SUMO drivers are drawn from.
+        cache: where the network is built (default: :func:`merge_env.sumo.network.cache_root`).
+        **overrides: fields of the config.
+    """
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        config: MergeRampConfig | dict | None = None,
+        drivers: SumoDriverDistribution | None = None,
+        cache: str | os.PathLike | None = None,
+        **overrides: Any,
+    ):
+        super().__init__(render_mode, config, **overrides)
+        self.drivers = drivers or SumoDriverDistribution()
+        self._directory = build_network(self.config, None if cache is None else Path(cache))
+        self._sim = simulation()
+        self._network: Network | None = None
+        self._ids: tuple[str, str] | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        gym.Env.reset(self, seed=seed)
+        options = dict(options or {})
+        driver = options.pop("driver", None)
+        state, _ = self.scenario.initial_conditions(self.scenario.draw([self.np_random]), options)
+        driver = self._driver(driver)
+        sumo_seed = int(self.np_random.integers(SUMO_SEED_MODULUS))
+        if seed is not None or self._sim.owner != id(self) or self._network is None:
+            self._network = self._sim.load(self._directory, self.config, sumo_seed)
+        self._sim.owner = id(self)
+        z1, v1, z2, v2 = (float(x) for x in state[:, 0])
+        self._place(z1, v1, z2, v2, driver)
+        self.driver = driver
+        self._driver_info = driver.to_dict()
+        self._driver_args = ()
+        self._state = (z1, v1, 0.0, z2, v2, 0.0)
+        self._stats = self.scenario.initial_stats(z1, z2, SCALAR)
+        self._done = False
+        if self.render_mode == "human":
+            self.render()
+        return np.array(self._state, dtype=np.float32), {
+            "state": np.array(self._state),
+            "driver": dict(self._driver_info),
+        }
+
+    def _driver(self, value) -> SumoDriver:
+        if value is None:
+            return self.drivers.sample(self.np_random)
+        if isinstance(value, SumoDriver):
+            return value
+        if isinstance(value, dict):
+            return SumoDriver.from_dict(value)
+        raise ValueError(f"options['driver'] must be a SumoDriver or a dict of its fields, got {value!r}")
+
+    def _place(self, z1: float, v1: float, z2: float, v2: float, driver: SumoDriver) -> None:
+        """Remove the last episode's vehicles and put this episode's exactly where it starts."""
+        ls, net = self._sim.libsumo, self._network
+        for vid in ls.vehicle.getIDList():
+            ls.vehicle.remove(vid)
+        cav, hdv = self._ids = self._sim.new_pair()
+        # Inserted standing at their roads' starts, where SUMO's insertion checks never refuse
+        # them, then moved to where the episode starts.
+        for vid, road, kind in ((cav, "main", "cav"), (hdv, "ramp", hdv_type(driver.model, driver.timegap_minor))):
+            ls.vehicle.add(vid, road, typeID=kind, depart="now", departPos="0", departSpeed="0")
+        ls.vehicle.setSpeedMode(cav, 0)
+        ls.vehicle.setAccel(hdv, driver.accel)
+        ls.vehicle.setDecel(hdv, driver.decel)
+        ls.vehicle.setEmergencyDecel(hdv, -self.config.hdv_accel[0])
+        ls.vehicle.setTau(hdv, driver.tau)
+        ls.vehicle.setImperfection(hdv, driver.sigma)
+        ls.vehicle.setMinGap(hdv, driver.min_gap)
+        ls.vehicle.setMaxSpeed(hdv, driver.desired_speed)
+        ls.vehicle.setImpatience(hdv, driver.impatience)
+        ls.simulationStep()  # inserts them; then back to the exact start
+        for vid, road, z, v in ((cav, "main", z1, v1), (hdv, "ramp", z2, v2)):
+            lane, pos = net.lane_position(road, z)
+            ls.vehicle.moveTo(vid, lane, pos)
+            ls.vehicle.setPreviousSpeed(vid, v)
+
+    def step(self, action):
+        if self._state is None or self._done:
+            raise RuntimeError("call reset() before step(): the episode has not started or has ended")
+        if self._sim.owner != id(self):
+            raise RuntimeError(
+                "another MergeRampSumo-v0 env in this process has reset since this one did: libsumo runs one "
+                "simulation per process, so run one env per process"
+            )
+        u = scalar_action(action)
+        u_box = self._u_lo if u < self._u_lo else self._u_hi if u > self._u_hi else u
+        c, ls = self.config, self._sim.libsumo
+        _, v1n, _ = bounded_step(self._state[0], self._state[1], u_box, *c.cav_accel, *c.cav_speed, c.dt, SCALAR)
+        cav, hdv = self._ids
+        ls.vehicle.setSpeed(cav, v1n)
+        ls.simulationStep()
+        z2n = self._network.z("ramp", ls.vehicle.getRoadID(hdv), ls.vehicle.getLanePosition(hdv))
+        v2n = ls.vehicle.getSpeed(hdv)
+        u2 = (v2n - self._state[4]) / c.dt
+        out = self.scenario.advance(self._state, self._stats, u_box, (z2n, v2n, u2), SCALAR)
+        self._state, self._stats = out.state, out.stats
+        terminated = bool(out.collision or out.reached_end)
+        truncated = not terminated and self._stats.steps >= c.max_episode_steps
+        self._done = terminated or truncated
+        info = {
+            "state": np.array(self._state),
+            "driver": dict(self._driver_info),
+            "reward_terms": out.reward_terms,
+            "action_clipped": u_box != u,
+            "speed_limited": out.speed_limited,
+        }
+        if self._done:
+            info.update(self.episode_metrics())
+        if self.render_mode == "human":
+            self.render()
+        return np.array(self._state, dtype=np.float32), total_reward(out.reward_terms), terminated, truncated, info
+
+    def cav_position(self) -> float:
+        """The CAV's position as SUMO has it, m (equal to ``state[0]``; for tests)."""
+        ls = self._sim.libsumo
+        return self._network.z("main", ls.vehicle.getRoadID(self._ids[0]), ls.vehicle.getLanePosition(self._ids[0]))
+
+    @property
+    def driver_parameters(self) -> np.ndarray:
+        raise AttributeError("a SUMO driver has no IRL weights; see info['driver'] or env.driver")
