@@ -5,7 +5,8 @@
 Each env is timed with random actions (resetting when an episode ends), through
 ``gymnasium.make`` with its default wrappers.  Timings interleave the envs over ``--repeats``
 rounds and keep each one's best round, so that load on a shared machine hits all alike.
-Targets: single env >= 0.4x Pendulum-v1; vector env (aggregate) >= 25x Pendulum-v1.
+Targets: single env >= 0.4x Pendulum-v1; vector env (aggregate) >= 25x Pendulum-v1; with the sumo
+extra, MergeRampSumo-v0 (libsumo in this process) >= 0.2x MergeRamp-v0.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import merge_env
 
 gym.register_envs(merge_env)
 
-SINGLE_TARGET, VECTOR_TARGET = 0.4, 25.0
+SINGLE_TARGET, VECTOR_TARGET, SUMO_TARGET = 0.4, 25.0, 0.2
 
 
 def single_env_rate(env_id: str, steps: int, **kwargs) -> float:
@@ -62,6 +63,8 @@ def main() -> None:
         "MergeRamp-v0": lambda: single_env_rate("MergeRamp-v0", args.steps),
         f"MergeRamp-v0 vector N={args.num_envs}": lambda: vector_env_rate(args.num_envs, vector_steps),
     }
+    if importlib.util.find_spec("libsumo") is not None:
+        jobs["MergeRampSumo-v0"] = lambda: single_env_rate("MergeRampSumo-v0", args.steps // 5)
     if importlib.util.find_spec("highway_env") is not None:
         import highway_env
 
@@ -80,6 +83,10 @@ def main() -> None:
     vector = best[f"MergeRamp-v0 vector N={args.num_envs}"] / ref
     print(f"single env {single:.2f}x (target >= {SINGLE_TARGET}x): {'met' if single >= SINGLE_TARGET else 'NOT met'}")
     print(f"vector env {vector:.1f}x (target >= {VECTOR_TARGET}x): {'met' if vector >= VECTOR_TARGET else 'NOT met'}")
+    if "MergeRampSumo-v0" in best:
+        sumo = best["MergeRampSumo-v0"] / best["MergeRamp-v0"]
+        verdict = "met" if sumo >= SUMO_TARGET else "NOT met"
+        print(f"SUMO env {sumo:.2f}x MergeRamp-v0 (target >= {SUMO_TARGET}x): {verdict}")
 
 
 if __name__ == "__main__":

@@ -30,12 +30,16 @@ from agents.shipped import ais_path, sb3_policy_dir
 from evaluate.report import PAPER_TABLE_I, write_outputs
 from merge_env import __version__
 from merge_env.config import MergeRampConfig, default_config
+from merge_env.registration import ENV_ID, SUMO_ENV_ID
 from train.jobs.executor import BACKENDS, run_tasks
 from train.jobs.files import to_jsonable, write_json
 from train.jobs.outputs import OutputDir
 from train.rollouts import run_sequential, run_vectorised
 
 CHUNK = 100
+ENVS = (ENV_ID, SUMO_ENV_ID)
+"""The envs the benchmark runs in: MergeRamp-v0 (in vector envs), MergeRampSumo-v0 (one episode at a
+time, SUMO's simulation being one per process)."""
 
 
 class BenchmarkError(ValueError):
@@ -50,6 +54,7 @@ class Chunk:
     rho: float | None
     seeds: tuple[int, ...]
     key: str
+    env: str = ENV_ID
 
 
 def rows_of(agents, rhos) -> list[tuple[str, float | None]]:
@@ -57,9 +62,10 @@ def rows_of(agents, rhos) -> list[tuple[str, float | None]]:
     return [(a, r) for a in agents for r in (rhos if agent_spec(a).takes_rho else [None])]
 
 
-def chunk_key(agent: str, rho: float | None, seeds: range, config: MergeRampConfig) -> str:
+def chunk_key(agent: str, rho: float | None, seeds: range, config: MergeRampConfig, env: str = ENV_ID) -> str:
     """The identity of a chunk: a SHA-256 over everything its result depends on."""
     identity = {
+        **({} if env == ENV_ID else {"env": env}),  # MergeRamp-v0 chunks keep their 0.2.0 names
         "agent": agent,
         "options": {} if rho is None else {"rho": rho},
         "model": model_fingerprint(agent),
@@ -93,7 +99,10 @@ def run_chunk(chunk: Chunk) -> dict[str, Any]:
     def make(env):
         return _Timed(load_agent(chunk.agent, env=env, **kwargs), timings)
 
-    records = run_vectorised(make, chunk.seeds, default_config(), n_envs=len(chunk.seeds), progress=False)
+    if chunk.env == ENV_ID:
+        records = run_vectorised(make, chunk.seeds, default_config(), n_envs=len(chunk.seeds), progress=False)
+    else:
+        records = run_sequential(make, chunk.seeds, default_config(), progress=False, env_id=chunk.env)
     for seed, r in zip(chunk.seeds, records):
         r["seed"] = seed
     # Through JSON and back, so that a fresh result and a reloaded one are the same values.
@@ -116,10 +125,10 @@ class _Timed:
         return getattr(self.agent, name)
 
 
-def plan_chunks(rows, episodes: int, seed: int, config: MergeRampConfig) -> dict[tuple, list[Chunk]]:
+def plan_chunks(rows, episodes: int, seed: int, config: MergeRampConfig, env: str = ENV_ID) -> dict[tuple, list[Chunk]]:
     """Each row's chunks, in episode order."""
     spans = [range(seed + i, seed + min(i + CHUNK, episodes)) for i in range(0, episodes, CHUNK)]
-    return {(a, r): [Chunk(a, r, tuple(s), chunk_key(a, r, s, config)) for s in spans] for a, r in rows}
+    return {(a, r): [Chunk(a, r, tuple(s), chunk_key(a, r, s, config, env), env) for s in spans] for a, r in rows}
 
 
 def chunk_path(out: Path, chunk: Chunk) -> Path:
@@ -160,6 +169,7 @@ def benchmark(
     check_ipopt: int = 0,
     backend: str = "process",
     ray_address: str | None = None,
+    env: str = ENV_ID,
 ) -> dict[str, Any]:
     """Run (or resume) the benchmark and write its table, records and figures under ``out``.
 
@@ -174,12 +184,18 @@ def benchmark(
             one-episode-at-a-time IPOPT loop, after checking it gives the same outcomes.
         backend: ``process`` or ``ray``.
         ray_address: with ``ray``, the address of a running cluster (``None``: start a local one).
+        env: one of :data:`ENVS`. In MergeRampSumo-v0 the HDV is SUMO's and the privileged agents,
+            which read the IRL driver, have none to read; ``None`` agents are then the default rows
+            less those.
     """
-    agents = benchmark_agents() if agents is None else list(agents)
+    if agents is None:
+        agents = [a for a in benchmark_agents() if env == ENV_ID or not agent_spec(a).privileged]
+    agents = list(agents)
     _check_arguments(agents, rhos, episodes, workers, backend, ray_address, check_ipopt)
+    _check_env(env, agents, check_ipopt)
     config = default_config()
     rows = rows_of(agents, rhos)
-    plan = plan_chunks(rows, episodes, seed, config)
+    plan = plan_chunks(rows, episodes, seed, config, env)
     with OutputDir(out, "benchmark") as out:
         results, todo = {}, []
         for chunks in plan.values():
@@ -210,12 +226,25 @@ def benchmark(
             "seed": seed,
             "rows": table,
             "seconds": time.perf_counter() - start,
+            "env": env,
             "paper_table_i": {f"{a} rho={r}": n for (a, r), n in PAPER_TABLE_I.items()},
         }
         if check_ipopt:
             summary["ipopt_check"] = ipopt_check(rows, seed, check_ipopt, config)
         write_json(out / "summary.json", summary)
     return summary
+
+
+def _check_env(env: str, agents, check_ipopt: int) -> None:
+    if env not in ENVS:
+        raise ValueError(f"unknown env {env!r}; the benchmark runs in {list(ENVS)}")
+    if env == ENV_ID:
+        return
+    privileged = [a for a in agents if agent_spec(a).privileged]
+    if privileged:
+        raise ValueError(f"{', '.join(privileged)} read the IRL driver, which {env} has not: leave them out")
+    if check_ipopt:
+        raise ValueError(f"--check-ipopt compares the MergeRamp-v0 paths, not {env}'s")
 
 
 def _check_arguments(agents, rhos, episodes, workers, backend, ray_address, check_ipopt) -> None:

@@ -20,6 +20,7 @@ import gymnasium as gym
 from agents import agent_spec, available_agents, benchmark_agents, load_agent
 from agents.mpc_problem import RHO_RANGE
 from agents.shipped import AIS_MODELS
+from evaluate.benchmark import ENVS as BENCHMARK_ENVS
 from evaluate.benchmark import benchmark
 from evaluate.closed_loop import closed_loop
 from evaluate.falsify import falsify
@@ -450,6 +451,7 @@ def _benchmark(args: argparse.Namespace) -> int:
         check_ipopt=args.check_ipopt,
         backend=args.backend,
         ray_address=args.ray_address,
+        env=args.env,
     )
     print(markdown_table(summary["rows"]))
     check = summary.get("ipopt_check")
@@ -471,9 +473,14 @@ def _add_benchmark(sub) -> None:
         "--agents",
         nargs="+",
         choices=available_agents(),
-        default=benchmark_agents(),
         metavar="AGENT",
-        help=f"registered agents (default: {' '.join(benchmark_agents())})",
+        help=f"registered agents (default: {' '.join(benchmark_agents())}; in MergeRampSumo-v0 less mpc-oracle)",
+    )
+    b.add_argument(
+        "--env",
+        choices=BENCHMARK_ENVS,
+        default=BENCHMARK_ENVS[0],
+        help="the env: MergeRamp-v0, or MergeRampSumo-v0 with SUMO's human drivers (the sumo extra)",
     )
     b.add_argument(
         "--rho",

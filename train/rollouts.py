@@ -146,10 +146,15 @@ def _slot_options(options: Sequence[dict] | None, owner: np.ndarray) -> dict:
 
 
 def run_sequential(
-    make_agent: Callable[[gym.Env], Agent], seeds: Sequence[int], config: MergeRampConfig, progress: bool = True
+    make_agent: Callable[[gym.Env], Agent],
+    seeds: Sequence[int],
+    config: MergeRampConfig,
+    progress: bool = True,
+    env_id: str = "MergeRamp-v0",
 ) -> list[dict[str, Any]]:
-    """Episode metrics for ``seeds``, one env; for agents that look into the env (the oracle)."""
-    env = gym.make("MergeRamp-v0", config=config)
+    """Episode metrics for ``seeds``, one env of ``env_id`` (an env with no vector env, such as
+    MergeRampSumo-v0, or an agent that needs a single env)."""
+    env = gym.make(env_id, config=config)
     agent = make_agent(env)
     out = []
     for seed in tqdm(seeds, disable=not progress, leave=False, desc="episodes"):
