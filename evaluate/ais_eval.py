@@ -14,6 +14,7 @@ from agents.ais_model import load_checkpoint
 from agents.bayes import PosteriorConfig
 from agents.shipped import ais_path
 from evaluate.bayes_floor import bayes_floor, summarise
+from merge_env.registration import ENV_ID
 from train.ais_training import episode_batch, predictions, rmse, split_indices
 from train.dataset import fingerprint, load_dataset
 from train.jobs.files import save_figure
@@ -64,6 +65,10 @@ def evaluate_ais(
     targets, mask = batch.targets.double().numpy(), batch.mask.numpy() > 0
     out["metrics"] = {"model": forecast_metrics(error, mask), "constant_velocity": forecast_metrics(-targets, mask)}
     bands = None
+    env = data.manifest["spec"].get("env", ENV_ID)
+    if floor and env != ENV_ID:  # the floor knows the IRL driver class, which these drivers are not of
+        out["floor_skipped"] = f"no Bayes floor: the drivers of {env} are not of the IRL model class"
+        floor = False
     if floor:
         f = bayes_floor(data, episodes, model.config.horizon, PosteriorConfig(particles=particles), progress=progress)
         t = mask.shape[1]

@@ -196,7 +196,13 @@ def _generate(args: argparse.Namespace) -> int:
     if args.json:
         check_output_file(args.json, "--json")
     spec = GenerationSpec(
-        args.strategy, args.episodes, seed=args.seed, chunk_size=args.chunk_size, rho=args.rho, config=config
+        args.strategy,
+        args.episodes,
+        seed=args.seed,
+        chunk_size=args.chunk_size,
+        rho=args.rho,
+        config=config,
+        env=args.env,
     )
     s = generate(spec, args.out, workers=args.workers, backend=args.backend, ray_address=args.ray_address)
     print(
@@ -243,6 +249,12 @@ def _add_generate(sub) -> None:
         help="safe: MPC against an online IRL estimate; exploratory: the CAV as a random IRL driver",
     )
     gen.add_argument("--episodes", type=positive_int, default=2000, help="number of episodes (default: 2000)")
+    gen.add_argument(
+        "--env",
+        choices=BENCHMARK_ENVS,
+        default=BENCHMARK_ENVS[0],
+        help="the env: MergeRamp-v0, or MergeRampSumo-v0 with SUMO's human drivers (the sumo extra)",
+    )
     gen.add_argument(
         "--seed",
         type=non_negative_int,
@@ -317,6 +329,8 @@ def _evaluate_ais(args: argparse.Namespace) -> int:
             f"miss rate (FDE > 2 m) {100 * m['miss_rate_2m']:.1f} %"
         )
     print("  model RMSE per horizon step (m): " + " ".join(f"{x:.3f}" for x in r["rmse_per_step"]))
+    if "floor_skipped" in r:
+        print(f"  {r['floor_skipped']}")
     if "floor" in r:
         for part, label in (("overall", "all targets"), ("after_first_step", "without t = 0")):
             f = r["floor"][part]

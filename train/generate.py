@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from agents import load_agent
 from merge_env.config import MergeRampConfig, make_config
+from merge_env.registration import ENV_ID, SUMO_ENV_ID
 from train.dataset import (
     FORMAT,
     MANIFEST,
@@ -42,7 +43,7 @@ from train.dataset import (
 from train.jobs.executor import run_tasks
 from train.jobs.files import write_bytes, write_json
 from train.jobs.outputs import OutputDir
-from train.rollouts import RolloutHooks, run_vectorised
+from train.rollouts import RolloutHooks, run_sequential, run_vectorised
 
 STRATEGIES = ("safe", "exploratory")
 PLAN_STEPS = 10  # the safe strategy's MPC horizon: the width of the recorded plans
@@ -61,6 +62,8 @@ class GenerationSpec:
         rho: the safe strategy's MPC look-ahead, s.
         config: fields of :class:`~merge_env.config.MergeRampConfig` that differ from the default
             (initial-state ranges, the driver distribution, ...).
+        env: ``MergeRamp-v0`` or ``MergeRampSumo-v0`` (the HDV a SUMO driver; its episodes run one
+            at a time, and the manifest's drivers are NaN: a SUMO driver has no IRL weights).
     """
 
     strategy: str
@@ -69,6 +72,7 @@ class GenerationSpec:
     chunk_size: int = 100
     rho: float = 1.0
     config: dict[str, Any] = field(default_factory=dict)
+    env: str = ENV_ID
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -77,6 +81,8 @@ class GenerationSpec:
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
         self.env_config()  # validates the overrides, naming any bad field
+        if self.env not in (ENV_ID, SUMO_ENV_ID):
+            raise ValueError(f"env must be {ENV_ID} or {SUMO_ENV_ID}, got {self.env!r}")
 
     def env_config(self) -> MergeRampConfig:
         return make_config(self.config)
@@ -89,7 +95,10 @@ class GenerationSpec:
         return range(index * self.chunk_size, min((index + 1) * self.chunk_size, self.episodes))
 
     def to_json(self) -> dict[str, Any]:
-        return json.loads(json.dumps(dataclasses.asdict(self)))
+        spec = json.loads(json.dumps(dataclasses.asdict(self)))
+        if spec["env"] == ENV_ID:  # a MergeRamp-v0 dataset's spec stays as 0.2.0 wrote it
+            del spec["env"]
+        return spec
 
 
 class GenerationInterrupted(RuntimeError):
@@ -193,8 +202,8 @@ class _Recorder(RolloutHooks):
         # The MPC's plan; an IRL-driver CAV plans one step, its action held.
         plans = getattr(self.agent, "last_info", {}).get("plans")
         for i in np.flatnonzero(owner >= 0):
-            if not self.rows[owner[i]]:
-                self.drivers[owner[i]] = [driver[k][i] for k in ("w1", "w2", "w3", "v_ref")]
+            if not self.rows[owner[i]]:  # a SUMO driver has no IRL weights: NaN
+                self.drivers[owner[i]] = [driver[k][i] if k in driver else np.nan for k in ("w1", "w2", "w3", "v_ref")]
             plan = plans[i] if plans is not None else np.full(self.horizon, state[i, 2])
             self.rows[owner[i]].append((observations[i], state[i, 2], state[i, 5], plan))
             self.final[owner[i]] = state[i]
@@ -216,7 +225,10 @@ def make_chunk(spec: GenerationSpec, index: int) -> dict[str, np.ndarray]:
         return load_agent(name, env=env, **options)
 
     recorder = _Recorder(len(seeds), cav, PLAN_STEPS)
-    metrics = run_vectorised(make_agent, seeds, config, n_envs=len(seeds), progress=False, hooks=recorder)
+    if spec.env == ENV_ID:
+        metrics = run_vectorised(make_agent, seeds, config, n_envs=len(seeds), progress=False, hooks=recorder)
+    else:
+        metrics = run_sequential(make_agent, seeds, config, progress=False, env_id=spec.env, hooks=recorder)
     return _chunk_arrays(spec, episodes, seeds, recorder, metrics, cav)
 
 

@@ -151,13 +151,35 @@ def run_sequential(
     config: MergeRampConfig,
     progress: bool = True,
     env_id: str = "MergeRamp-v0",
+    hooks: RolloutHooks | None = None,
 ) -> list[dict[str, Any]]:
-    """Episode metrics for ``seeds``, one env of ``env_id`` (an env with no vector env, such as
-    MergeRampSumo-v0, or an agent that needs a single env)."""
+    """Episode metrics for ``seeds``, one episode at a time in one env of ``env_id`` (an env with
+    no vector env, such as MergeRampSumo-v0, or an agent that needs a single env).
+
+    ``hooks`` see what :func:`run_vectorised` shows them, for a vector env of one slot: ``owner``
+    is the episode's index into ``seeds`` and ``info`` the step's info with a batch axis.
+    """
+    hooks = hooks or RolloutHooks()
     env = gym.make(env_id, config=config)
     agent = make_agent(env)
     out = []
-    for seed in tqdm(seeds, disable=not progress, leave=False, desc="episodes"):
-        metrics = run_episode(env, agent, seed=int(seed)).metrics
+    for k, seed in enumerate(tqdm(seeds, disable=not progress, leave=False, desc="episodes")):
+        owner = np.array([k])
+        obs, _ = env.reset(seed=int(seed))
+        hooks.on_start(agent, np.array([0]), owner)
+        start = np.array([True])
+        while True:
+            action, _ = agent.predict(obs[None], episode_start=start, deterministic=True)
+            next_obs, _, terminated, truncated, info = env.step(action[0])
+            hooks.on_step(owner, obs[None], _batched(info))
+            obs, start = next_obs, np.array([False])
+            if terminated or truncated:
+                break
+        metrics = env.unwrapped.episode_metrics()
         out.append({k: np.asarray(v).item() for k, v in metrics.items()})
     return out
+
+
+def _batched(info: dict) -> dict:
+    """A single env's step info as a vector env of one slot gives it."""
+    return {"state": info["state"][None], "driver": {k: np.array([v]) for k, v in info["driver"].items()}}
