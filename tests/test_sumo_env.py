@@ -96,3 +96,21 @@ def test_missing_extra_is_named(monkeypatch):
     monkeypatch.setitem(sys.modules, "libsumo", None)
     with pytest.raises(ImportError, match=r"sumo extra: pip install -e \"\.\[sumo\]\""):
         sumo.require_libsumo()
+
+
+def test_generate_and_benchmark_in_the_sumo_env(tmp_path):
+    from evaluate.benchmark import benchmark
+    from train.dataset import load_dataset
+    from train.generate import GenerationSpec, generate
+
+    spec = GenerationSpec("exploratory", 4, chunk_size=2, env="MergeRampSumo-v0")
+    generate(spec, tmp_path / "data", progress=False)
+    data = load_dataset(tmp_path / "data")
+    assert len(data) == 4 and data.manifest["spec"]["env"] == "MergeRampSumo-v0"
+    assert np.isnan(data.episodes["driver"]).all()  # SUMO drivers have no IRL weights
+    generate(spec, tmp_path / "again", progress=False)
+    assert load_dataset(tmp_path / "again").manifest["chunks"] == data.manifest["chunks"]  # the same bytes
+    summary = benchmark(["idm"], episodes=3, out=tmp_path / "bench", progress=False, env="MergeRampSumo-v0")
+    assert summary["env"] == "MergeRampSumo-v0" and summary["rows"][0]["episodes"] == 3
+    with pytest.raises(ValueError, match="mpc-oracle read the IRL driver"):
+        benchmark(["mpc-oracle"], episodes=1, out=tmp_path / "b2", progress=False, env="MergeRampSumo-v0")
