@@ -100,24 +100,17 @@ class TrueDriver:
 
 
 class PosteriorDrivers:
-    """Particles of the posterior over the driver's style given its actions so far.
+    """Particles of the posterior over the driver's style given its actions so far, sampled as
+    ``config`` says (the same sampler as the Bayes predictor, seeded apart from it)."""
 
-    Args:
-        source: a Bayes or IRL predictor whose posterior to read (the agent's own, updated by the
-            agent), or None to keep one of ``particles`` particles here.
-    """
-
-    def __init__(self, scenario: Scenario, config: PosteriorConfig, source: BayesPredictor | None = None):
-        self._own = source is None
-        self._bayes = BayesPredictor(scenario, config, seed=1) if self._own else source
+    def __init__(self, scenario: Scenario, config: PosteriorConfig):
+        self._bayes = BayesPredictor(scenario, config, seed=1)
 
     def reset(self, observations: np.ndarray, mask: np.ndarray) -> None:
-        if self._own:
-            self._bayes.reset(observations, mask)
+        self._bayes.reset(observations, mask)
 
     def update(self, observations: np.ndarray) -> None:
-        if self._own:
-            self._bayes.update(observations)
+        self._bayes.update(observations)
 
     def states(self, observations: np.ndarray) -> np.ndarray:
         return np.asarray(observations, float)
@@ -132,7 +125,7 @@ class SafetyShield:
     Args:
         scenario: the scenario's equations.
         hypotheses: the drivers verified against.
-        config: the window, margin and particles.
+        config: the window, the margin and the posterior's sampling.
     """
 
     def __init__(self, scenario: Scenario, hypotheses: Hypotheses, config: ShieldConfig | None = None):
