@@ -187,6 +187,14 @@ _register_mpc(
 _register_mpc(
     "impc-ais-exploratory", "ais", 3, "the same with the model of the exploratory dataset", model="exploratory"
 )
+_register_mpc(
+    "impc-ais-sumo",
+    "ais",
+    3,
+    "the same with the model of exploratory data against SUMO's drivers (MergeRampSumo-v0)",
+    model="sumo",
+    in_benchmark=False,
+)
 _register_mpc("mpc-irl", "irl", 3, "iterative MPC against a point estimate of the HDV driver's style (safe strategy)")
 _register_mpc(
     "mpc-bayes",

@@ -16,6 +16,8 @@ AIS_MODELS = {
     "exploratory-paper": "ais-exploratory-paper.pt",
     "safe-plan": "ais-safe-plan.pt",
     "exploratory-plan": "ais-exploratory-plan.pt",
+    # trained on 2000 exploratory episodes against SUMO's drivers (docs/sumo.md)
+    "sumo": "ais-sumo.pt",
     # H = 20 (4 s) instead of the paper's 10, for an MPC of that horizon (docs/ais.md)
     "safe-h20": "ais-safe-h20.pt",
     "exploratory-h20": "ais-exploratory-h20.pt",

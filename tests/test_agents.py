@@ -9,19 +9,9 @@ from agents import available_agents, load_agent
 
 
 def test_registry_names_and_errors():
-    assert set(available_agents()) == {
-        "constant-speed",
-        "idm",
-        "mpc-cv",
-        "mpc-oracle",
-        "mpc-irl",
-        "mpc-bayes",
-        "irl-driver",
-        "impc-ais-safe",
-        "impc-ais-exploratory",
-        "ppo",
-        "sac",
-    }
+    mpc = {"mpc-cv", "mpc-oracle", "mpc-irl", "mpc-bayes", "impc-ais-safe", "impc-ais-exploratory", "impc-ais-sumo"}
+    others = {"constant-speed", "idm", "irl-driver", "ppo", "sac"}
+    assert set(available_agents()) == mpc | others | {f"{name}-shielded" for name in mpc}
     with pytest.raises(ValueError, match="unknown agent"):
         load_agent("teleport")
     with pytest.raises(ValueError, match="model= is for the AIS agents"):
