@@ -220,7 +220,7 @@ def benchmark(
                 results[todo[i].key] = result
                 bar.update(len(result["records"]))
         ordered = {row: [results[c.key] for c in chunks] for row, chunks in plan.items()}
-        table = write_outputs(out, ordered)
+        table = write_outputs(out, ordered, irl_drivers=env == ENV_ID)
         summary = {
             "episodes": episodes,
             "seed": seed,

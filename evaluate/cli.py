@@ -467,7 +467,7 @@ def _benchmark(args: argparse.Namespace) -> int:
         ray_address=args.ray_address,
         env=args.env,
     )
-    print(markdown_table(summary["rows"]))
+    print(markdown_table(summary["rows"], paper_column=summary["env"] == BENCHMARK_ENVS[0]))
     check = summary.get("ipopt_check")
     if check and "skipped" not in check:
         print(

@@ -75,8 +75,9 @@ def _nanmedian(x: np.ndarray) -> float:
     return float(np.median(x[np.isfinite(x)])) if np.isfinite(x).any() else float("nan")
 
 
-def markdown_table(table: list[dict]) -> str:
-    """The table as Markdown, with the paper's Table I beside the AIS rows where it has them."""
+def markdown_table(table: list[dict], paper_column: bool = True) -> str:
+    """The table as Markdown, with the paper's Table I beside the AIS rows where it has them
+    (``paper_column``: for MergeRamp-v0, whose drivers are the paper's)."""
     head = [
         "agent",
         "ρ",
@@ -88,7 +89,7 @@ def markdown_table(table: list[dict]) -> str:
         "RMS jerk",
         "median PET (s)",
         "decision ms (median / p95)",
-        "paper Table I (of 5000)",
+        *(["paper Table I (of 5000)"] if paper_column else []),
     ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in table:
@@ -104,23 +105,28 @@ def markdown_table(table: list[dict]) -> str:
             f"{r['rms_jerk']:.2f}",
             f"{r['median_pet']:.2f}",
             f"{r['decision_ms_median']:.3f} / {r['decision_ms_p95']:.3f}",
-            "" if paper is None else f"{paper} ({100 * paper / 5000:.1f} %)",
         ]
+        if paper_column:
+            cells.append("" if paper is None else f"{paper} ({100 * paper / 5000:.1f} %)")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def write_outputs(out: Path, results: dict[tuple, list[dict]]) -> list[dict[str, Any]]:
+def write_outputs(out: Path, results: dict[tuple, list[dict]], irl_drivers: bool = True) -> list[dict[str, Any]]:
     """Write ``table.md``, ``table.csv``, ``episodes.csv`` and the figures from each row's chunk
-    results (``{(agent, rho): [chunk, ...]}``, in row order); returns the table's rows."""
+    results (``{(agent, rho): [chunk, ...]}``, in row order); returns the table's rows.
+    ``irl_drivers``: the episodes are MergeRamp-v0's, so the paper's column and the trajectory
+    figures (drawn in MergeRamp-v0) belong with them."""
     table = [summarise_row(agent, rho, parts) for (agent, rho), parts in results.items()]
-    write_text(out / "table.md", markdown_table(table))
+    write_text(out / "table.md", markdown_table(table, paper_column=irl_drivers))
     _write_csv(out / "table.csv", COLUMNS, table)
     episodes = (
         {"agent": a, "rho": r, **rec} for (a, r), parts in results.items() for p in parts for rec in p["records"]
     )
     _write_csv(out / "episodes.csv", EPISODE_COLUMNS, episodes)
     rho_figure(out / "safety_vs_rho.png", table)
+    if not irl_drivers:
+        return table
     agent = next((a for a, _ in results if agent_spec(a).takes_model), next(iter(results))[0])
     for name in ("aggressive", "conservative"):
         trajectory_figure(out / f"trajectories_{name}.png", agent, name)
