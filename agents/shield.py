@@ -54,7 +54,7 @@ class ShieldConfig:
     """
 
     window: int = 30
-    margin: float = 0.1
+    margin: float = 0.5  # 0.1 m left seed 4497 unsafe for the AIS agents, whose hypotheses drift (docs/mpc.md)
     posterior: PosteriorConfig = field(default_factory=lambda: PosteriorConfig(particles=16, moves=1))
 
     def __post_init__(self) -> None:
