@@ -14,14 +14,17 @@ hard braking, the plan chosen at the previous step shifted by one with hard brak
 full acceleration, hard braking.  The first verified one is applied; if none is, the one whose
 worst conflict distance is largest (``last_info["shield_verified"]`` says which happened).
 
-What it guarantees: if the HDV drives as one of the hypotheses at every step, and a verified
-candidate exists at the first step, every episode is safe.  The previous step's verified plan,
-shifted with braking appended, is verified again (the appended braking keeps the terminal set),
-so a verified candidate exists at every later step.  The oracle's hypothesis is the true driver,
-so for it the guarantee holds for every driver of the model class.  The others' hypotheses are
-particles of the posterior over the driver's style given its actions so far
-(:class:`~agents.bayes.DriverPosterior`): the guarantee then holds for drivers the particles
-represent, which is approximate early in an episode (docs/mpc.md).
+What it guarantees: if the HDV drives as one of the hypotheses, every applied action starts a
+plan whose conflict distance stays at least ``r_safe + margin`` over the window.  The safety part
+of the terminal set is kept by appended braking, so the previous step's plan, shifted, still keeps
+the distance at ``r_safe`` or more.  It is not a full induction: the liveness condition (an HDV in
+the band must be moving or 2 m short of it) is asked of every candidate, the shifted one too, and
+the stop line of the terminal set lies at ``z_c - r_safe``, not ``r_safe + margin`` from the
+conflict point; either can leave no candidate verified, and the shield then applies the best
+effort (docs/mpc.md).  The oracle's hypothesis is the true driver; the others' are particles of
+the posterior over the driver's style given its actions so far
+(:class:`~agents.bayes.DriverPosterior`), which represent the driver only approximately early in
+an episode.
 """
 
 from __future__ import annotations
