@@ -10,22 +10,15 @@ counts and mean travel times, so that the cost is read beside what it buys.
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 
-from agents import load_agent
-from merge_env.config import MergeRampConfig
-from train.rollouts import run_vectorised
+from evaluate.closed_loop import evaluate_agent
 
 
-def closed_loop(agent: str, episodes: int, rho: float) -> tuple[float, list[dict]]:
-    """Wall seconds and per-episode metrics of ``agent`` on seeds ``0..episodes-1``."""
-    start = time.perf_counter()
-    rows = run_vectorised(
-        lambda env: load_agent(agent, env=env, rho=rho), range(episodes), MergeRampConfig(), 250, progress=False
-    )
-    return time.perf_counter() - start, rows
+def closed_loop(agent: str, episodes: int, rho: float) -> dict:
+    """:func:`evaluate.closed_loop.evaluate_agent` of ``agent`` on seeds ``0..episodes-1``."""
+    return evaluate_agent(agent, episodes, rho=rho)
 
 
 def main() -> None:
@@ -39,13 +32,13 @@ def main() -> None:
     print(f"{'agent':<24} {'s plain':>8} {'s shielded':>11} {'ratio':>6} {'unsafe':>9} {'travel (s)':>13}")
     for agent in args.agents:
         best = {"": np.inf, "-shielded": np.inf}
-        rows = {}
+        runs = {}
         for _ in range(args.repeats):
             for suffix in best:
-                seconds, rows[suffix] = closed_loop(agent + suffix, args.episodes, args.rho)
-                best[suffix] = min(best[suffix], seconds)
-        unsafe = [sum(r["unsafe"] for r in rows[s]) for s in best]
-        travel = [np.nanmean([r["travel_time"] for r in rows[s]]) for s in best]
+                runs[suffix] = closed_loop(agent + suffix, args.episodes, args.rho)
+                best[suffix] = min(best[suffix], runs[suffix]["seconds"])
+        unsafe = [len(runs[s]["unsafe_episodes"]) for s in best]
+        travel = [runs[s]["mean_travel_time"] for s in best]
         print(
             f"{agent:<24} {best['']:>8.1f} {best['-shielded']:>11.1f} {best['-shielded'] / best['']:>6.2f} "
             f"{unsafe[0]:>4} / {unsafe[1]:<3} {travel[0]:>6.2f} / {travel[1]:.2f}"

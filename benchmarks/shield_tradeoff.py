@@ -12,30 +12,24 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
-
-from agents import load_agent
 from agents.shield import ShieldConfig
-from merge_env.config import MergeRampConfig
+from evaluate.closed_loop import evaluate_agent
 from train.jobs.files import save_figure, write_json
-from train.rollouts import run_vectorised
 
 
 def point(label: str, agent: str, episodes: int, window: int | None = None, **options) -> dict:
     """Closed-loop figures of ``agent`` on seeds ``0..episodes-1``, shielded with ``window`` if given."""
     if window is not None:
         options["shield"] = ShieldConfig(window=window)
-    rows = run_vectorised(
-        lambda env: load_agent(agent, env=env, **options), range(episodes), MergeRampConfig(), 250, progress=False
-    )
+    r = evaluate_agent(agent, episodes, **options)
     return {
         "label": label,
         "window": window,
-        "unsafe": int(sum(r["unsafe"] for r in rows)),
-        "collisions": int(sum(r["collision"] for r in rows)),
-        "unfinished": int(sum(not np.isfinite(r["travel_time"]) for r in rows)),
-        "travel_time": float(np.nanmean([r["travel_time"] for r in rows])),
-        "energy": float(np.mean([r["energy"] for r in rows])),
+        "unsafe": len(r["unsafe_episodes"]),
+        "collisions": round(r["collision_pct"] * episodes / 100),
+        "unfinished": episodes - r["finished"],
+        "travel_time": r["mean_travel_time"],
+        "energy": r["mean_energy"],
     }
 
 

@@ -30,14 +30,14 @@ from agents.shipped import ais_path, sb3_policy_dir
 from evaluate.report import PAPER_TABLE_I, write_outputs
 from merge_env import __version__
 from merge_env.config import MergeRampConfig, default_config
-from merge_env.registration import ENV_ID, SUMO_ENV_ID
+from merge_env.registration import ENV_ID, ENV_IDS
 from train.jobs.executor import BACKENDS, run_tasks
 from train.jobs.files import to_jsonable, write_json
 from train.jobs.outputs import OutputDir
 from train.rollouts import run_sequential, run_vectorised
 
 CHUNK = 100
-ENVS = (ENV_ID, SUMO_ENV_ID)
+ENVS = ENV_IDS
 """The envs the benchmark runs in: MergeRamp-v0 (in vector envs), MergeRampSumo-v0 (one episode at a
 time, SUMO's simulation being one per process)."""
 

@@ -14,7 +14,7 @@ from merge_env.config import MergeRampConfig, make_config
 from merge_env.driver import Driver
 from merge_env.metrics import episode_metrics
 from merge_env.reward import total_reward
-from merge_env.scenario import Scenario
+from merge_env.scenario import Scenario, StepOutcome
 
 
 def observation_space(config: MergeRampConfig) -> spaces.Box:
@@ -100,9 +100,12 @@ class MergeRampEnv(gym.Env):
         """Start an episode; ``options`` may fix ``"state": (z1, v1, z2, v2)`` and ``"driver"``."""
         super().reset(seed=seed)
         state, driver = self.scenario.initial_conditions(self.scenario.draw([self.np_random]), options)
-        z1, v1, z2, v2 = (float(x) for x in state[:, 0])
         self._driver_args = tuple(float(x) for x in driver[:, 0])
         self.driver = Driver(*self._driver_args[:2], v_ref=self._driver_args[3], w3=self._driver_args[2])
+        return self._start(*(float(x) for x in state[:, 0]))
+
+    def _start(self, z1: float, v1: float, z2: float, v2: float):
+        """Begin the episode at ``(z1, v1, z2, v2)`` with ``self.driver`` set: reset's return value."""
         self._driver_info = self.driver.to_dict()
         self._state = (z1, v1, 0.0, z2, v2, 0.0)
         self._stats = self.scenario.initial_stats(z1, z2, SCALAR)
@@ -120,7 +123,7 @@ class MergeRampEnv(gym.Env):
             raise RuntimeError("call reset() before step(): the episode has not started or has ended")
         u = scalar_action(action)
         u_box = self._u_lo if u < self._u_lo else self._u_hi if u > self._u_hi else u
-        out = self.scenario.step(self._state, self._stats, u_box, self._driver_args, SCALAR)
+        out = self._advance(u_box)
         self._state, self._stats = out.state, out.stats
         terms = out.reward_terms
         terminated = out.collision or out.reached_end
@@ -139,6 +142,11 @@ class MergeRampEnv(gym.Env):
             self.render()
         reward = total_reward(terms)
         return np.array(self._state, dtype=np.float32), reward, terminated, truncated, info
+
+    def _advance(self, u: float) -> StepOutcome:
+        """The step in which the CAV applies ``u`` (box-clipped, m/s^2): here the IRL driver moves
+        the HDV; an env whose HDV comes from elsewhere overrides this."""
+        return self.scenario.step(self._state, self._stats, u, self._driver_args, SCALAR)
 
     def episode_metrics(self) -> dict[str, Any]:
         """The metrics of the episode so far (those of the final ``info`` once it has ended)."""

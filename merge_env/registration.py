@@ -8,6 +8,8 @@ from merge_env.config import default_config
 
 ENV_ID = "MergeRamp-v0"
 SUMO_ENV_ID = "MergeRampSumo-v0"
+ENV_IDS = (ENV_ID, SUMO_ENV_ID)
+"""The scenario's envs: the IRL driver's, then SUMO's (the ``sumo`` extra)."""
 
 
 def register_envs() -> None:

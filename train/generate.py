@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from agents import load_agent
 from merge_env.config import MergeRampConfig, make_config
-from merge_env.registration import ENV_ID, SUMO_ENV_ID
+from merge_env.registration import ENV_ID, ENV_IDS
 from train.dataset import (
     FORMAT,
     MANIFEST,
@@ -81,8 +81,8 @@ class GenerationSpec:
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
         self.env_config()  # validates the overrides, naming any bad field
-        if self.env not in (ENV_ID, SUMO_ENV_ID):
-            raise ValueError(f"env must be {ENV_ID} or {SUMO_ENV_ID}, got {self.env!r}")
+        if self.env not in ENV_IDS:
+            raise ValueError(f"env must be one of {list(ENV_IDS)}, got {self.env!r}")
 
     def env_config(self) -> MergeRampConfig:
         return make_config(self.config)

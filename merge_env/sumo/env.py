@@ -25,8 +25,8 @@ import numpy as np
 from merge_env.backend import SCALAR
 from merge_env.config import MergeRampConfig
 from merge_env.dynamics import bounded_step
-from merge_env.env import MergeRampEnv, scalar_action
-from merge_env.reward import total_reward
+from merge_env.env import MergeRampEnv
+from merge_env.scenario import StepOutcome
 from merge_env.sumo import require_libsumo, sumo_home
 from merge_env.sumo.drivers import SumoDriver, SumoDriverDistribution
 from merge_env.sumo.network import Network, build_network, hdv_type, measure
@@ -139,18 +139,8 @@ class MergeRampSumoEnv(MergeRampEnv):
         self._sim.owner = id(self)
         z1, v1, z2, v2 = (float(x) for x in state[:, 0])
         self._place(z1, v1, z2, v2, driver)
-        self.driver = driver
-        self._driver_info = driver.to_dict()
-        self._driver_args = ()
-        self._state = (z1, v1, 0.0, z2, v2, 0.0)
-        self._stats = self.scenario.initial_stats(z1, z2, SCALAR)
-        self._done = False
-        if self.render_mode == "human":
-            self.render()
-        return np.array(self._state, dtype=np.float32), {
-            "state": np.array(self._state),
-            "driver": dict(self._driver_info),
-        }
+        self.driver, self._driver_args = driver, ()
+        return self._start(z1, v1, z2, v2)
 
     def _driver(self, value) -> SumoDriver:
         if value is None:
@@ -186,41 +176,23 @@ class MergeRampSumoEnv(MergeRampEnv):
             ls.vehicle.moveTo(vid, lane, pos)
             ls.vehicle.setPreviousSpeed(vid, v)
 
-    def step(self, action):
-        if self._state is None or self._done:
-            raise RuntimeError("call reset() before step(): the episode has not started or has ended")
+    def _advance(self, u: float) -> StepOutcome:
+        """The CAV's speed after ``u`` (box-clipped, m/s^2) told to SUMO, one SUMO step, and the
+        HDV's move read back into :meth:`Scenario.advance`."""
         if self._sim.owner != id(self):
             raise RuntimeError(
                 "another MergeRampSumo-v0 env in this process has reset since this one did: libsumo runs one "
                 "simulation per process, so run one env per process"
             )
-        u = scalar_action(action)
-        u_box = self._u_lo if u < self._u_lo else self._u_hi if u > self._u_hi else u
         c, ls = self.config, self._sim.libsumo
-        _, v1n, _ = bounded_step(self._state[0], self._state[1], u_box, *c.cav_accel, *c.cav_speed, c.dt, SCALAR)
+        _, v1n, _ = bounded_step(self._state[0], self._state[1], u, *c.cav_accel, *c.cav_speed, c.dt, SCALAR)
         cav, hdv = self._ids
         ls.vehicle.setSpeed(cav, v1n)
         ls.simulationStep()
         z2n = self._network.z("ramp", ls.vehicle.getRoadID(hdv), ls.vehicle.getLanePosition(hdv))
         v2n = ls.vehicle.getSpeed(hdv)
         u2 = (v2n - self._state[4]) / c.dt
-        out = self.scenario.advance(self._state, self._stats, u_box, (z2n, v2n, u2), SCALAR)
-        self._state, self._stats = out.state, out.stats
-        terminated = bool(out.collision or out.reached_end)
-        truncated = not terminated and self._stats.steps >= c.max_episode_steps
-        self._done = terminated or truncated
-        info = {
-            "state": np.array(self._state),
-            "driver": dict(self._driver_info),
-            "reward_terms": out.reward_terms,
-            "action_clipped": u_box != u,
-            "speed_limited": out.speed_limited,
-        }
-        if self._done:
-            info.update(self.episode_metrics())
-        if self.render_mode == "human":
-            self.render()
-        return np.array(self._state, dtype=np.float32), total_reward(out.reward_terms), terminated, truncated, info
+        return self.scenario.advance(self._state, self._stats, u, (z2n, v2n, u2), SCALAR)
 
     def cav_position(self) -> float:
         """The CAV's position as SUMO has it, m (equal to ``state[0]``; for tests)."""
