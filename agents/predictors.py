@@ -113,11 +113,13 @@ class BayesPredictor:
         self.posterior.reset(mask, keys)
         self._fresh = np.asarray(mask, bool).copy()
 
-    def update(self, observations: np.ndarray) -> None:
+    def update(self, observations: np.ndarray, active: np.ndarray | None = None) -> None:
+        """Condition on the HDV's last action in each episode, or only in those ``active`` (n,)."""
         obs = np.asarray(observations, float)
         prev = self._last
+        valid = ~self._fresh if active is None else ~self._fresh & np.asarray(active, bool)
         # The HDV's action of the last step is in this observation, from the state of the last.
-        self.posterior.observe(prev[:, 3], prev[:, 4], prev[:, 0], prev[:, 1], obs[:, 5], ~self._fresh)
+        self.posterior.observe(prev[:, 3], prev[:, 4], prev[:, 0], prev[:, 1], obs[:, 5], valid)
         self._last, self._fresh = obs.copy(), np.zeros(len(obs), bool)
 
     def predict(self, observations: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -4,27 +4,28 @@ The MPC (any predictor) proposes a plan over its horizon ``H``.  The shield exte
 window of ``W`` steps and checks it, with the scenario's own equations, against each driver
 hypothesis: the HDV of every hypothesis is rolled out against the CAV's candidate trajectory, as
 the env would step it.  A candidate is *verified* when, for every hypothesis, the conflict
-distance stays at least ``r_safe + margin`` over the window and the window ends in a state that
-is safe for ever: the CAV able to brake to a stop short of ``z_c - r_safe``, or past
-``z_c + r_safe``, or the HDV past ``z_c + r_safe`` (positions never decrease, and a CAV held at
-``z1 <= z_c - r_safe`` is ``r_safe`` from the conflict whatever the HDV does).
+distance stays at least ``r_safe + margin`` over the window and the window ends in the terminal
+set: the CAV past ``z_c + r_safe``, or the HDV past it, or the CAV able to brake to a stop short
+of ``z_c - r_safe`` (:func:`~merge_env.dynamics.stopping_distance`, exact for the env's steps)
+while the HDV is moving or stands ``LIVE_GAP`` short of the band (a CAV waiting behind an HDV stopped inside
+the band would wait for ever).  Positions never decrease, so the first two hold for good, and a
+CAV braking from the third stays at least ``r_safe`` from the conflict point.
 
 Candidates, in order of preference: the MPC's plan with its last action held, the MPC's plan then
 hard braking, the plan chosen at the previous step shifted by one with hard braking appended,
-full acceleration, hard braking.  The first verified one is applied; if none is, the one whose
-worst conflict distance is largest (``last_info["shield_verified"]`` says which happened).
+full acceleration, hard braking.  The first verified one is applied.  If none is, the shifted
+plan is applied when it is *safe*: the distance at least ``r_safe`` over the window, and the
+window ending in the terminal set without the liveness condition.  If even that fails, the
+candidate whose worst conflict distance is largest (``last_info`` says which happened).
 
-What it guarantees: if the HDV drives as one of the hypotheses, every applied action starts a
-plan whose conflict distance stays at least ``r_safe + margin`` over the window.  The safety part
-of the terminal set is kept by appended braking, so the previous step's plan, shifted, still keeps
-the distance at ``r_safe`` or more.  It is not a full induction: the liveness condition (an HDV in
-the band must be moving or 2 m short of it) is asked of every candidate, the shifted one too, and
-the stop line of the terminal set lies at ``z_c - r_safe``, not ``r_safe + margin`` from the
-conflict point; either can leave no candidate verified, and the shield then applies the best
-effort (docs/mpc.md).  The oracle's hypothesis is the true driver; the others' are particles of
-the posterior over the driver's style given its actions so far
-(:class:`~agents.bayes.DriverPosterior`), which represent the driver only approximately early in
-an episode.
+What it guarantees, by induction: if the HDV drives as one of the hypotheses and the hypotheses do
+not change, then once a plan is verified or safe, the shifted plan is safe at the next step (its
+first ``W - 1`` steps were checked, and braking from the terminal set keeps both the distance and
+the set), so every applied action keeps the conflict distance at least ``r_safe`` for good.  The
+oracle's hypothesis is the true driver, so for it the guarantee holds from the first verified
+step on.  The other agents' hypotheses are particles of the posterior over the driver's style
+given its actions so far (:class:`~agents.bayes.DriverPosterior`): they represent the driver only
+approximately early in an episode and are resampled each step, which the margin absorbs.
 """
 
 from __future__ import annotations
@@ -37,11 +38,12 @@ import numpy as np
 from agents.bayes import PosteriorConfig
 from agents.env_view import EnvView
 from agents.predictors import BayesPredictor
+from merge_env.dynamics import stopping_distance
 from merge_env.scenario import Scenario
 
-STOP_SLACK = 0.1  # m: a discrete braking step travels up to this much more than v^2 / (2 a)
 LIVE_SPEED = 1.0  # m/s: an HDV in the band moving at least this fast is taken to be leaving it
 LIVE_GAP = 2.0  # m: an HDV standing this far short of the band leaves room to cross in front of it
+SHIFTED = 2  # the index of the previous plan, shifted, among the candidates
 
 
 @dataclass(frozen=True)
@@ -108,12 +110,16 @@ class PosteriorDrivers:
 
     def __init__(self, scenario: Scenario, config: PosteriorConfig):
         self._bayes = BayesPredictor(scenario, config, seed=1)
+        self._past = scenario.config.conflict_point + scenario.config.r_safe
 
     def reset(self, observations: np.ndarray, mask: np.ndarray) -> None:
         self._bayes.reset(observations, mask)
 
     def update(self, observations: np.ndarray) -> None:
-        self._bayes.update(observations)
+        # Once a vehicle is r_safe past the conflict point the shield checks nothing more, and each
+        # episode's particles draw from its own generator: its later actions need not be weighed.
+        obs = np.asarray(observations, float)
+        self._bayes.update(obs, active=np.max(obs[:, [0, 3]], axis=1) < self._past)
 
     def states(self, observations: np.ndarray) -> np.ndarray:
         return np.asarray(observations, float)
@@ -163,21 +169,27 @@ class SafetyShield:
         worst = np.full((n, candidates.shape[1]), np.inf)
         verified = np.ones((n, candidates.shape[1]), bool)
         worst[todo], verified[todo] = -np.inf, False
+        fallback = np.zeros(n, bool)  # the shifted plan, safe though neither live nor with margin
         drivers = self.hypotheses.drivers()
         # In order of preference, each candidate only where none before it was verified.
         for j in range(candidates.shape[1]):
             if not len(todo):
                 break
-            w, terminal = self.check(states[todo], drivers[:, todo], candidates[todo, j : j + 1])
-            worst[todo, j], verified[todo, j] = w[:, 0], terminal[:, 0] & (w[:, 0] >= c.r_safe + self.config.margin)
+            w, live, safe = self.check(states[todo], drivers[:, todo], candidates[todo, j : j + 1])
+            worst[todo, j], verified[todo, j] = w[:, 0], live[:, 0] & (w[:, 0] >= c.r_safe + self.config.margin)
+            if j == SHIFTED:
+                fallback[todo] = safe[:, 0] & (w[:, 0] >= c.r_safe)
             todo = todo[~verified[todo, j]]
+        fallback &= ~verified.any(axis=1)
         # argmax takes the first verified candidate in preference order, else the largest worst case
         choice = np.where(verified.any(axis=1), np.argmax(verified, axis=1), np.argmax(worst, axis=1))
+        choice[fallback] = SHIFTED
         self._plan = candidates[np.arange(n), choice]
         override = self._plan[:, 0] != plans[:, 0]
         self.overrides += int(override.sum())
         self.last_info = {
-            "shield_verified": verified.any(axis=1),
+            "shield_verified": verified.any(axis=1) | fallback,
+            "shield_fallback": fallback,
             "shield_override": override,
             "shield_worst_distance": worst[np.arange(n), choice],
         }
@@ -195,10 +207,12 @@ class SafetyShield:
         shifted = np.concatenate([self._plan[:, 1:], np.full((n, 1), self._brake)], axis=1)
         return np.stack([held, braked, shifted, np.full((n, w), self._full), np.full((n, w), self._brake)], axis=1)
 
-    def check(self, states: np.ndarray, drivers: np.ndarray, candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def check(
+        self, states: np.ndarray, drivers: np.ndarray, candidates: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per episode and candidate, each (n, C): the smallest conflict distance over the window
-        and the hypotheses (m), and whether the window ends in the terminal set for every
-        hypothesis."""
+        and the hypotheses (m); whether the window ends in the terminal set for every hypothesis;
+        and whether it ends in its safety part, liveness not asked."""
         c = self.scenario.config
         n, n_cand, w = candidates.shape
         k = drivers.shape[2]
@@ -215,10 +229,16 @@ class SafetyShield:
         z1 = cav_z[:, :, None, 1:]
         distance = np.sqrt((z1 - c.conflict_point) ** 2 + (hdv_z - c.conflict_point) ** 2).min(axis=-1)
         z1_end, v1_end = cav_z[:, :, -1], cav_v[:, :, -1]
-        stoppable = z1_end + v1_end**2 / (2 * -self._brake) + STOP_SLACK <= c.conflict_point - c.r_safe
-        cav_past = z1_end >= c.conflict_point + c.r_safe
-        hdv_past = hdv_z[..., -1] >= c.conflict_point + c.r_safe
+        stoppable = z1_end + self._stopping(v1_end) <= c.conflict_point - c.r_safe
+        past = (z1_end >= c.conflict_point + c.r_safe)[:, :, None] | (hdv_z[..., -1] >= c.conflict_point + c.r_safe)
         # A CAV waiting short of the band is safe, but waits for ever if the HDV stops inside it.
         hdv_clear = (hdv_z[..., -1] <= c.conflict_point - c.r_safe - LIVE_GAP) | (hdv_v[..., -1] >= LIVE_SPEED)
-        terminal = cav_past[:, :, None] | hdv_past | (stoppable[:, :, None] & hdv_clear)
-        return distance.min(axis=2), terminal.all(axis=2)
+        live = past | (stoppable[:, :, None] & hdv_clear)
+        safe = past | stoppable[:, :, None]
+        return distance.min(axis=2), live.all(axis=2), safe.all(axis=2)
+
+    def _stopping(self, v: np.ndarray) -> np.ndarray:
+        c = self.scenario.config
+        if c.cav_speed[0] > 0:  # a CAV that may not stand never stops short of anything
+            return np.full(np.shape(v), np.inf)
+        return stopping_distance(v, self._brake, c.dt)

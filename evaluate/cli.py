@@ -578,13 +578,17 @@ def _add_closed_loop(sub) -> None:
 def _falsify(args: argparse.Namespace) -> int:
     if args.json:
         check_output_file(args.json, "--json")
-    s = falsify(args.agent, args.rho, args.budget, args.seed, args.out, population=args.population)
+    s = falsify(
+        args.agent, args.rho, args.budget, args.seed, args.out, args.population, random_budget=args.random_budget
+    )
     for name, label in (("cma", "CMA-ES"), ("random", "random sampling")):
         r = s[name]
+        if not r["episodes"]:
+            continue
         first = r["episodes_to_first_unsafe"]
         print(
             f"{label:16s} smallest min_conflict_distance {r['best_distance']:.3f} m; {r['unsafe_found']} unsafe "
-            f"episodes of {args.budget}; first unsafe after {first if first else 'none within the budget'}"
+            f"episodes of {r['episodes']}; first unsafe after {first if first else 'none within the budget'}"
         )
     w = s["worst"][0]
     print(
@@ -603,6 +607,11 @@ def _add_falsify(sub) -> None:
     f.add_argument("--rho", type=rho_value, help="an MPC agent's " + RHO_HELP + " (default: 1.0)")
     f.add_argument("--budget", type=positive_int, default=2000, help="episodes the search may run (default: 2000)")
     f.add_argument("--population", type=positive_int, default=32, help="episodes a CMA-ES generation (default: 32)")
+    f.add_argument(
+        "--random-budget",
+        type=non_negative_int,
+        help="episodes of the random-sampling baseline run beside it; 0 runs none (default: the budget)",
+    )
     f.add_argument("--seed", type=non_negative_int, default=0, help="the search's seed (default: 0)")
     f.add_argument("--out", default="falsify", help="output directory; a rerun resumes it (default: falsify)")
     f.add_argument("--json", metavar="PATH", help="also write the summary as JSON")

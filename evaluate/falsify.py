@@ -60,14 +60,16 @@ def falsify(
     out: str | Path = "falsify",
     population: int = 32,
     progress: bool = True,
+    random_budget: int | None = None,
 ) -> dict[str, Any]:
     """Search for ``agent``'s worst episode within ``budget`` episodes; write the results under ``out``.
 
     Args:
         agent: a registered agent; ``rho`` (s) for an MPC agent.
-        budget: episodes the search may run (CMA-ES; random sampling gets as many).
+        budget: episodes the search may run (CMA-ES).
         seed: CMA-ES's and the random baseline's seed.
         population: episodes a CMA-ES generation (run together in one vector env).
+        random_budget: episodes of the random-sampling baseline (default ``budget``; 0 runs none).
 
     Returns:
         The summary also written to ``out/summary.json``: the worst episodes (their reset
@@ -79,13 +81,16 @@ def falsify(
         raise ValueError(f"rho is for the MPC agents, not {agent}")
     if not (isinstance(budget, int) and budget >= population):
         raise ValueError(f"budget must be an integer >= the population ({population}), got {budget!r}")
+    random_budget = budget if random_budget is None else random_budget
+    if not (isinstance(random_budget, int) and (random_budget == 0 or random_budget >= population)):
+        raise ValueError(f"random_budget must be 0 or an integer >= the population ({population}), got {random_budget}")
     config = default_config()
     options = {} if rho is None else {"rho": rho}
     with OutputDir(out, "falsify") as out:
         cache = _Cache(out / "evaluations.json", _identity(agent, options, seed, population, config))
         evaluate = _Evaluator(agent, options, config, cache)
         cma_run = _cma_search(evaluate, budget, seed, population, progress)
-        random_run = _random_search(evaluate, budget, seed, population, progress)
+        random_run = _random_search(evaluate, random_budget, seed, population, progress)
         summary = _summary(agent, rho, budget, seed, config, cma_run, random_run)
         write_json(out / "summary.json", summary)
         save_figure(progress_figure(cma_run, random_run, config.r_safe, agent), out / "progress.png")
@@ -231,12 +236,14 @@ def _summary(agent, rho, budget, seed, config, cma_run: _Run, random_run: _Run, 
         "dimensions": list(DIMENSIONS),
         "worst": worst,
         "cma": {
+            "episodes": len(cma_run.distances),
             "best_distance": float(min(cma_run.distances)),
             "episodes_to_first_unsafe": _first_unsafe(cma_run, config.r_safe),
             "unsafe_found": int(np.sum(np.array(cma_run.distances) < config.r_safe)),
         },
         "random": {
-            "best_distance": float(min(random_run.distances)),
+            "episodes": len(random_run.distances),
+            "best_distance": float(min(random_run.distances)) if random_run.distances else None,
             "episodes_to_first_unsafe": _first_unsafe(random_run, config.r_safe),
             "unsafe_found": int(np.sum(np.array(random_run.distances) < config.r_safe)),
         },
@@ -256,6 +263,8 @@ def progress_figure(cma_run: _Run, random_run: _Run, r_safe: float, agent: str):
     FigureCanvasAgg(fig)
     ax = fig.subplots()
     for run, label in ((cma_run, "CMA-ES"), (random_run, "random sampling")):
+        if not run.distances:
+            continue
         ax.plot(np.arange(1, len(run.distances) + 1), np.minimum.accumulate(run.distances), label=label)
     ax.axhline(r_safe, color="tab:orange", ls="--", lw=1, label=f"r_safe = {r_safe:g} m")
     ax.set_xlabel("episodes tried")

@@ -53,3 +53,13 @@ def test_a_fixed_seed_gives_the_same_worst_case_twice_and_a_rerun_resumes(tmp_pa
     assert len(cache["batches"]) == 2 * 96 // 32
     again = falsify("idm", budget=96, seed=5, out=tmp_path / "a", progress=False)  # replays the cache
     assert again["worst"] == first["worst"]
+
+
+def test_random_budget_zero_runs_cma_es_alone(tmp_path):
+    s = falsify("idm", budget=64, seed=5, out=tmp_path, progress=False, random_budget=0)
+    assert s["cma"]["episodes"] == 64 and s["random"]["episodes"] == 0
+    assert s["random"]["best_distance"] is None and s["random"]["unsafe_found"] == 0
+    cache = json.loads((tmp_path / "evaluations.json").read_text())
+    assert sorted(cache["batches"]) == ["cma-0", "cma-1"]
+    with pytest.raises(ValueError, match="random_budget"):
+        falsify("idm", budget=64, out=tmp_path / "x", progress=False, random_budget=5)

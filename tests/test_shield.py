@@ -81,12 +81,57 @@ def test_check_accepts_waiting_short_of_the_band_and_refuses_crossing_a_stopped_
     stopped = np.array([[40.0, 8.0, 0.0, 63.0, 0.0, 0.0]])
     impatient = np.array([0.01, 100.0, 1e3, 16.0]).reshape(4, 1, 1)  # the aggressive preset
     brake, full = np.full((1, 1, 30), -3.0), np.full((1, 1, 30), 2.0)
-    worst, terminal = shield.check(stopped, impatient, np.concatenate([brake, full], axis=1))
+    worst, live, safe = shield.check(stopped, impatient, np.concatenate([brake, full], axis=1))
     assert worst[0, 1] < 10.0  # crossing past an HDV 7 m from the conflict point
+    # an HDV content to stand (v_ref = 0): waiting is safe, but not live
+    standing = np.array([0.01, 100.0, 1e3, 0.0]).reshape(4, 1, 1)
+    worst, live, safe = shield.check(stopped, standing, brake)
+    assert safe[0, 0] and not live[0, 0] and worst[0, 0] >= 10.0
     # a moving HDV leaves the band, and the CAV waits for it: verified
     moving = np.array([[30.0, 8.0, 0.0, 50.0, 12.0, 0.0]])
-    worst, terminal = shield.check(moving, impatient, brake)
-    assert terminal[0, 0] and worst[0, 0] >= 10.0
+    worst, live, safe = shield.check(moving, impatient, brake)
+    assert live[0, 0] and safe[0, 0] and worst[0, 0] >= 10.0
+
+
+class _Fixed:
+    """Hypotheses that are one known state and driver."""
+
+    def __init__(self, state, driver):
+        self.state, self.driver = np.array([state], float), np.reshape(driver, (4, 1, 1)).astype(float)
+
+    def reset(self, observations, mask):
+        pass
+
+    def update(self, observations):
+        pass
+
+    def states(self, observations):
+        return self.state
+
+    def drivers(self):
+        return self.driver
+
+
+def test_shifted_plan_is_the_fallback_when_nothing_is_live():
+    """An HDV content to stand in the band: no candidate is live, waiting is safe: the shield brakes."""
+    hypotheses = _Fixed([40.0, 8.0, 0.0, 63.0, 0.0, 0.0], [0.01, 100.0, 1e3, 0.0])
+    shield = SafetyShield(Scenario(MergeRampConfig()), hypotheses)
+    shield.observe(hypotheses.state, np.array([True]))  # the plan kept so far: braking
+    action = shield.filter(hypotheses.state, np.full((1, 10), 2.0))  # the MPC would cross
+    assert action[0] == -3.0
+    assert shield.last_info["shield_fallback"][0] and shield.last_info["shield_verified"][0]
+    assert shield.last_info["shield_worst_distance"][0] >= 10.0
+
+
+def test_stopping_distance_is_invariant_along_braking():
+    from merge_env.dynamics import bounded_step, stopping_distance
+
+    z, v = np.zeros(141), np.linspace(0.0, 14.0, 141)
+    line = z + stopping_distance(v, -3.0, 0.2)
+    for _ in range(30):
+        z, v, _ = bounded_step(z, v, -3.0, -3.0, 2.0, 0.0, 14.0, 0.2)
+        np.testing.assert_allclose(z + stopping_distance(v, -3.0, 0.2), line, atol=1e-9)
+    assert np.all(v == 0) and np.all(line >= v**2 / 6)
 
 
 def test_config_and_option_errors():
