@@ -19,6 +19,7 @@ def register_envs() -> None:
         gym.register(
             id=SUMO_ENV_ID,
             entry_point="merge_env.sumo.env:MergeRampSumoEnv",
+            vector_entry_point="merge_env.sumo.vector_env:MergeRampSumoVectorEnv",
             max_episode_steps=default_config().max_episode_steps,
         )
     if ENV_ID in gym.registry:

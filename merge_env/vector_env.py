@@ -15,7 +15,7 @@ from merge_env.config import MergeRampConfig, make_config
 from merge_env.env import action_space, observation_space
 from merge_env.metrics import EpisodeStats, episode_metrics
 from merge_env.reward import total_reward
-from merge_env.scenario import Scenario
+from merge_env.scenario import Scenario, StepOutcome
 
 
 class MergeRampVectorEnv(VectorEnv):
@@ -39,6 +39,10 @@ class MergeRampVectorEnv(VectorEnv):
     (N,) arrays), ``action_clipped`` and ``speed_limited`` (N,) bools, and the episode metrics of
     the envs that finished in this step, each with its gymnasium ``_name`` mask.
     """
+
+    holds_ended = False
+    """With autoreset ``DISABLED``: whether ended sub-envs may be stepped on (their outputs masked
+    out: no reward, no termination, no metrics) until the next reset, instead of refused."""
 
     def __init__(
         self,
@@ -160,12 +164,12 @@ class MergeRampVectorEnv(VectorEnv):
         lo, hi = self.config.cav_accel
         u_box = NUMPY.clip(u, lo, hi)
         resetting = self._needs_reset.copy()
-        if self.autoreset_mode is AutoresetMode.DISABLED and resetting.any():
+        if self.autoreset_mode is AutoresetMode.DISABLED and resetting.any() and not self.holds_ended:
             raise RuntimeError(
                 f"sub-envs {np.flatnonzero(resetting).tolist()} have ended; with autoreset DISABLED, "
                 "reset them with reset(options={'reset_mask': mask})"
             )
-        out = self.scenario.step(tuple(self._state), self._stats, u_box, tuple(self._driver), NUMPY)
+        out = self._advance(u_box)
         live = ~resetting
         # Sub-envs due for a NEXT_STEP reset were stepped along with the rest (cheaper than
         # masking every array); _reset_envs overwrites them below.
@@ -190,10 +194,15 @@ class MergeRampVectorEnv(VectorEnv):
             info["final_obs"], info["_final_obs"] = self._observation(), done
             self._reset_envs(done, {})
         elif self.autoreset_mode is AutoresetMode.DISABLED:
-            self._needs_reset = done
+            self._needs_reset = resetting | done
         info["state"] = self._state.T.copy()
         info["driver"] = self._driver_view
         return self._observation(), reward, terminated, truncated, info
+
+    def _advance(self, u: np.ndarray) -> StepOutcome:
+        """The step in which each CAV applies ``u`` (N,, box-clipped, m/s^2): here the IRL drivers
+        move the HDVs; a vector env whose HDVs come from elsewhere overrides this."""
+        return self.scenario.step(tuple(self._state), self._stats, u, tuple(self._driver), NUMPY)
 
     @property
     def state(self) -> np.ndarray:

@@ -68,10 +68,10 @@ def test_positions_on_both_roads_are_measured_to_the_same_conflict_point():
     env.reset(seed=0)
     net = env._network
     z_c = env.config.conflict_point
-    out_start = np.array(libsumo.lane.getShape("out_0")[0])
+    out_start = np.array(libsumo.lane.getShape("out.0_0")[0])
     for road in ("main", "ramp"):
-        assert net.z(road, "out", 0.0) == pytest.approx(z_c)
-        internal = next(link[4] for link in libsumo.lane.getLinks(f"{road}_0") if link[0] == "out_0")
+        assert net.z(road, "out.0", 0.0) == pytest.approx(z_c)
+        internal = next(link[4] for link in libsumo.lane.getLinks(f"{road}.0_0") if link[0] == "out.0_0")
         # the road's lane through the junction ends where the shared lane starts
         assert np.allclose(libsumo.lane.getShape(internal)[-1], out_start, atol=1e-6)
         lane, pos = net.lane_position(road, 0.0)

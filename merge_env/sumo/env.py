@@ -29,9 +29,7 @@ from merge_env.env import MergeRampEnv
 from merge_env.scenario import StepOutcome
 from merge_env.sumo import require_libsumo, sumo_home
 from merge_env.sumo.drivers import SumoDriver, SumoDriverDistribution
-from merge_env.sumo.network import Network, build_network, hdv_type, measure
-
-SUMO_SEED_MODULUS = 2**31 - 1  # SUMO reads --seed as a signed 32-bit integer
+from merge_env.sumo.network import SEED_PERIOD, Network, build_network, hdv_type, lanes_per_copy, measure, sumo_seed
 
 
 class _Simulation:
@@ -45,8 +43,10 @@ class _Simulation:
         self.directory: Path | None = None
         self._ids = itertools.count()
 
-    def load(self, directory: Path, config: MergeRampConfig, seed: int) -> Network:
-        """(Re)start SUMO on the network in ``directory`` with ``seed`` for its random numbers."""
+    def load(self, directory: Path, config: MergeRampConfig, seed: int, copies: int = 1) -> Network:
+        """(Re)start SUMO on the network of ``copies`` junctions in ``directory``, ``seed`` its
+        ``--seed``; every lane has a generator of its own."""
+        lanes = lanes_per_copy(directory)
         args = [
             "-n",
             str(directory / "net.net.xml"),
@@ -57,7 +57,9 @@ class _Simulation:
             "--step-method.ballistic",
             "true",
             "--seed",
-            str(seed % SUMO_SEED_MODULUS),
+            str(seed),
+            "--thread-rngs",
+            str(max(64, lanes * copies)),
             "--collision.action",
             "none",
             "--time-to-teleport",
@@ -75,7 +77,7 @@ class _Simulation:
             self.started = True
         self.directory = directory
         if directory not in self.networks:
-            self.networks[directory] = measure(directory, self.libsumo, config)
+            self.networks[directory] = measure(directory, self.libsumo, config, copies)
         return self.networks[directory]
 
     def new_pair(self) -> tuple[str, str]:
@@ -95,11 +97,55 @@ def simulation() -> _Simulation:
     return _SIMULATION
 
 
+def as_driver(value, drivers: SumoDriverDistribution, rng: np.random.Generator) -> SumoDriver:
+    """The driver an episode's ``options["driver"]`` names (a :class:`SumoDriver` or a dict of
+    its fields), or one drawn from ``drivers`` with ``rng`` where it names none."""
+    if value is None:
+        return drivers.sample(rng)
+    if isinstance(value, SumoDriver):
+        return value
+    if isinstance(value, dict):
+        return SumoDriver.from_dict(value)
+    raise ValueError(f"options['driver'] must be a SumoDriver or a dict of its fields, got {value!r}")
+
+
+def place_pairs(
+    ls, network: Network, pairs: list[tuple[int, tuple[str, str], tuple, SumoDriver]], config: MergeRampConfig
+) -> None:
+    """Remove every vehicle and start each pair ``(copy, (cav_id, hdv_id), (z1, v1, z2, v2),
+    driver)`` exactly where its episode starts, in one SUMO step; the HDVs brake at most as hard
+    as ``config`` lets an HDV."""
+    for vid in ls.vehicle.getIDList():
+        ls.vehicle.remove(vid)
+    # Inserted standing at their roads' starts, where SUMO's insertion checks never refuse them,
+    # then moved to where the episode starts. Vehicles do not move in the step that inserts them.
+    for k, (cav, hdv), _, driver in pairs:
+        ls.vehicle.add(cav, f"main.{k}", typeID="cav", depart="now", departPos="0", departSpeed="0")
+        kind = hdv_type(driver.model, driver.timegap_minor)
+        ls.vehicle.add(hdv, f"ramp.{k}", typeID=kind, depart="now", departPos="0", departSpeed="0")
+        ls.vehicle.setSpeedMode(cav, 0)
+        ls.vehicle.setAccel(hdv, driver.accel)
+        ls.vehicle.setDecel(hdv, driver.decel)
+        ls.vehicle.setEmergencyDecel(hdv, -config.hdv_accel[0])
+        ls.vehicle.setTau(hdv, driver.tau)
+        ls.vehicle.setImperfection(hdv, driver.sigma)
+        ls.vehicle.setMinGap(hdv, driver.min_gap)
+        ls.vehicle.setMaxSpeed(hdv, driver.desired_speed)
+        ls.vehicle.setImpatience(hdv, driver.impatience)
+    ls.simulationStep()
+    for k, ids, state, _ in pairs:
+        for vid, road, z, v in zip(ids, ("main", "ramp"), state[::2], state[1::2]):
+            lane, pos = network.lane_position(road, z, k)
+            ls.vehicle.moveTo(vid, lane, pos)
+            ls.vehicle.setPreviousSpeed(vid, v)
+
+
 class MergeRampSumoEnv(MergeRampEnv):
     """The scenario of MergeRamp-v0 with the HDV driven by SUMO.
 
-    ``reset(seed=s)`` restarts SUMO with a seed drawn from ``s``, so the same seed gives the same
-    episode; ``reset()`` without a seed goes on in the running simulation. ``options`` may fix
+    ``reset(seed=s)`` restarts SUMO with a seed made from ``s``
+    (:func:`~merge_env.sumo.network.sumo_seed`), so the same seed gives the same episode;
+    ``reset()`` without a seed goes on in the running simulation. ``options`` may fix
     ``"state": (z1, v1, z2, v2)`` and ``"driver"``: a :class:`SumoDriver` or a dict of its fields.
     ``info["driver"]`` is the episode's driver as such a dict.
 
@@ -123,6 +169,7 @@ class MergeRampSumoEnv(MergeRampEnv):
         super().__init__(render_mode, config, **overrides)
         self.drivers = drivers or SumoDriverDistribution()
         self._directory = build_network(self.config, None if cache is None else Path(cache))
+        self._lanes = lanes_per_copy(self._directory)
         self._sim = simulation()
         self._network: Network | None = None
         self._ids: tuple[str, str] | None = None
@@ -132,49 +179,21 @@ class MergeRampSumoEnv(MergeRampEnv):
         options = dict(options or {})
         driver = options.pop("driver", None)
         state, _ = self.scenario.initial_conditions(self.scenario.draw([self.np_random]), options)
-        driver = self._driver(driver)
-        sumo_seed = int(self.np_random.integers(SUMO_SEED_MODULUS))
+        driver = as_driver(driver, self.drivers, self.np_random)
         if seed is not None or self._sim.owner != id(self) or self._network is None:
-            self._network = self._sim.load(self._directory, self.config, sumo_seed)
+            # an unseeded first episode takes a seed of its own
+            episode_seed = int(self.np_random.integers(SEED_PERIOD)) if seed is None else seed
+            self._network = self._sim.load(self._directory, self.config, sumo_seed(episode_seed, self._lanes))
         self._sim.owner = id(self)
         z1, v1, z2, v2 = (float(x) for x in state[:, 0])
         self._place(z1, v1, z2, v2, driver)
         self.driver, self._driver_args = driver, ()
         return self._start(z1, v1, z2, v2)
 
-    def _driver(self, value) -> SumoDriver:
-        if value is None:
-            return self.drivers.sample(self.np_random)
-        if isinstance(value, SumoDriver):
-            return value
-        if isinstance(value, dict):
-            return SumoDriver.from_dict(value)
-        raise ValueError(f"options['driver'] must be a SumoDriver or a dict of its fields, got {value!r}")
-
     def _place(self, z1: float, v1: float, z2: float, v2: float, driver: SumoDriver) -> None:
         """Remove the last episode's vehicles and put this episode's exactly where it starts."""
-        ls, net = self._sim.libsumo, self._network
-        for vid in ls.vehicle.getIDList():
-            ls.vehicle.remove(vid)
-        cav, hdv = self._ids = self._sim.new_pair()
-        # Inserted standing at their roads' starts, where SUMO's insertion checks never refuse
-        # them, then moved to where the episode starts.
-        for vid, road, kind in ((cav, "main", "cav"), (hdv, "ramp", hdv_type(driver.model, driver.timegap_minor))):
-            ls.vehicle.add(vid, road, typeID=kind, depart="now", departPos="0", departSpeed="0")
-        ls.vehicle.setSpeedMode(cav, 0)
-        ls.vehicle.setAccel(hdv, driver.accel)
-        ls.vehicle.setDecel(hdv, driver.decel)
-        ls.vehicle.setEmergencyDecel(hdv, -self.config.hdv_accel[0])
-        ls.vehicle.setTau(hdv, driver.tau)
-        ls.vehicle.setImperfection(hdv, driver.sigma)
-        ls.vehicle.setMinGap(hdv, driver.min_gap)
-        ls.vehicle.setMaxSpeed(hdv, driver.desired_speed)
-        ls.vehicle.setImpatience(hdv, driver.impatience)
-        ls.simulationStep()  # inserts them; then back to the exact start
-        for vid, road, z, v in ((cav, "main", z1, v1), (hdv, "ramp", z2, v2)):
-            lane, pos = net.lane_position(road, z)
-            ls.vehicle.moveTo(vid, lane, pos)
-            ls.vehicle.setPreviousSpeed(vid, v)
+        self._ids = self._sim.new_pair()
+        place_pairs(self._sim.libsumo, self._network, [(0, self._ids, (z1, v1, z2, v2), driver)], self.config)
 
     def _advance(self, u: float) -> StepOutcome:
         """The CAV's speed after ``u`` (box-clipped, m/s^2) told to SUMO, one SUMO step, and the
