@@ -6,7 +6,9 @@ Each env is timed with random actions (resetting when an episode ends), through
 ``gymnasium.make`` with its default wrappers.  Timings interleave the envs over ``--repeats``
 rounds and keep each one's best round, so that load on a shared machine hits all alike.
 Targets: single env >= 0.4x Pendulum-v1; vector env (aggregate) >= 25x Pendulum-v1; with the sumo
-extra, MergeRampSumo-v0 (libsumo in this process) >= 0.2x MergeRamp-v0.
+extra, MergeRampSumo-v0 (libsumo in this process) >= 0.2x MergeRamp-v0, and its vector env of
+``--sumo-pairs`` pairs >= 5x its single env.  The SUMO vector env resets all pairs together, so
+it counts only the steps of pairs whose episode is still running.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import merge_env
 
 gym.register_envs(merge_env)
 
-SINGLE_TARGET, VECTOR_TARGET, SUMO_TARGET = 0.4, 25.0, 0.2
+SINGLE_TARGET, VECTOR_TARGET, SUMO_TARGET, SUMO_VECTOR_TARGET = 0.4, 25.0, 0.2, 5.0
 
 
 def single_env_rate(env_id: str, steps: int, **kwargs) -> float:
@@ -51,11 +53,29 @@ def vector_env_rate(num_envs: int, steps: int) -> float:
     return steps * num_envs / (time.perf_counter() - start)
 
 
+def sumo_vector_env_rate(num_envs: int, rounds: int) -> float:
+    """Steps per second of the pairs still running, over ``rounds`` rounds of random actions."""
+    venv = gym.make_vec("MergeRampSumo-v0", num_envs=num_envs)
+    venv.reset(seed=0)  # loads the network: the rounds below go on in it, as the single env does
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-3.0, 2.0, (16, num_envs)).astype(np.float32)
+    steps, start = 0, time.perf_counter()
+    for _ in range(rounds):
+        venv.reset()
+        live, k = np.ones(num_envs, bool), 0
+        while live.any():
+            _, _, terminated, truncated, _ = venv.step(actions[k % 16])
+            steps, k = steps + int(live.sum()), k + 1
+            live &= ~(terminated | truncated)
+    return steps / (time.perf_counter() - start)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=50_000, help="single-env steps per round")
     parser.add_argument("--num-envs", type=int, default=1024, help="vector env size")
     parser.add_argument("--repeats", type=int, default=5, help="rounds; the best of each is kept")
+    parser.add_argument("--sumo-pairs", type=int, default=256, help="SUMO vector env size")
     args = parser.parse_args()
     vector_steps = max(args.steps // args.num_envs * 4, 50)
     jobs = {
@@ -65,6 +85,7 @@ def main() -> None:
     }
     if importlib.util.find_spec("libsumo") is not None:
         jobs["MergeRampSumo-v0"] = lambda: single_env_rate("MergeRampSumo-v0", args.steps // 5)
+        jobs[f"MergeRampSumo-v0 vector N={args.sumo_pairs}"] = lambda: sumo_vector_env_rate(args.sumo_pairs, 2)
     if importlib.util.find_spec("highway_env") is not None:
         import highway_env
 
@@ -87,6 +108,9 @@ def main() -> None:
         sumo = best["MergeRampSumo-v0"] / best["MergeRamp-v0"]
         verdict = "met" if sumo >= SUMO_TARGET else "NOT met"
         print(f"SUMO env {sumo:.2f}x MergeRamp-v0 (target >= {SUMO_TARGET}x): {verdict}")
+        batched = best[f"MergeRampSumo-v0 vector N={args.sumo_pairs}"] / best["MergeRampSumo-v0"]
+        verdict = "met" if batched >= SUMO_VECTOR_TARGET else "NOT met"
+        print(f"SUMO vector env {batched:.1f}x its single env (target >= {SUMO_VECTOR_TARGET}x): {verdict}")
 
 
 if __name__ == "__main__":

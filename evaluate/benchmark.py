@@ -34,7 +34,7 @@ from merge_env.registration import ENV_ID, ENV_IDS
 from train.jobs.executor import BACKENDS, run_tasks
 from train.jobs.files import to_jsonable, write_json
 from train.jobs.outputs import OutputDir
-from train.rollouts import run_sequential, run_vectorised
+from train.rollouts import run_rounds, run_sequential, run_vectorised
 
 CHUNK = 100
 ENVS = ENV_IDS
@@ -102,7 +102,7 @@ def run_chunk(chunk: Chunk) -> dict[str, Any]:
     if chunk.env == ENV_ID:
         records = run_vectorised(make, chunk.seeds, default_config(), n_envs=len(chunk.seeds), progress=False)
     else:
-        records = run_sequential(make, chunk.seeds, default_config(), progress=False, env_id=chunk.env)
+        records = run_rounds(make, chunk.seeds, default_config(), chunk.env, n_envs=len(chunk.seeds), progress=False)
     for seed, r in zip(chunk.seeds, records):
         r["seed"] = seed
     # Through JSON and back, so that a fresh result and a reloaded one are the same values.

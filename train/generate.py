@@ -43,7 +43,7 @@ from train.dataset import (
 from train.jobs.executor import run_tasks
 from train.jobs.files import write_bytes, write_json
 from train.jobs.outputs import OutputDir
-from train.rollouts import RolloutHooks, run_sequential, run_vectorised
+from train.rollouts import RolloutHooks, run_rounds, run_vectorised
 
 STRATEGIES = ("safe", "exploratory")
 PLAN_STEPS = 10  # the safe strategy's MPC horizon: the width of the recorded plans
@@ -228,7 +228,7 @@ def make_chunk(spec: GenerationSpec, index: int) -> dict[str, np.ndarray]:
     if spec.env == ENV_ID:
         metrics = run_vectorised(make_agent, seeds, config, n_envs=len(seeds), progress=False, hooks=recorder)
     else:
-        metrics = run_sequential(make_agent, seeds, config, progress=False, env_id=spec.env, hooks=recorder)
+        metrics = run_rounds(make_agent, seeds, config, spec.env, n_envs=len(seeds), progress=False, hooks=recorder)
     return _chunk_arrays(spec, episodes, seeds, recorder, metrics, cav)
 
 

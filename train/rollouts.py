@@ -145,6 +145,71 @@ def _slot_options(options: Sequence[dict] | None, owner: np.ndarray) -> dict:
     return out
 
 
+def run_rounds(
+    make_agent: Callable[[Any], Agent],
+    seeds: Sequence[int],
+    config: MergeRampConfig,
+    env_id: str,
+    n_envs: int = 256,
+    progress: bool = True,
+    hooks: RolloutHooks | None = None,
+    options: Sequence[dict] | None = None,
+) -> list[dict[str, Any]]:
+    """Episode metrics for ``seeds`` (in that order) in the vector env of ``env_id``, whose
+    sub-envs reset together (MergeRampSumo-v0's): rounds of up to ``n_envs`` consecutive seeds,
+    each stepped until its last episode ends, the ended ones held meanwhile (``owner`` -1).
+    ``options``, one per seed, are each episode's reset options (``"state"`` and ``"driver"``).
+    """
+    seeds = [int(s) for s in seeds]
+    hooks = hooks or RolloutHooks()
+    n = max(1, min(n_envs, len(seeds)))
+    env = gym.make_vec(env_id, num_envs=n, config=config).unwrapped
+    agent = make_agent(env)
+    results: list[dict[str, Any]] = []
+    with tqdm(total=len(seeds), disable=not progress, leave=False, desc="episodes") as bar:
+        for first, count in _consecutive_runs(seeds, n):
+            owner = np.arange(len(results), len(results) + n)
+            owner[count:] = -1  # spare slots of a short round: their episodes are dropped
+            chosen = None if options is None else [options[max(o, 0)] for o in owner]
+            obs, _ = env.reset(seed=first, options=_round_options(chosen))
+            hooks.on_start(agent, np.arange(n), owner)
+            start, done, rows = np.ones(n, bool), owner < 0, [None] * count
+            while not done.all():
+                actions, _ = agent.predict(obs, episode_start=start, deterministic=True)
+                before, start = obs, np.zeros(n, bool)
+                obs, _, terminated, truncated, info = env.step(actions)
+                hooks.on_step(np.where(done, -1, owner), before, info)
+                for i in np.flatnonzero((terminated | truncated) & ~done):
+                    rows[i] = {k: np.asarray(info[k][i]).item() for k in info if f"_{k}" in info}
+                    bar.update()
+                done |= terminated | truncated
+            results += rows
+    return results  # type: ignore[return-value]
+
+
+def _consecutive_runs(seeds: list[int], n: int):
+    """``(first seed, count)`` of each round: runs of consecutive seeds, at most ``n`` long."""
+    k = 0
+    while k < len(seeds):
+        count = 1
+        while count < n and k + count < len(seeds) and seeds[k + count] == seeds[k] + count:
+            count += 1
+        yield seeds[k], count
+        k += count
+
+
+def _round_options(chosen: list[dict] | None) -> dict:
+    """One round's reset options, one row per slot, from each slot's episode's own."""
+    if chosen is None:
+        return {}
+    out: dict[str, Any] = {}
+    if any("state" in o for o in chosen):
+        out["state"] = np.array([o["state"] for o in chosen], float)
+    if any("driver" in o for o in chosen):
+        out["driver"] = [o.get("driver") for o in chosen]
+    return out
+
+
 def run_sequential(
     make_agent: Callable[[gym.Env], Agent],
     seeds: Sequence[int],
