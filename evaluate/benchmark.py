@@ -235,15 +235,18 @@ def benchmark(
     return summary
 
 
-def _check_env(env: str, agents, check_ipopt: int) -> None:
+def check_agents_for_env(env: str, agents) -> None:
+    """Refuse an unknown env, and agents that read the IRL driver in an env without one."""
     if env not in ENVS:
-        raise ValueError(f"unknown env {env!r}; the benchmark runs in {list(ENVS)}")
-    if env == ENV_ID:
-        return
+        raise ValueError(f"unknown env {env!r}; agents run in {list(ENVS)}")
     privileged = [a for a in agents if agent_spec(a).privileged]
-    if privileged:
+    if env != ENV_ID and privileged:
         raise ValueError(f"{', '.join(privileged)} read the IRL driver, which {env} has not: leave them out")
-    if check_ipopt:
+
+
+def _check_env(env: str, agents, check_ipopt: int) -> None:
+    check_agents_for_env(env, agents)
+    if env != ENV_ID and check_ipopt:
         raise ValueError(f"--check-ipopt compares the MergeRamp-v0 paths, not {env}'s")
 
 

@@ -579,7 +579,14 @@ def _falsify(args: argparse.Namespace) -> int:
     if args.json:
         check_output_file(args.json, "--json")
     s = falsify(
-        args.agent, args.rho, args.budget, args.seed, args.out, args.population, random_budget=args.random_budget
+        args.agent,
+        args.rho,
+        args.budget,
+        args.seed,
+        args.out,
+        args.population,
+        random_budget=args.random_budget,
+        env=args.env,
     )
     for name, label in (("cma", "CMA-ES"), ("random", "random sampling")):
         r = s[name]
@@ -592,8 +599,8 @@ def _falsify(args: argparse.Namespace) -> int:
         )
     w = s["worst"][0]
     print(
-        f"worst episode: reset(options={w['options']}) -> {w['metrics']['min_conflict_distance']:.3f} m, "
-        f"{w['metrics']['order']}"
+        f"worst episode: reset(seed={w['seed']}, options={w['options']}) -> "
+        f"{w['metrics']['min_conflict_distance']:.3f} m, {w['metrics']['order']}"
     )
     print(f"summary.json, evaluations.json, progress.png and worst_episode.png in {args.out}/")
     if args.json:
@@ -613,6 +620,12 @@ def _add_falsify(sub) -> None:
         help="episodes of the random-sampling baseline run beside it; 0 runs none (default: the budget)",
     )
     f.add_argument("--seed", type=non_negative_int, default=0, help="the search's seed (default: 0)")
+    f.add_argument(
+        "--env",
+        choices=BENCHMARK_ENVS,
+        default=BENCHMARK_ENVS[0],
+        help="the env searched, whose HDV's numbers are searched over (default: MergeRamp-v0)",
+    )
     f.add_argument("--out", default="falsify", help="output directory; a rerun resumes it (default: falsify)")
     f.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
     f.set_defaults(run=_falsify)

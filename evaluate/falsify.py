@@ -5,10 +5,15 @@ failure can be found.  :func:`falsify` searches the benchmark's support instead:
 ``z1, v1, z2, v2`` and the driver's ``log10 w1, log10 w2, v_ref``, each within the range the
 benchmark draws it from, for the smallest ``min_conflict_distance``.  The optimiser is CMA-ES
 (the ``cma`` package) on the unit cube of those seven numbers, each generation a batch of
-episodes in one vector env.  Every evaluated episode is saved as it is evaluated; a rerun of the
-same command replays the saved ones (CMA-ES is deterministic for its seed and the fitnesses it
-is told), so it resumes where it stopped and gives the same result.  Random sampling of the same
-box with the same budget runs beside it, as the baseline.
+episodes in one vector env.  In MergeRampSumo-v0 the driver's numbers are the SUMO driver's
+instead (:class:`~merge_env.sumo.drivers.SumoDriver`: its car-following model and gap acceptance,
+each a stretch of the unit interval per choice, and its ranges), and episode ``k`` of the search
+is ``reset(seed=k)``, whose seed draws the imperfect drivers' random deviations.
+
+Every evaluated episode is saved as it is evaluated; a rerun of the same command replays the
+saved ones (CMA-ES is deterministic for its seed and the fitnesses it is told), so it resumes
+where it stopped and gives the same result.  Random sampling of the same box runs beside it, as
+the baseline.
 """
 
 from __future__ import annotations
@@ -25,31 +30,62 @@ import numpy as np
 from tqdm import tqdm
 
 from agents import agent_spec, load_agent
+from evaluate.benchmark import check_agents_for_env
 from evaluate.plots import episode_figure
 from merge_env import __version__
 from merge_env.config import MergeRampConfig, default_config
+from merge_env.registration import ENV_ID
+from merge_env.sumo.drivers import SumoDriverDistribution
 from train.jobs.files import save_figure, to_jsonable, write_json
 from train.jobs.outputs import OutputDir
-from train.rollouts import run_episode, run_vectorised
+from train.rollouts import run_episode, run_rounds, run_vectorised
 
-DIMENSIONS = ("z1", "v1", "z2", "v2", "log10_w1", "log10_w2", "v_ref")
+STATE = ("z1", "v1", "z2", "v2")
+DIMENSIONS = (*STATE, "log10_w1", "log10_w2", "v_ref")
+SUMO_CHOICES = ("model", "timegap_minor")  # drawn from lists: a unit stretch per choice
+SUMO_RANGES = ("accel", "decel", "tau", "sigma", "min_gap", "desired_speed", "impatience")
+EPISODE_SEEDS = {"cma": 0, "random": 10**7}  # episode k of a search is reset(seed=base + k)
 
 
-def search_box(config: MergeRampConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Lower and upper bounds (7,) of the benchmark's initial states and drivers."""
-    c, d = config, config.driver_distribution
-    lows = [c.init_z1[0], c.init_v1[0], c.init_z2[0], c.init_v2[0], *d.lows]
-    highs = [c.init_z1[1], c.init_v1[1], c.init_z2[1], c.init_v2[1], *d.highs]
+def dimensions(env: str = ENV_ID) -> tuple[str, ...]:
+    """The numbers searched over in ``env``."""
+    return DIMENSIONS if env == ENV_ID else (*STATE, *SUMO_CHOICES, *SUMO_RANGES)
+
+
+def search_box(config: MergeRampConfig, env: str = ENV_ID) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds of the benchmark's initial states and drivers, one per dimension."""
+    c = config
+    lows = [c.init_z1[0], c.init_v1[0], c.init_z2[0], c.init_v2[0]]
+    highs = [c.init_z1[1], c.init_v1[1], c.init_z2[1], c.init_v2[1]]
+    if env == ENV_ID:
+        lows, highs = lows + list(c.driver_distribution.lows), highs + list(c.driver_distribution.highs)
+    else:
+        d = _sumo_drivers()
+        lows += [0.0, 0.0] + [getattr(d, name)[0] for name in SUMO_RANGES]
+        highs += [1.0, 1.0] + [getattr(d, name)[1] for name in SUMO_RANGES]
     return np.array(lows, float), np.array(highs, float)
 
 
-def reset_options(point: np.ndarray, config: MergeRampConfig) -> dict[str, Any]:
-    """The reset options of the episode at ``point`` (7,) of the search box."""
-    z1, v1, z2, v2, lw1, lw2, v_ref = (float(x) for x in point)
-    return {
-        "state": (z1, v1, z2, v2),
-        "driver": {"w1": 10.0**lw1, "w2": 10.0**lw2, "w3": config.driver_distribution.w3, "v_ref": v_ref},
-    }
+def reset_options(point: np.ndarray, config: MergeRampConfig, env: str = ENV_ID) -> dict[str, Any]:
+    """The reset options of the episode at ``point`` of the search box."""
+    values = [float(x) for x in point]
+    state = tuple(values[:4])
+    if env == ENV_ID:
+        lw1, lw2, v_ref = values[4:]
+        return {
+            "state": state,
+            "driver": {"w1": 10.0**lw1, "w2": 10.0**lw2, "w3": config.driver_distribution.w3, "v_ref": v_ref},
+        }
+    d = _sumo_drivers()
+    choices = [
+        options[min(int(u * len(options)), len(options) - 1)]
+        for u, options in zip(values[4:6], (d.models, d.timegap_minor))
+    ]
+    return {"state": state, "driver": dict(zip(SUMO_CHOICES + SUMO_RANGES, choices + values[6:]))}
+
+
+def _sumo_drivers() -> SumoDriverDistribution:
+    return SumoDriverDistribution()
 
 
 def falsify(
@@ -61,6 +97,7 @@ def falsify(
     population: int = 32,
     progress: bool = True,
     random_budget: int | None = None,
+    env: str = ENV_ID,
 ) -> dict[str, Any]:
     """Search for ``agent``'s worst episode within ``budget`` episodes; write the results under ``out``.
 
@@ -70,6 +107,7 @@ def falsify(
         seed: CMA-ES's and the random baseline's seed.
         population: episodes a CMA-ES generation (run together in one vector env).
         random_budget: episodes of the random-sampling baseline (default ``budget``; 0 runs none).
+        env: ``MergeRamp-v0`` or ``MergeRampSumo-v0`` (see the module's docstring).
 
     Returns:
         The summary also written to ``out/summary.json``: the worst episodes (their reset
@@ -84,17 +122,18 @@ def falsify(
     random_budget = budget if random_budget is None else random_budget
     if not (isinstance(random_budget, int) and (random_budget == 0 or random_budget >= population)):
         raise ValueError(f"random_budget must be 0 or an integer >= the population ({population}), got {random_budget}")
+    check_agents_for_env(env, [agent])
     config = default_config()
     options = {} if rho is None else {"rho": rho}
     with OutputDir(out, "falsify") as out:
-        cache = _Cache(out / "evaluations.json", _identity(agent, options, seed, population, config))
-        evaluate = _Evaluator(agent, options, config, cache)
+        cache = _Cache(out / "evaluations.json", _identity(agent, options, seed, population, config, env))
+        evaluate = _Evaluator(agent, options, config, cache, env)
         cma_run = _cma_search(evaluate, budget, seed, population, progress)
         random_run = _random_search(evaluate, random_budget, seed, population, progress)
-        summary = _summary(agent, rho, budget, seed, config, cma_run, random_run)
+        summary = _summary(agent, rho, budget, seed, config, cma_run, random_run, env)
         write_json(out / "summary.json", summary)
         save_figure(progress_figure(cma_run, random_run, config.r_safe, agent), out / "progress.png")
-        save_figure(_worst_figure(agent, options, summary["worst"][0], config), out / "worst_episode.png")
+        save_figure(_worst_figure(agent, options, summary["worst"][0], config, env), out / "worst_episode.png")
     return summary
 
 
@@ -109,7 +148,7 @@ class _Run:
 
 def _cma_search(evaluate, budget: int, seed: int, population: int, progress: bool) -> _Run:
     es = cma.CMAEvolutionStrategy(
-        7 * [0.5],
+        evaluate.dims * [0.5],
         0.3,
         {
             "bounds": [0, 1],
@@ -136,7 +175,7 @@ def _random_search(evaluate, budget: int, seed: int, population: int, progress: 
     rng = np.random.default_rng(seed)
     run = _Run([], [], [])
     for _ in tqdm(range(budget // population), disable=not progress, desc="random batches"):
-        points = rng.random((population, 7))
+        points = rng.random((population, evaluate.dims))
         metrics = evaluate("random", points)
         run.points += list(points)
         run.metrics += metrics
@@ -147,9 +186,10 @@ def _random_search(evaluate, budget: int, seed: int, population: int, progress: 
 class _Evaluator:
     """Runs a batch of points as episodes, or replays them from the cache."""
 
-    def __init__(self, agent: str, options: dict, config: MergeRampConfig, cache: _Cache):
-        self.agent, self.options, self.config, self.cache = agent, options, config, cache
-        self.lows, self.highs = search_box(config)
+    def __init__(self, agent: str, options: dict, config: MergeRampConfig, cache: _Cache, env: str):
+        self.agent, self.options, self.config, self.cache, self.env = agent, options, config, cache, env
+        self.lows, self.highs = search_box(config, env)
+        self.dims = len(self.lows)
         self.batches = {"cma": 0, "random": 0}
 
     def __call__(self, method: str, points: np.ndarray) -> list[dict]:
@@ -158,15 +198,19 @@ class _Evaluator:
         cached = self.cache.get(key, points)
         if cached is not None:
             return cached
-        opts = [reset_options(self.lows + (self.highs - self.lows) * p, self.config) for p in points]
-        metrics = run_vectorised(
-            lambda env: load_agent(self.agent, env=env, **self.options),
-            [0] * len(points),
-            self.config,
-            n_envs=len(points),
-            progress=False,
-            options=opts,
-        )
+        opts = [reset_options(self.lows + (self.highs - self.lows) * p, self.config, self.env) for p in points]
+        first = EPISODE_SEEDS[method] + (self.batches[method] - 1) * len(points)
+        seeds = range(first, first + len(points))
+
+        def make(env):
+            return load_agent(self.agent, env=env, **self.options)
+
+        if self.env == ENV_ID:  # the options fix the whole episode: the seeds draw nothing used
+            metrics = run_vectorised(make, seeds, self.config, n_envs=len(points), progress=False, options=opts)
+        else:
+            metrics = run_rounds(make, seeds, self.config, self.env, len(points), progress=False, options=opts)
+        for m, s in zip(metrics, seeds):
+            m["seed"] = s
         metrics = json.loads(json.dumps(to_jsonable(metrics)))
         self.cache.put(key, points, metrics)
         return metrics
@@ -197,13 +241,14 @@ class _Cache:
         write_json(self.path, {"identity": self.identity, "batches": self.batches})
 
 
-def _identity(agent, options, seed, population, config) -> str:
+def _identity(agent, options, seed, population, config, env) -> str:
     text = json.dumps(
         {
             "agent": agent,
             "options": options,
             "seed": seed,
             "population": population,
+            "env": env,
             "config": to_jsonable(dataclasses.asdict(config)),
             "version": __version__,
         },
@@ -217,12 +262,13 @@ def _first_unsafe(run: _Run, r_safe: float) -> int | None:
     return hits[0] + 1 if hits else None
 
 
-def _summary(agent, rho, budget, seed, config, cma_run: _Run, random_run: _Run, keep: int = 10) -> dict:
-    lows, highs = search_box(config)
+def _summary(agent, rho, budget, seed, config, cma_run: _Run, random_run: _Run, env: str, keep: int = 10) -> dict:
+    lows, highs = search_box(config, env)
     order = np.argsort(cma_run.distances, kind="stable")[:keep]
     worst = [
         {
-            "options": reset_options(lows + (highs - lows) * cma_run.points[i], config),
+            "options": reset_options(lows + (highs - lows) * cma_run.points[i], config, env),
+            "seed": cma_run.metrics[i]["seed"],
             "metrics": cma_run.metrics[i],
             "episode": int(i) + 1,
         }
@@ -233,7 +279,8 @@ def _summary(agent, rho, budget, seed, config, cma_run: _Run, random_run: _Run, 
         "rho": rho,
         "budget": budget,
         "seed": seed,
-        "dimensions": list(DIMENSIONS),
+        "env": env,
+        "dimensions": list(dimensions(env)),
         "worst": worst,
         "cma": {
             "episodes": len(cma_run.distances),
@@ -275,8 +322,8 @@ def progress_figure(cma_run: _Run, random_run: _Run, r_safe: float, agent: str):
     return fig
 
 
-def _worst_figure(agent: str, options: dict, worst: dict, config: MergeRampConfig):
-    env = gym.make("MergeRamp-v0", config=config)
-    record = run_episode(env, load_agent(agent, env=env, **options), seed=0, options=worst["options"])
+def _worst_figure(agent: str, options: dict, worst: dict, config: MergeRampConfig, env_id: str):
+    env = gym.make(env_id, config=config)
+    record = run_episode(env, load_agent(agent, env=env, **options), seed=worst["seed"], options=worst["options"])
     d = record.metrics["min_conflict_distance"]
     return episode_figure(record, config, f"{agent}: the worst episode found (min distance {d:.2f} m)")

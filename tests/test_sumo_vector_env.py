@@ -84,3 +84,19 @@ def test_rounds_give_each_seed_the_episode_of_a_single_env():
     rounds = run_rounds(make, seeds, default_config(), "MergeRampSumo-v0", n_envs=3, progress=False)
     single = run_sequential(make, seeds, default_config(), progress=False, env_id="MergeRampSumo-v0")
     assert repr(rounds) == repr(single)  # (NaN travel times are equal this way)
+
+
+def test_falsify_searches_the_sumo_drivers_and_its_worst_episode_replays(tmp_path):
+    from agents import load_agent
+    from evaluate.falsify import falsify
+    from train.rollouts import run_episode
+
+    first = falsify("idm", budget=16, seed=2, out=tmp_path / "a", population=8, progress=False, env="MergeRampSumo-v0")
+    again = falsify("idm", budget=16, seed=2, out=tmp_path / "b", population=8, progress=False, env="MergeRampSumo-v0")
+    assert first["worst"] == again["worst"] and first["dimensions"][4:6] == ["model", "timegap_minor"]
+    worst = first["worst"][0]
+    env = gym.make("MergeRampSumo-v0")
+    record = run_episode(env, load_agent("idm", env=env), seed=worst["seed"], options=worst["options"])
+    assert record.metrics["min_conflict_distance"] == worst["metrics"]["min_conflict_distance"]
+    with pytest.raises(ValueError, match="read the IRL driver"):
+        falsify("mpc-oracle", budget=8, out=tmp_path / "c", population=8, env="MergeRampSumo-v0")
