@@ -14,6 +14,7 @@ held (stepped on with their outputs masked out) until the next ``reset``.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -155,8 +156,9 @@ class MergeRampSumoVectorEnv(MergeRampVectorEnv):
     def _driver_snapshot(self) -> dict[str, np.ndarray]:
         if not getattr(self, "_sumo_drivers", None):
             return {}
-        rows = [d.to_dict() for d in self._sumo_drivers]
-        return {k: np.array([r[k] for r in rows]) for k in rows[0]}
+        return {
+            f.name: np.array([getattr(d, f.name) for d in self._sumo_drivers]) for f in dataclasses.fields(SumoDriver)
+        }
 
     def _advance(self, u: np.ndarray) -> StepOutcome:
         """Each CAV's speed after ``u`` told to SUMO, one SUMO step for all pairs, and the HDVs'
