@@ -70,6 +70,18 @@ def sumo_vector_env_rate(num_envs: int, rounds: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
+def sumo_step_per_pair(num_envs: int, steps: int = 20) -> float:
+    """SUMO's own step (libsumo's ``simulationStep``, nothing of the env's) per pair, s, with every
+    pair of a fresh round driving: what the vector env could not go below."""
+    venv = gym.make_vec("MergeRampSumo-v0", num_envs=num_envs).unwrapped
+    venv.reset(seed=0)
+    ls = venv._sim.libsumo
+    start = time.perf_counter()
+    for _ in range(steps):
+        ls.simulationStep()
+    return (time.perf_counter() - start) / steps / num_envs
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=50_000, help="single-env steps per round")
@@ -93,9 +105,12 @@ def main() -> None:
 
         jobs["highway-env merge-v0"] = lambda: single_env_rate("merge-v0", 300)
     best = dict.fromkeys(jobs, 0.0)
+    sumo_floor = np.inf
     for _ in range(args.repeats):
         for name, job in jobs.items():
             best[name] = max(best[name], job())
+        if "MergeRampSumo-v0" in best:
+            sumo_floor = min(sumo_floor, sumo_step_per_pair(args.sumo_pairs))
     ref = best["Pendulum-v1"]
     print(f"{'env':34s} {'steps/s':>12s} {'x Pendulum-v1':>14s}")
     for name, rate in best.items():
@@ -111,6 +126,12 @@ def main() -> None:
         batched = best[f"MergeRampSumo-v0 vector N={args.sumo_pairs}"] / best["MergeRampSumo-v0"]
         verdict = "met" if batched >= SUMO_VECTOR_TARGET else "NOT met"
         print(f"SUMO vector env {batched:.1f}x its single env (target >= {SUMO_VECTOR_TARGET}x): {verdict}")
+        single_step = 1.0 / best["MergeRampSumo-v0"]
+        print(
+            f"  SUMO's own step: {sumo_floor * 1e6:.1f} us a pair at N={args.sumo_pairs}, against "
+            f"{single_step * 1e6:.1f} us for a whole single-env step: the vector env cannot pass "
+            f"{single_step / sumo_floor:.1f}x"
+        )
 
 
 if __name__ == "__main__":
