@@ -44,7 +44,8 @@ def evaluate_ais(
     path = ais_path(model_ref)
     model, meta = load_checkpoint(path)
     data = load_dataset(dataset)
-    same = meta["extra"].get("dataset_fingerprint") == fingerprint(data.manifest)
+    trained_on = [meta["extra"].get("dataset_fingerprint"), *meta["extra"].get("dataset_fingerprints", [])]
+    same = fingerprint(data.manifest) in trained_on  # its training data, or one of its sources
     if split not in ("auto", "test", "all"):
         raise ValueError(f"split must be auto, test or all, got {split!r}")
     chosen = ("test" if same else "all") if split == "auto" else split

@@ -292,7 +292,7 @@ def _train_ais(args: argparse.Namespace) -> int:
 
     check_checkpoint_path(args.out)
     s = train_from_dataset(
-        args.dataset,
+        args.dataset[0] if len(args.dataset) == 1 else args.dataset,
         args.preset,
         args.out,
         epochs=args.epochs,
@@ -358,7 +358,13 @@ def _evaluate_ais(args: argparse.Namespace) -> int:
 
 def _add_ais(sub) -> None:
     tr = sub.add_parser("train-ais", help="train the AIS world model on a generated dataset")
-    tr.add_argument("--dataset", required=True, help="dataset directory (merge-ramp generate)")
+    tr.add_argument(
+        "--dataset",
+        required=True,
+        nargs="+",
+        metavar="DIR",
+        help="dataset directory (merge-ramp generate); several are combined, each keeping its splits",
+    )
     tr.add_argument("--preset", default="paper", choices=["paper", "default"], help="model sizes (default: paper)")
     tr.add_argument("--out", required=True, help="checkpoint path (.pt)")
     tr.add_argument(

@@ -141,3 +141,26 @@ def test_ais_agent_plans_over_its_models_horizon_and_refuses_another():
     assert load_agent("impc-ais-safe", config={}, model="safe-h20").mpc.horizon == 20
     with pytest.raises(ValueError, match="predicts 10 steps"):
         load_agent("impc-ais-safe", config={}, horizon=20)
+
+
+def test_training_on_two_datasets_keeps_each_ones_splits(tmp_path):
+    from evaluate.ais_eval import evaluate_ais
+    from train.ais_training import train_from_dataset
+    from train.dataset import DatasetError, combine_datasets
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    generate(GenerationSpec("exploratory", 10, seed=3, chunk_size=10), a, progress=False)
+    generate(GenerationSpec("safe", 10, seed=4, chunk_size=10), b, progress=False)
+    both = combine_datasets([load_dataset(a), load_dataset(b)])
+    assert len(both) == 20 and both.manifest["spec"]["strategy"] == "exploratory+safe"
+    assert list(split_indices(both, "test")) == [8, 18]  # each source's episode 8
+    first = both.episode(10)
+    assert np.array_equal(first["obs"], load_dataset(b).episode(0)["obs"])
+    summary = train_from_dataset([str(a), str(b)], "paper", str(tmp_path / "m.pt"), epochs=2, progress=False)
+    assert len(summary["dataset_fingerprints"]) == 2
+    scored = evaluate_ais(str(tmp_path / "m.pt"), str(b), tmp_path / "f.png", floor=False)
+    assert scored["training_data"] and scored["split"] == "test" and scored["episodes"] == 1
+    other = load_dataset(a)
+    other.manifest = {**other.manifest, "env_config": {**other.manifest["env_config"], "dt": 0.1}}
+    with pytest.raises(DatasetError, match="different step lengths"):
+        combine_datasets([other, load_dataset(b)])

@@ -10,7 +10,9 @@ on normalised targets; the score is the RMSE in metres of the predicted position
 from __future__ import annotations
 
 import copy
+import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,7 +22,7 @@ import torch
 from tqdm import tqdm
 
 from agents.ais_model import AISConfig, AISModel, CheckpointError, checkpoint_bytes, load_checkpoint, make_config
-from train.dataset import Dataset, fingerprint, load_dataset
+from train.dataset import Dataset, combine_datasets, fingerprint, load_dataset
 from train.jobs.files import write_bytes
 from train.jobs.outputs import OutputError, check_output_file
 
@@ -268,7 +270,7 @@ def _tensorboard(log_dir: str | None):
 
 
 def train_from_dataset(
-    dataset: str,
+    dataset: str | Sequence[str],
     preset: str,
     out: str,
     epochs: int = 300,
@@ -281,7 +283,8 @@ def train_from_dataset(
     batch_size: int = 32,
     minutes: float | None = None,
 ) -> dict:
-    """Train the ``preset`` model on the dataset directory ``dataset`` and write checkpoint ``out``
+    """Train the ``preset`` model on the dataset directory ``dataset`` (or on several, their
+    episodes combined, each keeping its own splits) and write checkpoint ``out``
     (``condition_on_plan`` turns the option on for a preset that has it off; ``horizon``, in
     steps, replaces the preset's H, for an MPC of that horizon; ``batch_size`` episodes per
     gradient step; ``minutes`` of wall clock at most).
@@ -290,7 +293,9 @@ def train_from_dataset(
     the dataset's fingerprint.
     """
     check_checkpoint_path(out)
-    data = load_dataset(dataset)
+    paths = [dataset] if isinstance(dataset, (str, os.PathLike)) else list(dataset)
+    sources = [load_dataset(p) for p in paths]
+    data = combine_datasets(sources)
     overrides = {"condition_on_plan": True} if condition_on_plan else {}
     if horizon is not None:
         if not (isinstance(horizon, int) and horizon >= 1):
@@ -310,8 +315,9 @@ def train_from_dataset(
     )
     test = rmse(model, episode_batch(data, split_indices(data, "test"), config))
     summary = {
-        "dataset": str(dataset),
+        "dataset": str(paths[0]) if len(paths) == 1 else [str(p) for p in paths],
         "dataset_fingerprint": fingerprint(data.manifest),
+        "dataset_fingerprints": [fingerprint(d.manifest) for d in sources],
         "strategy": data.manifest["spec"]["strategy"],
         "epochs": len(history["epochs"]),
         "best_val_rmse": history["best_val_rmse"],

@@ -184,3 +184,44 @@ def fingerprint(manifest: dict[str, Any]) -> str:
     """A dataset's identity: the hash of its spec and chunk checksums."""
     text = repr((manifest.get("spec"), sorted(manifest.get("chunks", {}).items())))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def combine_datasets(datasets: list[Dataset]) -> Dataset:
+    """One dataset of the episodes of ``datasets`` (same step length and plan horizon), in order.
+
+    Each episode keeps its ``episode_index``, so each source's splits (``episode_index % 10``)
+    stay its splits; the manifest's spec names the sources' strategies and fingerprints.
+    """
+    if len(datasets) == 1:
+        return datasets[0]
+    dts = {float(d.manifest["env_config"]["dt"]) for d in datasets}
+    if len(dts) != 1:
+        raise DatasetError(f"datasets of different step lengths cannot be combined: {sorted(dts)} s")
+    # Arrays that differ in kind between sources (plans of other horizons, the CAV policies'
+    # parameters of other strategies) are left out of the combination.
+    step_keys = _shared_keys([d.steps for d in datasets])
+    episode_keys = _shared_keys([d.episodes for d in datasets])
+    lengths = np.concatenate([np.diff(d.offsets) for d in datasets])
+    first = datasets[0].manifest
+    manifest = {
+        "format": FORMAT,
+        "schema_version": first["schema_version"],
+        "spec": {
+            "strategy": "+".join(str(d.manifest["spec"].get("strategy")) for d in datasets),
+            "sources": [fingerprint(d.manifest) for d in datasets],
+        },
+        "env_config": first["env_config"],
+        "num_chunks": sum(d.manifest["num_chunks"] for d in datasets),
+        "chunks": {f"{i}/{name}": sha for i, d in enumerate(datasets) for name, sha in d.manifest["chunks"].items()},
+    }
+    return Dataset(
+        manifest,
+        {k: np.concatenate([d.steps[k] for d in datasets]) for k in step_keys},
+        {k: np.concatenate([d.episodes[k] for d in datasets]) for k in episode_keys},
+        np.concatenate([[0], np.cumsum(lengths)]),
+    )
+
+
+def _shared_keys(tables: list[dict[str, np.ndarray]]) -> list[str]:
+    """The keys every table has, with the same shape past the first axis."""
+    return [k for k in tables[0] if all(k in t and t[k].shape[1:] == tables[0][k].shape[1:] for t in tables)]
