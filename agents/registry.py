@@ -188,6 +188,14 @@ _register_mpc(
     "impc-ais-exploratory", "ais", 3, "the same with the model of the exploratory dataset", model="exploratory"
 )
 _register_mpc(
+    "impc-ais-mixed",
+    "ais",
+    3,
+    "the same with the model of both strategies' data (8000 episodes each)",
+    model="mixed",
+    in_benchmark=False,
+)
+_register_mpc(
     "impc-ais-sumo",
     "ais",
     3,

@@ -12,6 +12,8 @@ AIS_MODELS = {
     # trained on 8000 episodes each, within 1.02 times the Bayes floor (docs/ais.md)
     "safe-8000": "ais-safe-8000.pt",
     "exploratory-8000": "ais-exploratory-8000.pt",
+    # trained on both 8000-episode datasets, within 1.02 times the floor on either strategy's data
+    "mixed": "ais-mixed.pt",
     "safe-paper": "ais-safe-paper.pt",
     "exploratory-paper": "ais-exploratory-paper.pt",
     "safe-plan": "ais-safe-plan.pt",

@@ -9,7 +9,8 @@ from agents import available_agents, load_agent
 
 
 def test_registry_names_and_errors():
-    mpc = {"mpc-cv", "mpc-oracle", "mpc-irl", "mpc-bayes", "impc-ais-safe", "impc-ais-exploratory", "impc-ais-sumo"}
+    mpc = {"mpc-cv", "mpc-oracle", "mpc-irl", "mpc-bayes", "impc-ais-safe", "impc-ais-exploratory"}
+    mpc |= {"impc-ais-mixed", "impc-ais-sumo"}
     others = {"constant-speed", "idm", "irl-driver", "ppo", "sac"}
     assert set(available_agents()) == mpc | others | {f"{name}-shielded" for name in mpc}
     with pytest.raises(ValueError, match="unknown agent"):
