@@ -7,9 +7,9 @@ the env would step it.  A candidate is *verified* when, for every hypothesis, th
 distance stays at least ``r_safe + margin`` over the window and the window ends in the terminal
 set: the CAV past ``z_c + r_safe``, or the HDV past it, or the CAV able to brake to a stop short
 of ``z_c - r_safe`` (:func:`~merge_env.dynamics.stopping_distance`, exact for the env's steps)
-while the HDV is moving or stands ``LIVE_GAP`` short of the band (a CAV waiting behind an HDV stopped inside
-the band would wait for ever).  Positions never decrease, so the first two hold for good, and a
-CAV braking from the third stays at least ``r_safe`` from the conflict point.
+while the HDV is moving or stands ``LIVE_GAP`` short of the band (a CAV waiting behind an HDV
+stopped inside the band would wait for ever).  Positions never decrease, so the first two hold
+for good, and a CAV braking from the third stays at least ``r_safe`` from the conflict point.
 
 Candidates, in order of preference: the MPC's plan with its last action held, the MPC's plan then
 hard braking, the plan chosen at the previous step shifted by one with hard braking appended,
