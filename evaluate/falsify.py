@@ -60,7 +60,7 @@ def search_box(config: MergeRampConfig, env: str = ENV_ID) -> tuple[np.ndarray, 
     if env == ENV_ID:
         lows, highs = lows + list(c.driver_distribution.lows), highs + list(c.driver_distribution.highs)
     else:
-        d = _sumo_drivers()
+        d = SumoDriverDistribution()
         lows += [0.0, 0.0] + [getattr(d, name)[0] for name in SUMO_RANGES]
         highs += [1.0, 1.0] + [getattr(d, name)[1] for name in SUMO_RANGES]
     return np.array(lows, float), np.array(highs, float)
@@ -76,16 +76,12 @@ def reset_options(point: np.ndarray, config: MergeRampConfig, env: str = ENV_ID)
             "state": state,
             "driver": {"w1": 10.0**lw1, "w2": 10.0**lw2, "w3": config.driver_distribution.w3, "v_ref": v_ref},
         }
-    d = _sumo_drivers()
+    d = SumoDriverDistribution()
     choices = [
         options[min(int(u * len(options)), len(options) - 1)]
         for u, options in zip(values[4:6], (d.models, d.timegap_minor))
     ]
     return {"state": state, "driver": dict(zip(SUMO_CHOICES + SUMO_RANGES, choices + values[6:]))}
-
-
-def _sumo_drivers() -> SumoDriverDistribution:
-    return SumoDriverDistribution()
 
 
 def falsify(

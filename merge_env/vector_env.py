@@ -132,15 +132,21 @@ class MergeRampVectorEnv(VectorEnv):
         idx = np.flatnonzero(mask)
         if len(idx) == 0:
             return
+        self._start(idx, *self._initial_conditions(idx, options))
+
+    def _initial_conditions(self, idx: np.ndarray, options: dict) -> tuple[np.ndarray, np.ndarray]:
+        """The initial ``(z1, v1, z2, v2)`` (4, m) and drivers (4, m) of the sub-envs ``idx``,
+        drawn from their generators unless ``options`` fix them."""
         draws = self.scenario.draw([self._rngs[i] for i in idx])
-        if _is_batched(options):
-            pairs = [
-                self.scenario.initial_conditions(draws[k : k + 1], _options_for(options, i)) for k, i in enumerate(idx)
-            ]
-            state = np.concatenate([p[0] for p in pairs], axis=1)
-            driver = np.concatenate([p[1] for p in pairs], axis=1)
-        else:
-            state, driver = self.scenario.initial_conditions(draws, options)
+        if not _is_batched(options):
+            return self.scenario.initial_conditions(draws, options)
+        pairs = [
+            self.scenario.initial_conditions(draws[k : k + 1], _options_for(options, i)) for k, i in enumerate(idx)
+        ]
+        return np.concatenate([p[0] for p in pairs], axis=1), np.concatenate([p[1] for p in pairs], axis=1)
+
+    def _start(self, idx: np.ndarray, state: np.ndarray, driver: np.ndarray) -> None:
+        """Begin the episodes of the sub-envs ``idx`` at ``state`` (4, m) with ``driver`` (4, m)."""
         z1, v1, z2, v2 = state
         zeros = np.zeros(len(idx))
         self._state[:, idx] = np.stack([z1, v1, zeros, z2, v2, zeros])

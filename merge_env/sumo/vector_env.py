@@ -30,7 +30,7 @@ from merge_env.scenario import StepOutcome
 from merge_env.sumo.drivers import SumoDriver, SumoDriverDistribution
 from merge_env.sumo.env import as_driver, place_pairs, simulation
 from merge_env.sumo.network import SEED_PERIOD, build_network, lanes_per_copy, sumo_seed
-from merge_env.vector_env import MergeRampVectorEnv, _options_for
+from merge_env.vector_env import MergeRampVectorEnv
 
 
 class MergeRampSumoVectorEnv(MergeRampVectorEnv):
@@ -76,7 +76,6 @@ class MergeRampSumoVectorEnv(MergeRampVectorEnv):
         self._ids: list[tuple[str, str]] = []
         self._sumo_drivers: list[SumoDriver] = []
         self._in_sumo = np.zeros(self.num_envs, bool)  # pairs whose vehicles are in the simulation
-        self._driver[:] = np.nan  # a SUMO driver has no IRL weights
 
     def reset(self, *, seed: int | Sequence[int] | None = None, options: dict | None = None):
         options = dict(options or {})
@@ -107,10 +106,7 @@ class MergeRampSumoVectorEnv(MergeRampVectorEnv):
     def _reset_envs(self, mask: np.ndarray, options: dict) -> None:
         n = self.num_envs
         drivers = _per_env(options.pop("driver", None), n)
-        draws = self.scenario.draw(self._rngs)
-        state = np.concatenate(
-            [self.scenario.initial_conditions(draws[i : i + 1], _options_for(options, i))[0] for i in range(n)], axis=1
-        )
+        state, _ = self._initial_conditions(np.arange(n), options)  # IRL drivers drawn, as the single env draws them
         self._sumo_drivers = [as_driver(d, self.drivers, rng) for d, rng in zip(drivers, self._rngs)]
         if self._first_seed is not None or self._sim.owner != id(self) or self._network is None:
             first = self._first_seed
@@ -129,13 +125,7 @@ class MergeRampSumoVectorEnv(MergeRampVectorEnv):
             ls.vehicle.subscribe(hdv, fields)
         self._hdv_fields = fields
         self._in_sumo = np.ones(n, bool)
-        z1, v1, z2, v2 = state
-        zeros = np.zeros(n)
-        self._state[:] = np.stack([z1, v1, zeros, z2, v2, zeros])
-        for field, value in zip(self._stats, self.scenario.initial_stats(z1, z2, NUMPY)):
-            field[:] = value
-        self._needs_reset[:] = False
-        self._driver_view = self._driver_snapshot()
+        self._start(np.arange(n), state, np.full((4, n), np.nan))  # a SUMO driver has no IRL weights
 
     def step(self, actions):
         out = super().step(actions)
