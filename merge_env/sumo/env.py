@@ -80,6 +80,14 @@ class _Simulation:
             self.networks[directory] = measure(directory, self.libsumo, config, copies)
         return self.networks[directory]
 
+    def check_owner(self, env: object) -> None:
+        """Refuse ``env`` the simulation if another env has reset since ``env`` did."""
+        if self.owner != id(env):
+            raise RuntimeError(
+                "another MergeRampSumo-v0 env in this process has reset since this one did: libsumo runs one "
+                "simulation per process, so run one env per process"
+            )
+
     def new_pair(self) -> tuple[str, str]:
         """Fresh vehicle ids for an episode's CAV and HDV."""
         k = next(self._ids)
@@ -198,11 +206,7 @@ class MergeRampSumoEnv(MergeRampEnv):
     def _advance(self, u: float) -> StepOutcome:
         """The CAV's speed after ``u`` (box-clipped, m/s^2) told to SUMO, one SUMO step, and the
         HDV's move read back into :meth:`Scenario.advance`."""
-        if self._sim.owner != id(self):
-            raise RuntimeError(
-                "another MergeRampSumo-v0 env in this process has reset since this one did: libsumo runs one "
-                "simulation per process, so run one env per process"
-            )
+        self._sim.check_owner(self)
         c, ls = self.config, self._sim.libsumo
         _, v1n, _ = bounded_step(self._state[0], self._state[1], u, *c.cav_accel, *c.cav_speed, c.dt, SCALAR)
         cav, hdv = self._ids

@@ -153,11 +153,7 @@ class MergeRampSumoVectorEnv(MergeRampVectorEnv):
     def _advance(self, u: np.ndarray) -> StepOutcome:
         """Each CAV's speed after ``u`` told to SUMO, one SUMO step for all pairs, and the HDVs'
         moves read back into :meth:`Scenario.advance`."""
-        if self._sim.owner != id(self):
-            raise RuntimeError(
-                "another MergeRampSumo-v0 env in this process has reset since this one did: libsumo runs one "
-                "simulation per process, so run one env per process"
-            )
+        self._sim.check_owner(self)
         c, ls, net = self.config, self._sim.libsumo, self._network
         _, v1n, _ = bounded_step(self._state[0], self._state[1], u, *c.cav_accel, *c.cav_speed, c.dt, NUMPY)
         live = np.flatnonzero(self._in_sumo)
