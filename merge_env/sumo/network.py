@@ -17,6 +17,7 @@ with the seed raised by ``k`` times the lanes of a copy (:func:`sumo_seed`).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
@@ -34,6 +35,7 @@ RAMP_ANGLE = math.radians(30.0)
 APPROACH_MARGIN = 10.0  # m of road before z = 0, so that z = 0 is on the edge, clear of its start
 RAMP_STOP_OFFSET = 4.0  # m: the ramp's stop line this far before the junction, r_safe from the conflict point
 OUT_LENGTH = 3000.0  # m of shared lane beyond the junction: no vehicle reaches its end in 40 s
+POSTPROCESS_VERSION = 1  # of what is done to netconvert's output (_group_by_copy); part of the cache key
 COPY_SPACING = 500.0  # m between the copies of the junction in a network of several
 SEED_PERIOD = 10**8  # episode seeds are taken modulo this, so SUMO's 32-bit seeds never overflow
 NETCONVERT_OPTIONS = (
@@ -69,8 +71,6 @@ class Network:
 
     Attributes:
         directory: where the network (``net.net.xml``) and vehicle types (``types.rou.xml``) are.
-        copies: copies of the junction in it.
-        lanes_per_copy: lanes of one copy (each has its own random number generator in SUMO).
         offsets: ``{"main": m, "ramp": m}``: the distance along each road's route from its first
             edge's start to ``z = 0``.
         edge_starts: per road, ``{edge_or_internal_lane_edge: distance from the route's start}``,
@@ -79,8 +79,6 @@ class Network:
     """
 
     directory: Path
-    copies: int
-    lanes_per_copy: int
     offsets: dict
     edge_starts: dict
 
@@ -166,7 +164,7 @@ def build_network(config: MergeRampConfig, cache: Path | None = None, copies: in
     """The directory of the network of ``copies`` junctions, built with ``netconvert`` if not cached yet."""
     sources = network_sources(config, copies)
     key = hashlib.sha256(
-        repr((sorted(sources.items()), NETCONVERT_OPTIONS, _version(), _group_by_copy.__doc__)).encode()
+        repr((sorted(sources.items()), NETCONVERT_OPTIONS, _version(), POSTPROCESS_VERSION)).encode()
     ).hexdigest()
     target = (cache or cache_root()) / "sumo" / key[:24]
     if (target / "net.net.xml").is_file():
@@ -223,9 +221,10 @@ def measure(directory: Path, libsumo, config: MergeRampConfig, copies: int = 1) 
         for k in range(copies):
             starts[road].update({f"{road}.{k}": 0.0, internal_edge.format(k=k): length, f"out.{k}": length + internal})
         offsets[road] = length + internal - config.conflict_point
-    return Network(directory, copies, lanes_per_copy(directory), offsets, starts)
+    return Network(directory, offsets, starts)
 
 
+@functools.cache  # a network directory is named by the hash of its contents: it never changes
 def lanes_per_copy(directory: Path) -> int:
     """The lanes of one copy of the junction in the network in ``directory``."""
     root = ET.parse(directory / "net.net.xml").getroot()
