@@ -7,6 +7,7 @@ look into the env (privileged), and which are rows of the default benchmark.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -19,11 +20,15 @@ from agents.irl_driver import IRLDriverAgent
 from agents.mpc_problem import MPCConfig
 from agents.predictors import make_predictor
 from agents.right_of_way import GuardConfig, GuardedAgent, RightOfWayGuard
+from agents.robust import RobustAgent
 from agents.sb3_policy import load_sb3_agent
 from agents.shield import PosteriorDrivers, SafetyShield, ShieldConfig, TrueDriver
 from agents.shipped import load_ais, sb3_policy_dir
 from agents.solvers import make_solver
 from merge_env.scenario import Scenario
+
+ROBUST_MODEL = "families"  # the AIS model trained on IRL, IDM and SUMO drivers together
+ROBUST_MISMATCH_STEPS = 3  # informative steps in a row outside the posterior (docs/mpc.md)
 
 
 @dataclass(frozen=True)
@@ -164,6 +169,21 @@ def _shield(option: bool | ShieldConfig, predictor: str, env, scenario) -> Safet
     return SafetyShield(equations, hypotheses, option)
 
 
+def _robust(
+    env=None,
+    config=None,
+    rho: float = 1.0,
+    model: str = ROBUST_MODEL,
+    mismatch_steps: int = ROBUST_MISMATCH_STEPS,
+    **mpc,
+) -> Agent:
+    """The recommended agent (:mod:`agents.robust`)."""
+    posterior = dataclasses.replace(ShieldConfig().posterior, mismatch_steps=mismatch_steps)
+    shield = ShieldConfig(posterior=posterior)
+    agent = _mpc("ais", 3, model, shield)(env=env, config=config, rho=rho, **mpc)
+    return RobustAgent(agent, IDMAgent(agent.config), RightOfWayGuard(agent.config))
+
+
 def _sb3(name: str):
     def factory(env=None, config=None, path: str | None = None, trust_pickle: bool = False) -> Agent:
         directory = sb3_policy_dir(name) if path is None else path
@@ -239,6 +259,16 @@ register_agent(
     takes_rho=True,
     takes_model=True,
     default_model="safe",
+    in_benchmark=False,
+)
+register_agent(
+    "impc-ais-robust",
+    _robust,
+    "the recommended agent: impc-ais-safe-shielded while the driver fits the IRL posterior, "
+    "guarded IDM once its mismatch test says it does not",
+    takes_rho=True,
+    takes_model=True,
+    default_model=ROBUST_MODEL,
     in_benchmark=False,
 )
 register_agent(

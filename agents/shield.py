@@ -110,6 +110,7 @@ class PosteriorDrivers:
     ``config`` says (the same sampler as the Bayes predictor, seeded apart from it)."""
 
     def __init__(self, scenario: Scenario, config: PosteriorConfig):
+        self.config = config
         self._bayes = BayesPredictor(scenario, config, seed=1)
         self._past = scenario.config.conflict_point + scenario.config.r_safe
 
@@ -127,6 +128,11 @@ class PosteriorDrivers:
 
     def drivers(self) -> np.ndarray:
         return np.stack(self._bayes.posterior.drivers())
+
+    @property
+    def mismatch(self) -> np.ndarray:
+        """(n,): whether each episode's driver has failed the posterior's mismatch test."""
+        return self._bayes.posterior.mismatch
 
 
 class SafetyShield:

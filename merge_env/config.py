@@ -10,7 +10,7 @@ from typing import Any
 
 from merge_env.driver import PRESETS, SPEED_RANGE, WEIGHT_RANGE, Driver, DriverDistribution
 from merge_env.human import FAMILY_NAMES, IRL, HumanDriver, family_of, is_driver_object
-from merge_env.responsibility import RightOfWay
+from merge_env.responsibility import RightOfWay, RuleArgs
 
 
 class ConfigError(ValueError):
@@ -122,12 +122,13 @@ class MergeRampConfig:
         return Driver.from_dict(self.driver)
 
     @property
-    def right_of_way_args(self) -> tuple[float, float, float, float, float]:
-        """``(zone_lo, zone_hi, response_time, accel, brake)`` of the responsibility rule, m, s, m/s^2."""
+    def right_of_way_args(self) -> RuleArgs:
+        """The responsibility rule in this scenario's numbers (:class:`~merge_env.responsibility.RuleArgs`)."""
         r = self.right_of_way
         zone = self.r_safe if r.zone is None else r.zone
         accel = self.hdv_accel[1] if r.accel is None else r.accel
-        return (self.conflict_point - zone, self.conflict_point + zone, r.response_time, accel, r.brake)
+        z_c = self.conflict_point
+        return RuleArgs(z_c - zone, z_c + zone, r.response_time, accel, r.brake, self.cav_accel[0], self.dt)
 
     @property
     def hdv_start_speed_max(self) -> float:

@@ -125,7 +125,7 @@ class MergeRampEnv(gym.Env):
         """Begin the episode at ``(z1, v1, z2, v2)`` with ``self.driver`` set: reset's return value."""
         self._driver_info = describe_driver(self.driver)
         self._state = (z1, v1, 0.0, z2, v2, 0.0)
-        self._stats = self.scenario.initial_stats(z1, z2, SCALAR)
+        self._stats = self.scenario.initial_stats((z1, v1, z2, v2), SCALAR)
         self._done = False
         if self.render_mode == "human":
             self.render()

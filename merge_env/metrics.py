@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from merge_env.backend import NUMPY
-from merge_env.responsibility import update_violation
+from merge_env.responsibility import RuleArgs, initial_violation, update_violation
 
 METRIC_NAMES = (
     "min_conflict_distance",
@@ -63,33 +63,33 @@ class EpisodeStats(NamedTuple):
     t_hdv_cross: object
     t_cav_exit: object
     cav_violation: object
-    """1.0 once the CAV has entered the conflict zone while the ramp vehicle could no longer stop
-    before it (:mod:`merge_env.responsibility`), else 0.0."""
+    """1.0 once the CAV has committed to the conflict zone while the ramp vehicle could no longer
+    stop before it (:mod:`merge_env.responsibility`), else 0.0."""
 
 
-def initial_stats(z1, z2, z_c, xp=NUMPY) -> EpisodeStats:
-    """Statistics of an episode that has just started in ``(z1, z2)``."""
+def initial_stats(start: tuple, z_c, rule: RuleArgs, xp=NUMPY) -> EpisodeStats:
+    """Statistics of an episode that has just started in ``start = (z1, v1, z2, v2)``."""
+    z1, v1, z2, v2 = start
     d = conflict_distance(z1, z2, z_c, xp)
     zero = d * 0.0
     nan = zero + xp.nan
-    return EpisodeStats(zero, d, zero, zero, nan, nan, nan, zero)
+    return EpisodeStats(zero, d, zero, zero, nan, nan, nan, initial_violation(z1, v1, z2, v2, rule, xp) + zero)
 
 
 def update_stats(
-    stats: EpisodeStats, prev, nxt, distance, u1_prev, z_c, z_end, dt, right_of_way: tuple, xp=NUMPY
+    stats: EpisodeStats, prev, nxt, distance, u1_prev, z_c, z_end, dt, right_of_way: RuleArgs, xp=NUMPY
 ) -> EpisodeStats:
     """Advance the statistics over one step.
 
     Args:
         prev: ``(z1, v1, u1, z2, v2, u2)`` before the step, with the accelerations applied in it.
-        nxt: ``(z1, z2, v2)`` after the step, m and m/s.
+        nxt: ``(z1, v1, z2)`` after the step, m and m/s.
         distance: the conflict distance after the step, m.
         u1_prev: the CAV's acceleration of the step before, m/s^2 (0 at the first step).
-        right_of_way: ``(zone_lo, zone_hi, response_time, accel, brake)`` of the responsibility rule.
+        right_of_way: the responsibility rule (:class:`~merge_env.responsibility.RuleArgs`).
     """
     z1, v1, u1, z2, v2, u2 = prev
-    z1n, z2n, v2n = nxt
-    zone_lo, zone_hi, *rule = right_of_way
+    z1n, v1n, z2n = nxt
     t0 = stats.steps * dt
     jerk = (u1 - u1_prev) / dt
 
@@ -105,7 +105,7 @@ def update_stats(
         t_cav_cross=first_reach(stats.t_cav_cross, z1, v1, u1, z1n, z_c),
         t_hdv_cross=first_reach(stats.t_hdv_cross, z2, v2, u2, z2n, z_c),
         t_cav_exit=first_reach(stats.t_cav_exit, z1, v1, u1, z1n, z_end),
-        cav_violation=update_violation(stats.cav_violation, z1, z1n, z2n, v2n, zone_lo, zone_hi, rule, xp),
+        cav_violation=update_violation(stats.cav_violation, (z1, v1, z2, v2), (z1n, v1n), right_of_way, xp),
     )
 
 

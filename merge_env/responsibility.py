@@ -1,20 +1,30 @@
 """Who was responsible for a close approach: RSS's rule for routes of different priority.
 
 Responsibility-Sensitive Safety (Shalev-Shwartz, Shammah, Shashua 2017, "On a Formal Model of
-Safe and Scalable Self-driving Cars", the rules for routes of different priority and "right of
-way is given, not taken") applied to the merge, where the ramp is the route of lower priority
-(as SUMO's junction model has it):
+Safe and Scalable Self-driving Cars", the rules for routes of different priority, "right of way
+is given, not taken", and responsibility judged at the *blame time*, when the situation became
+one the CAV could no longer get out of) applied to the merge, where the ramp is the route of
+lower priority (as SUMO's junction model has it):
 
 - the *conflict zone* is the stretch ``[z_c - zone, z_c + zone]`` of each road; with ``zone =
   r_safe`` an unsafe approach (conflict distance below ``r_safe``) needs both vehicles in it;
-- the ramp vehicle *can still stop* before the zone when, after a response time ``rho`` at its
-  worst-case acceleration ``a_max`` and then braking at ``b_min``, it stands before
-  ``z_c - zone``: ``z2 + v2 rho + a_max rho^2 / 2 + (v2 + a_max rho)^2 / (2 b_min) <= z_c - zone``;
-- the CAV, on the priority road, may enter the zone while the ramp vehicle can still stop before
-  it (the ramp vehicle must then yield), and keeps that right until it has left the zone;
-- the CAV is *responsible* for an unsafe episode when it entered the zone while the ramp vehicle
-  could no longer stop before it and had not yet left it: it cut in front of a committed vehicle,
-  or followed a vehicle already in the zone too closely.
+- the CAV *commits* at the step after which it can no longer brake to a stop before the zone
+  (:func:`~merge_env.dynamics.stopping_distance` at its braking bound, exact for the env's
+  steps); that step is the blame time (an episode that starts committed: its first state);
+- the ramp vehicle *can still stop* before the zone when it stands still short of it, or when,
+  after a response time ``rho`` at its worst-case acceleration ``a_max`` and then braking at
+  ``b_min``, it stands before ``z_c - zone``: ``z2 + v2 rho + a_max rho^2 / 2 + (v2 + a_max
+  rho)^2 / (2 b_min) <= z_c - zone``;
+- the CAV may commit while the ramp vehicle can still stop before the zone (the ramp vehicle must
+  then yield: its response time covers the step in which the CAV commits);
+- the CAV is *responsible* for an unsafe episode when, in the state from which it committed, the
+  ramp vehicle could no longer stop before the zone and had not yet left it: it cut in front of a
+  committed vehicle, or followed a vehicle in the zone too closely.
+
+A ramp vehicle standing still is taken to be able to stay standing: the response-time worst case
+is a driver still carrying on a motion before it responds, and one at rest at a stop line is
+already yielding (without this, a vehicle waiting within 0.66 m of the zone, where SUMO's drivers
+wait, would hold the right of way by standing there).
 
 The rules are a few lines of arithmetic on the two vehicles' longitudinal states; the ``ad-rss``
 library computes them for general road geometries through its own world model of lanes and
@@ -24,8 +34,10 @@ objects, which this one-dimensional scenario would have to build each step for t
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from merge_env.backend import NUMPY
+from merge_env.dynamics import stopping_distance
 
 
 @dataclass(frozen=True)
@@ -41,15 +53,25 @@ class RightOfWay:
 
     RSS leaves these to the application; the defaults are this project's: a brisk human response
     (0.5 s) and firm but not emergency braking (4 m/s^2, under the HDV's 5). With them a ramp
-    vehicle standing still more than 0.66 m short of the zone can still stop before it, so one
-    waiting at a stop line (the IDM's, ``r_safe + s0`` before the conflict point) does not hold
-    the right of way.
+    vehicle moving at 5 m/s needs 8.2 m to stop, one at 10 m/s 21.9 m.
     """
 
     response_time: float = 0.5
     accel: float | None = None
     brake: float = 4.0
     zone: float | None = None
+
+
+class RuleArgs(NamedTuple):
+    """The rule in numbers, for one scenario (``MergeRampConfig.right_of_way_args``)."""
+
+    zone_lo: float  # m: z_c - zone
+    zone_hi: float  # m: z_c + zone
+    response_time: float  # s
+    accel: float  # m/s^2: the ramp vehicle's worst case during the response time
+    brake: float  # m/s^2 (> 0): its braking after it
+    cav_brake: float  # m/s^2 (< 0): the CAV's braking bound, which decides when it commits
+    dt: float  # s: the env's step
 
 
 def rss_stopping_distance(v, response_time: float, accel: float, brake: float):
@@ -59,21 +81,33 @@ def rss_stopping_distance(v, response_time: float, accel: float, brake: float):
     return v * response_time + 0.5 * accel * response_time * response_time + v_resp * v_resp / (2.0 * brake)
 
 
-def ramp_committed(z2, v2, zone_lo, zone_hi, response_time: float, accel: float, brake: float):
-    """Whether the ramp vehicle at ``(z2, v2)`` can no longer stop before ``zone_lo`` and has not
-    yet left the zone (``z2 < zone_hi``): entering then is taking the right of way."""
-    return (z2 < zone_hi) & (z2 + rss_stopping_distance(v2, response_time, accel, brake) > zone_lo)
+def ramp_committed(z2, v2, rule: RuleArgs, xp=NUMPY):
+    """Whether the ramp vehicle at ``(z2, v2)`` can no longer stop before the zone and has not yet
+    left it (``z2 < zone_hi``): committing the CAV then is taking the right of way."""
+    moving = v2 > 0.0
+    reach = xp.where(moving, rss_stopping_distance(v2, rule.response_time, rule.accel, rule.brake), 0.0)
+    return (z2 < rule.zone_hi) & (z2 + reach > rule.zone_lo)
 
 
-def _violation(z2, v2, zone_lo, zone_hi, response_time, accel, brake, xp=NUMPY):
-    return (xp.where(ramp_committed(z2, v2, zone_lo, zone_hi, response_time, accel, brake), 1.0, 0.0),)
+def cav_committed(z1, v1, rule: RuleArgs):
+    """Whether the CAV at ``(z1, v1)`` can no longer brake to a stop before the zone."""
+    return z1 + stopping_distance(v1, rule.cav_brake, rule.dt) >= rule.zone_lo
 
 
-def update_violation(violation, z1, z1n, z2n, v2n, zone_lo, zone_hi, rule: tuple, xp=NUMPY):
-    """``violation`` (0.0 or 1.0) after a step in which the CAV went from ``z1`` to ``z1n``: set at
-    the step the CAV enters the zone, from the ramp vehicle's state ``(z2n, v2n)`` then.
+def initial_violation(z1, v1, z2, v2, rule: RuleArgs, xp=NUMPY):
+    """The violation flag (0.0 or 1.0) of an episode starting in ``(z1, v1, z2, v2)``: set when
+    the CAV starts committed while the ramp vehicle could no longer stop."""
+    return xp.where(cav_committed(z1, v1, rule) & ramp_committed(z2, v2, rule, xp), 1.0, 0.0)
 
-    ``rule`` is ``(response_time, accel, brake)``.
-    """
-    entering = (z1 < zone_lo) & (z1n >= zone_lo)
-    return xp.update_where(entering, (violation,), _violation, z2n, v2n, zone_lo, zone_hi, *rule, xp)[0]
+
+def update_violation(violation, before: tuple, after: tuple, rule: RuleArgs, xp=NUMPY):
+    """``violation`` (0.0 or 1.0) after a step from ``before = (z1, v1, z2, v2)`` in which the
+    CAV reached ``after = (z1', v1')``: set at the step the CAV commits, from the ramp vehicle's
+    state before it (the state the CAV decided in)."""
+    z1, v1, z2, v2 = before
+    committing = xp.logical_not(cav_committed(z1, v1, rule)) & cav_committed(*after, rule)
+
+    def flag(z2, v2):
+        return (xp.where(ramp_committed(z2, v2, rule, xp), 1.0, 0.0),)
+
+    return xp.update_where(committing, (violation,), flag, z2, v2)[0]

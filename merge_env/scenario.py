@@ -114,9 +114,9 @@ class Scenario:
             )
         return z1, v1, z2, v2
 
-    def initial_stats(self, z1, z2, xp=NUMPY) -> EpisodeStats:
-        """Statistics of an episode starting at positions ``z1``, ``z2``."""
-        return initial_stats(z1, z2, self.config.conflict_point, xp)
+    def initial_stats(self, start: tuple, xp=NUMPY) -> EpisodeStats:
+        """Statistics of an episode starting in ``start = (z1, v1, z2, v2)``."""
+        return initial_stats(start, self.config.conflict_point, self._right_of_way, xp)
 
     def step(self, state: tuple, stats: EpisodeStats, u1, driver: tuple, xp=NUMPY) -> StepOutcome:
         """Advance one step with the CAV's (already box-clipped) acceleration ``u1``, m/s^2.
@@ -148,7 +148,7 @@ class Scenario:
         stats = update_stats(
             stats,
             (z1, v1, u1a, z2, v2, u2a),
-            (z1n, z2n, v2n),
+            (z1n, v1n, z2n),
             distance,
             u1_prev,
             c.conflict_point,

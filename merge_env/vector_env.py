@@ -180,7 +180,7 @@ class MergeRampVectorEnv(VectorEnv):
         zeros = np.zeros(len(idx))
         self._state[:, idx] = np.stack([z1, v1, zeros, z2, v2, zeros])
         self._driver[:, idx] = driver
-        fresh = self.scenario.initial_stats(z1, z2, NUMPY)
+        fresh = self.scenario.initial_stats((z1, v1, z2, v2), NUMPY)
         for field, value in zip(self._stats, fresh):
             field[idx] = value
         self._needs_reset[idx] = False

@@ -14,7 +14,7 @@ import merge_env
 from merge_env.config import ConfigError
 from merge_env.human import IDMDriver, ReplayDriver, idm_accel, read_logs
 from merge_env.human.replay import SHIPPED_LOGS, handover
-from merge_env.responsibility import ramp_committed, rss_stopping_distance
+from merge_env.responsibility import RuleArgs, cav_committed, ramp_committed, rss_stopping_distance
 
 gym.register_envs(merge_env)
 
@@ -297,9 +297,13 @@ def test_rss_stopping_distance():
     assert rss_stopping_distance(10.0, 1.0, 3.0, 4.0) == pytest.approx(32.625)
     # standing, the default rule: 0.5 s at +3 m/s^2 (0.375 m, then 1.5 m/s), braking (0.28125 m)
     assert rss_stopping_distance(0.0, 0.5, 3.0, 4.0) == pytest.approx(0.65625)
-    assert ramp_committed(30.0, 10.0, 60.0, 80.0, 1.0, 3.0, 4.0)
-    assert not ramp_committed(25.0, 10.0, 60.0, 80.0, 1.0, 3.0, 4.0)
-    assert not ramp_committed(81.0, 10.0, 60.0, 80.0, 1.0, 3.0, 4.0)  # past the zone
+    rule = RuleArgs(60.0, 80.0, 1.0, 3.0, 4.0, -3.0, 0.2)
+    assert ramp_committed(30.0, 10.0, rule)
+    assert not ramp_committed(25.0, 10.0, rule)
+    assert not ramp_committed(81.0, 10.0, rule)  # past the zone
+    assert not ramp_committed(59.5, 0.0, rule)  # standing short of the zone: waiting
+    assert ramp_committed(59.5, 0.1, rule)
+    assert cav_committed(27.4, 14.0, rule) and not cav_committed(27.3, 14.0, rule)  # 32.68 m to stop
 
 
 class Steady:
@@ -311,17 +315,29 @@ class Steady:
 
 
 def test_cav_cutting_in_front_of_a_committed_ramp_vehicle_is_responsible():
-    # the HDV 25 m before the zone at 12 m/s cannot stop when the CAV enters it
+    # the CAV starts committed (2 m before the zone at 10 m/s); the HDV 10 m before it at 10 m/s
+    # cannot stop
     env = gym.make("MergeRamp-v0", driver=Steady(0.0))
     _, infos = run(env, 0.0, {"state": (58.0, 10.0, 50.0, 10.0)})
     assert infos[-1]["unsafe"] and infos[-1]["cav_responsible"]
 
 
 def test_ramp_vehicle_that_ignores_a_cav_with_the_right_of_way_is_responsible():
-    # the CAV enters the zone while the HDV could still stop; the HDV accelerates into it
+    # the CAV starts committed while the HDV could still stop; the HDV accelerates into it
     env = gym.make("MergeRamp-v0", driver=Steady(3.0))
     _, infos = run(env, 0.0, {"state": (59.0, 3.0, 0.0, 6.0)})
     assert infos[-1]["unsafe"] and not infos[-1]["cav_responsible"]
+
+
+def test_responsibility_is_judged_when_the_cav_commits_not_when_it_enters():
+    # at 14 m/s the CAV commits from its state 0.4 s in, the HDV 26 m short of the zone at 9.2 m/s and able
+    # to stop; accelerating on, it is in the zone when the CAV gets there 2 s later
+    env = gym.make("MergeRamp-v0", driver=Steady(3.0))
+    _, infos = run(env, 0.0, {"state": (20.0, 14.0, 30.0, 8.0)})
+    assert infos[-1]["unsafe"] and not infos[-1]["cav_responsible"]
+    # the same HDV 8 m further on could not stop when the CAV committed
+    _, infos = run(env, 0.0, {"state": (20.0, 14.0, 38.0, 8.0)})
+    assert infos[-1]["unsafe"] and infos[-1]["cav_responsible"]
 
 
 def test_safe_episodes_are_never_responsible():

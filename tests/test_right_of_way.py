@@ -57,17 +57,19 @@ def test_without_the_guard_the_same_cavs_are_responsible():
     assert any(r["cav_responsible"] for r in outcomes("constant-speed", FlatOut(), guard=False))
 
 
-def test_commitment_is_refused_when_a_bounded_driver_could_be_committed_by_then():
+def test_commitment_is_refused_while_the_ramp_vehicle_cannot_stop():
     guard = RightOfWayGuard(default_config())
-    # the CAV 35 m before the zone at 14 m/s can still stop; the HDV, 40 m up the ramp at 10 m/s,
-    # could be past stopping by the time the CAV gets there if it accelerated
-    state = np.array([[25.0, 14.0, 0.0, 40.0, 10.0, 0.0]])
-    ok = guard.admissible(state, np.array([[2.0, -3.0]]))
-    assert ok.tolist() == [[False, True]]
-    assert guard.filter(state, np.array([2.0]))[0] < 2.0
-    # with the HDV standing far up the ramp, the same acceleration is admitted
-    far = np.array([[25.0, 14.0, 0.0, 5.0, 0.0, 0.0]])
-    assert guard.admissible(far, np.array([[2.0]]))[0, 0]
+    # the CAV 33 m before the zone at 14 m/s can still stop (it needs 32.68 m), and would not after
+    # holding its speed; the HDV 20 m before the zone at 10 m/s needs 21.9 m under the rule
+    state = np.array([[27.0, 14.0, 0.0, 40.0, 10.0, 0.0]])
+    ok = guard.admissible(state, np.array([[2.0, 0.0, -3.0]]))
+    assert ok.tolist() == [[False, False, True]]
+    assert guard.filter(state, np.array([2.0]))[0] == -3.0
+    # 23 m before the zone the same HDV can stop: the CAV may commit
+    assert guard.admissible(state + [0, 0, 0, -3.0, 0, 0], np.array([[2.0]]))[0, 0]
+    # standing still 0.2 m short of the zone it can stop too (it is waiting)
+    standing = np.array([[27.0, 14.0, 0.0, 59.8, 0.0, 0.0]])
+    assert guard.admissible(standing, np.array([[2.0]]))[0, 0]
 
 
 def test_an_hdv_standing_at_its_stop_line_does_not_keep_the_cav_waiting():
@@ -79,7 +81,7 @@ def test_an_hdv_standing_at_its_stop_line_does_not_keep_the_cav_waiting():
 
 
 def test_guard_options_are_checked():
-    with pytest.raises(ValueError, match="lookahead"):
-        GuardConfig(lookahead=0)
+    with pytest.raises(ValueError, match="grid"):
+        GuardConfig(grid=1)
     with pytest.raises(ValueError, match="guard must be"):
         load_agent("idm", guard="yes")

@@ -1,0 +1,53 @@
+"""The recommended agent: the learned model where the driver fits it, the right of way where not.
+
+Each episode starts as the shielded AIS agent (``impc-ais-safe-shielded``'s MPC with the AIS
+model's predictions, every action verified against particles of the IRL posterior,
+:mod:`agents.shield`). That posterior also tests its own fit (the mismatch test of
+:class:`~agents.bayes.PosteriorConfig`): once the driver's actions have stayed outside what every
+particle explains for ``mismatch_steps`` informative steps in a row, the driver is taken to be no
+IRL driver, the shield's hypotheses no longer describe it, and the episode switches for good to
+IDM car-following (the HDV its virtual leader once ahead) under the right-of-way guard
+(:mod:`agents.right_of_way`), which assumes nothing of the driver but the responsibility rule:
+the CAV goes first whenever the ramp vehicle can still stop, and otherwise waits for it. (The
+same MPC's plan under the guard, the other fallback tried, was 65 % safe against SUMO's drivers
+where the IDM fallback is 98.5 %, 200 episodes each: CHANGELOG.md.)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.base import Agent
+from agents.impc import IterativeMPCAgent
+from agents.right_of_way import RightOfWayGuard
+from agents.shield import PosteriorDrivers
+
+
+class RobustAgent(Agent):
+    """The shielded MPC while the driver fits its posterior, a guarded fallback once it does not.
+
+    Args:
+        mpc: an MPC agent shielded by the posterior (:class:`~agents.shield.PosteriorDrivers`)
+            with the mismatch test on.
+        fallback: the agent whose actions are applied, guarded, once an episode's driver is
+            outside the posterior.
+        guard: the right-of-way guard on the fallback's actions.
+    """
+
+    def __init__(self, mpc: IterativeMPCAgent, fallback: Agent, guard: RightOfWayGuard):
+        super().__init__(mpc.config)
+        if mpc.shield is None or not isinstance(mpc.shield.hypotheses, PosteriorDrivers):
+            raise ValueError("RobustAgent needs an MPC agent shielded by the posterior")
+        if not mpc.shield.hypotheses.config.mismatch_steps:
+            raise ValueError("RobustAgent needs the posterior's mismatch test on (mismatch_steps >= 1)")
+        self.mpc, self.fallback, self.guard = mpc, fallback, guard
+        self.last_info: dict = {}
+
+    def act(self, observations: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+        actions = self.mpc.act(observations, episode_start)
+        outside = self.mpc.shield.hypotheses.mismatch.copy()
+        if outside.any():
+            proposed = self.fallback.act(observations[outside], episode_start[outside])
+            actions[outside] = self.guard.filter(observations[outside], proposed)
+        self.last_info = {**self.mpc.last_info, "driver_outside_posterior": outside}
+        return actions

@@ -1,0 +1,43 @@
+"""The recommended agent, impc-ais-robust: the posterior shield while the driver fits it, the
+guarded fallback once its mismatch test fires, and never the CAV's fault against any family."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents import load_agent
+from agents.robust import RobustAgent
+from evaluate.mismatch import measure
+from merge_env.config import default_config, make_config
+from train.rollouts import run_vectorised
+
+
+def outcomes(driver, episodes: int = 100) -> list[dict]:
+    config = make_config(driver=driver) if driver != "irl" else default_config()
+    return run_vectorised(lambda env: load_agent("impc-ais-robust", env=env), range(episodes), config, progress=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("driver", ["irl", "idm", "replay-reactive"])
+def test_seeded_episodes_are_safe_against_each_family(driver):
+    records = outcomes(driver)
+    assert not any(r["collision"] or r["cav_responsible"] for r in records)
+    assert np.mean([r["unsafe"] for r in records]) <= 0.01
+    assert all(np.isfinite(r["travel_time"]) for r in records)  # nobody waits for ever
+
+
+@pytest.mark.slow
+def test_mismatch_fires_on_idm_drivers_and_stays_quiet_on_irl_ones():
+    idm, irl = measure("idm", 60), measure("irl", 60)
+    assert idm["flagged_pct"] >= 80 and idm["step"]["p90"] <= 15  # within 3 s in nine of ten
+    assert irl["flagged"] <= 1
+
+
+def test_the_fallback_is_guarded_and_the_shield_is_required():
+    agent = load_agent("impc-ais-robust")
+    assert isinstance(agent, RobustAgent)
+    with pytest.raises(ValueError, match="shielded by the posterior"):
+        RobustAgent(load_agent("impc-ais-safe"), agent.fallback, agent.guard)
+    with pytest.raises(ValueError, match="mismatch_steps"):
+        load_agent("impc-ais-robust", mismatch_steps=-1)
