@@ -28,10 +28,14 @@ class FlatOut:
 
 
 class Standing:
-    """An HDV standing at the IDM's stop line (r_safe + 2 m before the conflict point) for good."""
+    """An HDV standing ``gap`` m short of the conflict zone for good (2 m: the IDM's stop line;
+    0.5 m: where SUMO's drivers wait)."""
+
+    def __init__(self, gap: float = 2.0):
+        self.gap = gap
 
     def start(self, rows, rng):
-        return np.tile([58.0, 0.0], (len(rows), 1))
+        return np.tile([60.0 - self.gap, 0.0], (len(rows), 1))
 
     def act(self, obs, rng):
         return np.zeros(len(obs))
@@ -72,10 +76,11 @@ def test_commitment_is_refused_while_the_ramp_vehicle_cannot_stop():
     assert guard.admissible(standing, np.array([[2.0]]))[0, 0]
 
 
-def test_an_hdv_standing_at_its_stop_line_does_not_keep_the_cav_waiting():
+@pytest.mark.parametrize("gap", [2.0, 0.5])
+def test_an_hdv_standing_at_its_stop_line_does_not_keep_the_cav_waiting(gap):
     # (the idm CAV follows a ramp vehicle ahead as its virtual leader, guard or not: not asked)
-    env = gym.make("MergeRamp-v0", driver=Standing())
-    for agent in ("mpc-cv", "impc-ais-safe"):
+    env = gym.make("MergeRamp-v0", driver=Standing(gap))
+    for agent in ("mpc-cv", "impc-ais-safe", "impc-ais-robust"):
         record = run_episode(env, load_agent(agent, env=env, guard=True), seed=0)
         assert np.isfinite(record.metrics["travel_time"]) and not record.metrics["unsafe"], agent
 
