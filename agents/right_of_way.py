@@ -28,8 +28,8 @@ import numpy as np
 
 from agents.base import Agent
 from merge_env.config import MergeRampConfig
-from merge_env.dynamics import bounded_step, stopping_distance
-from merge_env.responsibility import ramp_committed
+from merge_env.dynamics import bounded_step
+from merge_env.responsibility import cav_committed, ramp_committed
 
 MARGIN = 1e-3  # m: observations are float32, rounded by up to 8e-6 m at these positions
 
@@ -61,8 +61,10 @@ class RightOfWayGuard:
     def __init__(self, config: MergeRampConfig, guard: GuardConfig | None = None):
         self.config, self.guard = config, guard or GuardConfig()
         self.rule = config.right_of_way_args
-        # the zone widened by the observations' rounding: "can stop" and "left it" on the strict side
-        self._strict = self.rule._replace(zone_lo=self.rule.zone_lo - MARGIN, zone_hi=self.rule.zone_hi + MARGIN)
+        # the zone's edges moved by the observations' rounding, each to the strict side of its test
+        lo, hi = self.rule.zone_lo, self.rule.zone_hi
+        self._early = self.rule._replace(zone_lo=lo - MARGIN, zone_hi=hi + MARGIN)
+        self._late = self.rule._replace(zone_lo=lo + MARGIN)
         lo, hi = config.cav_accel
         self._grid = np.linspace(hi, lo, self.guard.grid)
         self.overrides = 0
@@ -85,12 +87,12 @@ class RightOfWayGuard:
 
     def admissible(self, states: np.ndarray, candidates: np.ndarray) -> np.ndarray:
         """Whether each candidate acceleration (n, C) is admissible in its episode's state."""
-        c, rule = self.config, self.rule
+        c = self.config
         z1, v1, z2, v2 = (np.asarray(states, np.float64)[:, i, None] for i in (0, 1, 3, 4))
         z1n, v1n, _ = bounded_step(z1, v1, candidates, *c.cav_accel, *c.cav_speed, c.dt)
-        can_stop = z1n + stopping_distance(v1n, rule.cav_brake, c.dt) < rule.zone_lo - MARGIN
-        committed = z1 + stopping_distance(v1, rule.cav_brake, c.dt) >= rule.zone_lo + MARGIN
-        return can_stop | committed | ~ramp_committed(z2, v2, self._strict)
+        can_stop = ~cav_committed(z1n, v1n, self._early)
+        committed = cav_committed(z1, v1, self._late)
+        return can_stop | committed | ~ramp_committed(z2, v2, self._early)
 
 
 class GuardedAgent(Agent):

@@ -8,9 +8,7 @@ particle explains for ``mismatch_steps`` informative steps in a row, the driver 
 IRL driver, the shield's hypotheses no longer describe it, and the episode switches for good to
 IDM car-following (the HDV its virtual leader once ahead) under the right-of-way guard
 (:mod:`agents.right_of_way`), which assumes nothing of the driver but the responsibility rule:
-the CAV goes first whenever the ramp vehicle can still stop, and otherwise waits for it. (The
-same MPC's plan under the guard, the other fallback tried, was 65 % safe against SUMO's drivers
-where the IDM fallback is 98.5 %, 200 episodes each: CHANGELOG.md.)
+the CAV goes first whenever the ramp vehicle can still stop, and otherwise waits for it.
 """
 
 from __future__ import annotations
