@@ -76,6 +76,7 @@ def _scalar(fn):
 SCALAR = SimpleNamespace(
     name="scalar",
     sqrt=math.sqrt,  # correctly rounded in both math and numpy
+    floor=math.floor,  # exact in both
     cbrt=_scalar(np.cbrt),
     cos=_scalar(np.cos),
     arccos=_scalar(np.arccos),
@@ -97,6 +98,7 @@ SCALAR = SimpleNamespace(
 NUMPY = SimpleNamespace(
     name="numpy",
     sqrt=np.sqrt,
+    floor=np.floor,
     cbrt=np.cbrt,
     cos=np.cos,
     arccos=np.arccos,

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from merge_env.backend import NUMPY
 
 
@@ -24,13 +22,13 @@ def feasible_interval(v, u_min, u_max, v_min, v_max, dt, xp=NUMPY):
     return lo, xp.maximum(lo, hi)
 
 
-def stopping_distance(v, u_brake, dt):
+def stopping_distance(v, u_brake, dt, xp=NUMPY):
     """The distance (m) a vehicle at speed ``v`` (m/s) covers braking at ``u_brake`` (< 0, m/s^2)
     until it stands, stepped as :func:`bounded_step` steps it (speed floor 0): whole steps at
     ``u_brake``, then the one step that ends at rest.  ``z + stopping_distance(v)`` stays the same
     along braking, which makes "able to stop short of a line" an invariant of braking."""
     loss = -u_brake * dt  # speed lost per whole braking step
-    n = np.floor(v / loss)
+    n = xp.floor(v / loss)
     rest = v - n * loss
     return n * dt * v - 0.5 * loss * dt * n * n + 0.5 * rest * dt
 

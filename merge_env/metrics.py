@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from merge_env.backend import NUMPY
-from merge_env.responsibility import RuleArgs, initial_violation, update_violation
+from merge_env.responsibility import RuleArgs, initial_flags, update_flags
 
 METRIC_NAMES = (
     "min_conflict_distance",
@@ -62,6 +62,8 @@ class EpisodeStats(NamedTuple):
     t_cav_cross: object
     t_hdv_cross: object
     t_cav_exit: object
+    cav_committed: object
+    """1.0 once the CAV can no longer brake to a stop before the conflict zone, else 0.0."""
     cav_violation: object
     """1.0 once the CAV has committed to the conflict zone while the ramp vehicle could no longer
     stop before it (:mod:`merge_env.responsibility`), else 0.0."""
@@ -73,7 +75,8 @@ def initial_stats(start: tuple, z_c, rule: RuleArgs, xp=NUMPY) -> EpisodeStats:
     d = conflict_distance(z1, z2, z_c, xp)
     zero = d * 0.0
     nan = zero + xp.nan
-    return EpisodeStats(zero, d, zero, zero, nan, nan, nan, initial_violation(z1, v1, z2, v2, rule, xp) + zero)
+    committed, violation = initial_flags(z1, v1, z2, v2, rule, xp)
+    return EpisodeStats(zero, d, zero, zero, nan, nan, nan, committed + zero, violation + zero)
 
 
 def update_stats(
@@ -97,6 +100,8 @@ def update_stats(
         now = (z < target) & (zn >= target) & xp.isnan(t_prev)
         return xp.update_where(now, (t_prev,), _time_reached, t0, z, v, u, target, dt, xp)[0]
 
+    flags = (stats.cav_committed, stats.cav_violation)
+    committed, violation = update_flags(*flags, (z2, v2), (z1n, v1n), right_of_way, xp)
     return EpisodeStats(
         steps=stats.steps + 1.0,
         min_distance=xp.minimum(stats.min_distance, distance),
@@ -105,7 +110,8 @@ def update_stats(
         t_cav_cross=first_reach(stats.t_cav_cross, z1, v1, u1, z1n, z_c),
         t_hdv_cross=first_reach(stats.t_hdv_cross, z2, v2, u2, z2n, z_c),
         t_cav_exit=first_reach(stats.t_cav_exit, z1, v1, u1, z1n, z_end),
-        cav_violation=update_violation(stats.cav_violation, (z1, v1, z2, v2), (z1n, v1n), right_of_way, xp),
+        cav_committed=committed,
+        cav_violation=violation,
     )
 
 

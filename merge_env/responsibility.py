@@ -89,25 +89,29 @@ def ramp_committed(z2, v2, rule: RuleArgs, xp=NUMPY):
     return (z2 < rule.zone_hi) & (z2 + reach > rule.zone_lo)
 
 
-def cav_committed(z1, v1, rule: RuleArgs):
+def cav_committed(z1, v1, rule: RuleArgs, xp=NUMPY):
     """Whether the CAV at ``(z1, v1)`` can no longer brake to a stop before the zone."""
-    return z1 + stopping_distance(v1, rule.cav_brake, rule.dt) >= rule.zone_lo
+    return z1 + stopping_distance(v1, rule.cav_brake, rule.dt, xp) >= rule.zone_lo
 
 
-def initial_violation(z1, v1, z2, v2, rule: RuleArgs, xp=NUMPY):
-    """The violation flag (0.0 or 1.0) of an episode starting in ``(z1, v1, z2, v2)``: set when
-    the CAV starts committed while the ramp vehicle could no longer stop."""
-    return xp.where(cav_committed(z1, v1, rule) & ramp_committed(z2, v2, rule, xp), 1.0, 0.0)
+def initial_flags(z1, v1, z2, v2, rule: RuleArgs, xp=NUMPY) -> tuple:
+    """``(committed, violation)`` (each 0.0 or 1.0) of an episode starting in ``(z1, v1, z2,
+    v2)``: whether the CAV starts committed, and whether it does so while the ramp vehicle could
+    no longer stop."""
+    committed = cav_committed(z1, v1, rule, xp)
+    return xp.where(committed, 1.0, 0.0), xp.where(committed & ramp_committed(z2, v2, rule, xp), 1.0, 0.0)
 
 
-def update_violation(violation, before: tuple, after: tuple, rule: RuleArgs, xp=NUMPY):
-    """``violation`` (0.0 or 1.0) after a step from ``before = (z1, v1, z2, v2)`` in which the
-    CAV reached ``after = (z1', v1')``: set at the step the CAV commits, from the ramp vehicle's
-    state before it (the state the CAV decided in)."""
-    z1, v1, z2, v2 = before
-    committing = xp.logical_not(cav_committed(z1, v1, rule)) & cav_committed(*after, rule)
+def update_flags(committed, violation, hdv_before: tuple, after: tuple, rule: RuleArgs, xp=NUMPY) -> tuple:
+    """``(committed, violation)`` after a step in which the CAV reached ``after = (z1', v1')``:
+    the violation is set at the step the CAV commits, from the ramp vehicle's state
+    ``hdv_before = (z2, v2)`` before it (the state the CAV decided in). Committing happens once
+    (``z1 + stopping_distance(v1)`` never decreases), so the flag carries it from step to step."""
+    z2, v2 = hdv_before
+    now = cav_committed(*after, rule, xp)
+    committing = (committed == 0.0) & now
 
     def flag(z2, v2):
         return (xp.where(ramp_committed(z2, v2, rule, xp), 1.0, 0.0),)
 
-    return xp.update_where(committing, (violation,), flag, z2, v2)[0]
+    return xp.where(now, 1.0, 0.0), xp.update_where(committing, (violation,), flag, z2, v2)[0]

@@ -53,6 +53,7 @@ def test_episode_metrics_from_crafted_statistics():
         t_cav_cross=5.3,
         t_hdv_cross=6.1,
         t_cav_exit=8.0,
+        cav_committed=1.0,
         cav_violation=0.0,
     )
     m = episode_metrics(stats, r_safe=10.0, r_collision=5.0, xp=SCALAR)
