@@ -8,13 +8,13 @@ import pytest
 
 from agents import load_agent
 from agents.robust import RobustAgent
+from evaluate.benchmark import driver_setting
 from evaluate.mismatch import measure
-from merge_env.config import default_config, make_config
 from train.rollouts import run_vectorised
 
 
 def outcomes(driver, episodes: int = 60) -> list[dict]:
-    config = make_config(driver=driver) if driver != "irl" else default_config()
+    config = driver_setting(driver)[1]
     return run_vectorised(lambda env: load_agent("impc-ais-robust", env=env), range(episodes), config, progress=False)
 
 
