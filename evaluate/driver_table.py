@@ -2,7 +2,8 @@
 
     python -m evaluate.driver_table docs/results/drivers/table.csv [--check README.md]
 
-prints the Markdown table (safe % and, where any, CAV-responsible % per family), or with
+prints the Markdown table (safe %, CAV-responsible % where any, and the % of episodes the CAV
+finished where under ``ARRIVED_SHOWN``, per family), or with
 ``--check`` exits 1 when the page's copy of it differs, so that the page and its results file
 cannot drift apart.
 """
@@ -15,6 +16,7 @@ import sys
 from pathlib import Path
 
 BEGIN, END = "<!-- driver-table:begin -->", "<!-- driver-table:end -->"
+ARRIVED_SHOWN = 95.0  # %: below this a cell says how many episodes the CAV finished
 
 
 def driver_table(csv_path: str | Path) -> str:
@@ -35,7 +37,9 @@ def _cell(row: dict, family: str) -> str:
     if safe == "":
         return "-"
     responsible = float(row[f"{family}_cav_responsible_pct"] or 0.0)
-    return f"{float(safe):.1f}" + (f" ({responsible:.1f})" if responsible > 0 else "")
+    arrived = float(row.get(f"{family}_arrived_pct") or 100.0)
+    text = f"{float(safe):.1f}" + (f" ({responsible:.1f})" if responsible > 0 else "")
+    return text + (f" [{arrived:.0f}]" if arrived < ARRIVED_SHOWN else "")
 
 
 def page_table(page: str | Path) -> str:

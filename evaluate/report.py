@@ -26,6 +26,7 @@ COLUMNS = (
     "collision_pct",
     "cav_responsible_pct",
     "mean_travel_time",
+    "arrived_pct",
     "mean_energy",
     "rms_jerk",
     "median_pet",
@@ -61,6 +62,7 @@ def summarise_row(agent: str, rho, parts: list[dict]) -> dict[str, Any]:
         "collision_pct": 100.0 * float(np.mean(col("collision"))),
         "cav_responsible_pct": 100.0 * float(np.mean(col("cav_responsible"))) if "cav_responsible" in rec[0] else None,
         "mean_travel_time": _nanmean(col("travel_time")),
+        "arrived_pct": 100.0 * float(np.mean(np.isfinite(col("travel_time")))),
         "mean_energy": float(np.mean(col("energy"))),
         "rms_jerk": float(np.sqrt(np.mean(col("jerk_rms") ** 2))),
         "median_pet": _nanmedian(col("pet")),
@@ -87,6 +89,7 @@ def markdown_table(table: list[dict], paper_column: bool = True) -> str:
         "safe %",
         "collision %",
         "travel time (s)",
+        "arrived %",
         "energy",
         "RMS jerk",
         "median PET (s)",
@@ -103,6 +106,7 @@ def markdown_table(table: list[dict], paper_column: bool = True) -> str:
             f"{r['safe_pct']:.1f}",
             f"{r['collision_pct']:.1f}",
             f"{r['mean_travel_time']:.2f}",
+            f"{r['arrived_pct']:.1f}",
             f"{r['mean_energy']:.2f}",
             f"{r['rms_jerk']:.2f}",
             f"{r['median_pet']:.2f}",
@@ -194,6 +198,7 @@ MATRIX_METRICS = (
     ("collision_pct", "collision %", "{:.1f}"),
     ("cav_responsible_pct", "CAV-responsible %", "{:.1f}"),
     ("mean_travel_time", "travel time (s)", "{:.2f}"),
+    ("arrived_pct", "arrived %", "{:.1f}"),
 )
 """The columns of each driver family's block in the matrix table: key, heading, format."""
 

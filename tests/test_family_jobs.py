@@ -33,7 +33,7 @@ def test_benchmark_matrix(tmp_path):
     with (out / "table.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert [r["agent"] for r in rows] == ["mpc-cv", "idm", "mpc-oracle"]
-    assert {"irl_safe_pct", "idm_cav_responsible_pct", "replay_mean_travel_time"} <= set(rows[0])
+    assert {"irl_safe_pct", "idm_cav_responsible_pct", "replay_mean_travel_time", "idm_arrived_pct"} <= set(rows[0])
     assert rows[2]["idm_safe_pct"] == ""  # the oracle's missing cells
     assert float(rows[1]["idm_safe_pct"]) == cells["idm", "idm"]["safe_pct"]
     with (out / "episodes.csv").open() as f:
