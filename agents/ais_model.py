@@ -24,8 +24,11 @@ from typing import Any
 import torch
 from torch import nn
 
+from merge_env.files import MiB, read_regular_file, stored_zip
+
 CHECKPOINT_FORMAT = "merge-ramp-ais"
 CHECKPOINT_VERSION = 2
+MAX_CHECKPOINT_BYTES = 64 * MiB  # the shipped checkpoints are under 100 kB
 
 
 @dataclass(frozen=True)
@@ -55,10 +58,45 @@ class AISConfig:
     condition_on_plan: bool = False
     dt: float = 0.2
 
+    def __post_init__(self) -> None:
+        check_sizes(self)
+
     @property
     def action_dim(self) -> int:
         """Width of the decoder's action input."""
         return self.actions * (self.horizon if self.condition_on_plan else 1)
+
+
+# Bounds on the sizes a config (or a checkpoint's) may give, far above any model here (the largest
+# has layers of 64), so that a damaged or hostile checkpoint cannot allocate gigabytes.
+MAX_WIDTH = 4096
+MAX_LAYERS = 16
+MAX_HORIZON = 1000
+MAX_IO = 64  # obs_dim, outputs, actions
+
+
+def check_sizes(c: AISConfig) -> None:
+    """Raise ``ValueError`` naming the first field of ``c`` outside its documented range."""
+
+    def whole(name: str, value: Any, hi: int) -> None:
+        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= hi:
+            raise ValueError(f"AIS config {name} must be an integer in [1, {hi}], got {value!r}")
+
+    for name in ("obs_dim", "outputs", "actions"):
+        whole(name, getattr(c, name), MAX_IO)
+    whole("state_dim", c.state_dim, MAX_WIDTH)
+    whole("horizon", c.horizon, MAX_HORIZON)
+    for name in ("encoder", "decoder"):
+        widths = getattr(c, name)
+        if not isinstance(widths, tuple) or not 1 <= len(widths) <= MAX_LAYERS:
+            raise ValueError(f"AIS config {name} must be a tuple of 1 to {MAX_LAYERS} layer widths, got {widths!r}")
+        for width in widths:
+            whole(f"{name} width", width, MAX_WIDTH)
+    if not isinstance(c.condition_on_plan, bool):
+        raise ValueError(f"AIS config condition_on_plan must be a bool, got {c.condition_on_plan!r}")
+    dt = c.dt
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not 0.0 < dt <= 10.0:
+        raise ValueError(f"AIS config dt must be a number of seconds in (0, 10], got {dt!r}")
 
 
 PRESETS = {
@@ -176,9 +214,12 @@ def load_checkpoint(path: str | Path) -> tuple[AISModel, dict[str, Any]]:
             version, or its weights do not fit the model its config describes.
     """
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        data = read_regular_file(path, MAX_CHECKPOINT_BYTES, CheckpointError)
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no such checkpoint") from None
+    stored_zip(data, path, MAX_CHECKPOINT_BYTES, CheckpointError)  # before torch inflates anything
+    try:
+        payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many kinds for a damaged file
         # Only the error's kind: torch's message advises weights_only=False, which would run code.
         raise CheckpointError(f"{path}: unreadable or not a checkpoint ({type(err).__name__})") from None
@@ -189,8 +230,13 @@ def load_checkpoint(path: str | Path) -> tuple[AISModel, dict[str, Any]]:
             f"{path}: checkpoint version {payload.get('version')!r}; this code reads {CHECKPOINT_VERSION}"
         )
     state = payload.get("state_dict")
-    if not isinstance(state, dict) or payload.get("tensors_sha256") != tensors_sha256(state):
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise CheckpointError(f"{path}: its state_dict is not a mapping of names to tensors")
+    if payload.get("tensors_sha256") != tensors_sha256(state):
         raise CheckpointError(f"{path}: checksum mismatch (a weight was altered or the file is damaged)")
+    bad = [name for name, t in state.items() if t.is_floating_point() and not bool(torch.isfinite(t).all())]
+    if bad:
+        raise CheckpointError(f"{path}: weights {bad} hold NaN or infinite values")
     try:
         cfg = dict(payload["config"])
         for name in ("encoder", "decoder"):

@@ -25,12 +25,20 @@ import numpy as np
 
 from agents.base import Agent
 from merge_env.config import MergeRampConfig
+from merge_env.files import MiB, read_regular_file
 
 FORMAT = "merge-ramp-sb3"
 VERSION = 1
 WEIGHTS = "policy.safetensors"
 METADATA = "policy.json"
 ALGOS = ("ppo", "sac")
+OBS_DIM = 6
+# Bounds on what a policy file may declare, far above the shipped policies (two layers of 64 and
+# 256, 40 and 600 kB), so that a damaged or hostile file is refused before anything is built.
+MAX_METADATA_BYTES = MiB
+MAX_WEIGHTS_BYTES = 256 * MiB
+MAX_LAYERS = 8
+MAX_WIDTH = 4096
 
 
 class PolicyFileError(ValueError):
@@ -136,7 +144,7 @@ def load_policy_dir(directory: Path, config: MergeRampConfig) -> SB3Agent:
     meta = _read_metadata(directory / METADATA)
     weights = directory / WEIGHTS
     try:
-        data = weights.read_bytes()
+        data = read_regular_file(weights, MAX_WEIGHTS_BYTES, PolicyFileError)
     except OSError as err:
         raise PolicyFileError(f"{weights}: cannot read the policy's weights ({err.strerror})") from None
     if hashlib.sha256(data).hexdigest() != meta["weights_sha256"]:
@@ -155,8 +163,8 @@ def load_policy_dir(directory: Path, config: MergeRampConfig) -> SB3Agent:
 
 def _read_metadata(file: Path) -> dict[str, Any]:
     try:
-        meta = json.loads(file.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        meta = json.loads(read_regular_file(file, MAX_METADATA_BYTES, PolicyFileError))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
         raise PolicyFileError(f"{file}: unreadable policy metadata ({err})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise PolicyFileError(f"{file}: not a merge-ramp policy file")
@@ -176,7 +184,40 @@ def _read_metadata(file: Path) -> dict[str, Any]:
     missing = [k for k in required if k not in meta]
     if missing or meta["algo"] not in ALGOS:
         raise PolicyFileError(f"{file}: incomplete policy metadata (missing {missing}, algo {meta.get('algo')!r})")
+    problem = _metadata_problem(meta)
+    if problem:
+        raise PolicyFileError(f"{file}: {problem}")
     return meta
+
+
+def _metadata_problem(meta: dict[str, Any]) -> str | None:
+    """What is wrong with the values of a policy's metadata, or ``None``."""
+    arch = meta["net_arch"]
+    widths_ok = isinstance(arch, list) and all(_is_int(w) and 1 <= w <= MAX_WIDTH for w in arch)
+    if not widths_ok or not 1 <= len(arch) <= MAX_LAYERS:
+        return f"net_arch must list 1 to {MAX_LAYERS} layer widths in [1, {MAX_WIDTH}], got {arch!r}"
+    for key in ("observation_low", "observation_high", "obs_mean", "obs_var"):
+        values = meta[key]
+        if not (isinstance(values, list) and len(values) == OBS_DIM and all(map(_is_finite, values))):
+            return f"{key} must be a list of {OBS_DIM} finite numbers, got {values!r}"
+    if min(meta["obs_var"]) < 0 or any(lo > hi for lo, hi in zip(meta["observation_low"], meta["observation_high"])):
+        return "obs_var must be >= 0 and observation_low <= observation_high"
+    clip, eps = meta["clip_obs"], meta["epsilon"]
+    if not (_is_number(clip) and clip > 0) or not (_is_finite(eps) and eps > 0):
+        return f"clip_obs and epsilon must be numbers > 0 (epsilon finite), got {clip!r} and {eps!r}"
+    return None
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and not np.isnan(value)
+
+
+def _is_finite(value: Any) -> bool:
+    return _is_number(value) and bool(np.isfinite(value))
 
 
 def _build_policy(meta: dict[str, Any]):

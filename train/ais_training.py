@@ -10,6 +10,7 @@ on normalised targets; the score is the RMSE in metres of the predicted position
 from __future__ import annotations
 
 import copy
+import dataclasses
 import os
 import time
 from collections.abc import Sequence
@@ -25,6 +26,7 @@ from agents.ais_model import AISConfig, AISModel, CheckpointError, checkpoint_by
 from train.dataset import Dataset, combine_datasets, fingerprint, load_dataset
 from train.jobs.files import write_bytes
 from train.jobs.outputs import OutputError, check_output_file
+from train.training_state import load_state, save_state, state_path
 
 SPLITS = {"test": 8, "validation": 9}
 
@@ -82,6 +84,8 @@ def split_indices(data: Dataset, split: str) -> np.ndarray:
 
 def episode_batch(data: Dataset, episodes: np.ndarray, config: AISConfig) -> EpisodeBatch:
     """The padded tensors of ``episodes`` for a model of ``config``."""
+    if len(episodes) == 0:
+        raise ValueError("no episodes to batch")
     h = config.horizon
     rows = [data.episode(int(i)) for i in episodes]
     t_max = max(len(r["obs"]) for r in rows)
@@ -167,9 +171,10 @@ def train(
     log_dir: str | None = None,
     progress: bool = True,
     minutes: float | None = None,
+    **resume: Any,
 ):
     """Train a model of ``config`` on ``data``'s training split, early-stopped on validation RMSE
-    (see :func:`fit` for the arguments).
+    (see :func:`fit` for the arguments, ``resume`` and ``run_key`` among them).
 
     Returns:
         ``(model, history)``: the best model (by validation RMSE) and the per-epoch figures.
@@ -178,7 +183,9 @@ def train(
     model = AISModel(config)
     train_batch = episode_batch(data, split_indices(data, "train"), config)
     val_batch = episode_batch(data, split_indices(data, "validation"), config)
-    return fit(model, train_batch, val_batch, epochs, batch_size, lr, patience, seed, log_dir, progress, minutes)
+    return fit(
+        model, train_batch, val_batch, epochs, batch_size, lr, patience, seed, log_dir, progress, minutes, **resume
+    )
 
 
 def fit(
@@ -193,6 +200,8 @@ def fit(
     log_dir: str | None = None,
     progress: bool = True,
     minutes: float | None = None,
+    resume: Path | None = None,
+    run_key: dict[str, Any] | None = None,
 ):
     """Fit ``model``'s normalisation and weights to ``train_batch`` with Adam on the MMD surrogate,
     keeping the weights of the best validation RMSE and stopping after ``patience`` epochs without
@@ -205,58 +214,88 @@ def fit(
         seed: the order of the batches.
         log_dir: TensorBoard log directory, if any.
         minutes: wall-clock budget; no epoch starts after it is spent (None: no limit).
+        resume: a training-state file (:mod:`train.training_state`): the run continues from the
+            state saved there for ``run_key``, and saves its state there after every epoch.
+        run_key: what identifies the run (data and options), checked on resuming.
 
     Returns:
         ``(model, history)``: the best model and the per-epoch figures.
+
+    Raises:
+        TrainingDiverged: if the loss turns NaN or infinite (the saved state is the last good one).
     """
     rng = np.random.default_rng(seed)
     fit_normalisation(model, train_batch)
     optimiser = torch.optim.Adam(model.parameters(), lr=lr)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(optimiser, factor=0.5, patience=patience // 3)
+    run = {"best": None, "best_rmse": np.inf, "since_best": 0, "history": [], "seconds": 0.0}
+    saved = load_state(resume, run_key or {}) if resume is not None else None
+    if saved is not None:
+        model.load_state_dict(saved["model"])
+        optimiser.load_state_dict(saved["optimiser"])
+        scheduler.load_state_dict(saved["scheduler"])
+        rng.bit_generator.state = saved["rng"]
+        run = saved["run"]
     writer = _tensorboard(log_dir)
     lengths = train_batch.mask[..., 0].sum(1).numpy()
     order = np.argsort(lengths, kind="stable")  # batches of similar lengths pad little
     batches = [order[i : i + batch_size] for i in range(0, len(order), batch_size)]
-    best, best_rmse, since_best, history = None, np.inf, 0, []
-    start = time.perf_counter()
-    bar = tqdm(range(epochs), disable=not progress, desc="train-ais")
+    start = time.perf_counter() - run["seconds"]
+    first = len(run["history"])
+    bar = tqdm(range(first, epochs), initial=first, total=epochs, disable=not progress, desc="train-ais")
     for epoch in bar:
-        model.train()
-        losses = []
-        for b in rng.permutation(len(batches)):
-            part = train_batch.take(batches[b])
-            t_max = int(part.mask[..., 0].sum(1).max()) + 1
-            part = EpisodeBatch(
-                part.obs[:, :t_max], part.actions[:, :t_max], part.targets[:, :t_max], part.mask[:, :t_max]
-            )
-            loss = mmd_surrogate(
-                predictions(model, part) / model.target_std, part.targets / model.target_std, part.mask
-            )
-            optimiser.zero_grad()
-            loss.backward()
-            optimiser.step()
-            losses.append(float(loss.detach()))
+        if run["since_best"] >= patience or (minutes is not None and time.perf_counter() - start > 60.0 * minutes):
+            break
+        loss = _train_epoch(model, train_batch, batches, rng, optimiser, epoch, resume)
         model.eval()
         val = rmse(model, val_batch)["rmse"]
         scheduler.step(val)
-        history.append({"epoch": epoch, "loss": float(np.mean(losses)), "val_rmse": val})
+        run["history"].append({"epoch": epoch, "loss": loss, "val_rmse": val})
         if writer is not None:
-            writer.add_scalar("loss/train", history[-1]["loss"], epoch)
+            writer.add_scalar("loss/train", loss, epoch)
             writer.add_scalar("rmse/validation", val, epoch)
         bar.set_postfix(val_rmse=f"{val:.4f}")
-        if val < best_rmse - 1e-5:
-            best, best_rmse, since_best = copy.deepcopy(model.state_dict()), val, 0
+        if val < run["best_rmse"] - 1e-5:
+            run.update(best=copy.deepcopy(model.state_dict()), best_rmse=val, since_best=0)
         else:
-            since_best += 1
-            if since_best >= patience:
-                break
-        if minutes is not None and time.perf_counter() - start > 60.0 * minutes:
-            break
-    model.load_state_dict(best)
+            run["since_best"] += 1
+        run["seconds"] = time.perf_counter() - start
+        if resume is not None:
+            state = {"model": model.state_dict(), "optimiser": optimiser.state_dict(), "rng": rng.bit_generator.state}
+            save_state(resume, run_key or {}, {**state, "scheduler": scheduler.state_dict(), "run": run})
+    model.load_state_dict(run["best"])
     model.eval()
     if writer is not None:
         writer.close()
-    return model, {"epochs": history, "best_val_rmse": best_rmse, "train_seconds": time.perf_counter() - start}
+    seconds = time.perf_counter() - start
+    return model, {"epochs": run["history"], "best_val_rmse": run["best_rmse"], "train_seconds": seconds}
+
+
+class TrainingDiverged(ValueError):
+    """The training loss turned NaN or infinite."""
+
+
+def _train_epoch(model, batch: EpisodeBatch, batches: list, rng, optimiser, epoch: int, resume: Path | None) -> float:
+    """One pass over ``batches`` (in ``rng``'s order); the mean loss.  A non-finite loss stops the
+    run before the step it would poison."""
+    model.train()
+    losses = []
+    for b in rng.permutation(len(batches)):
+        part = batch.take(batches[b])
+        t_max = int(part.mask[..., 0].sum(1).max()) + 1
+        part = EpisodeBatch(part.obs[:, :t_max], part.actions[:, :t_max], part.targets[:, :t_max], part.mask[:, :t_max])
+        loss = mmd_surrogate(predictions(model, part) / model.target_std, part.targets / model.target_std, part.mask)
+        if not bool(torch.isfinite(loss)):
+            kept = f"; the state after epoch {epoch - 1} is kept in {resume}" if resume is not None and epoch else ""
+            raise TrainingDiverged(
+                f"the training loss turned non-finite in epoch {epoch}{kept}; no checkpoint was written "
+                "(a lower learning rate, or checking the data, may help)"
+            )
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        losses.append(float(loss.detach()))
+    return float(np.mean(losses))
 
 
 def _tensorboard(log_dir: str | None):
@@ -302,6 +341,12 @@ def train_from_dataset(
             raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
         overrides["horizon"] = horizon
     config = make_config(preset, dt=float(data.manifest["env_config"]["dt"]), **overrides)
+    check_splits(data, paths)
+    run_key = {
+        "dataset": fingerprint(data.manifest),
+        "config": dataclasses.asdict(config),
+        "options": [epochs, batch_size, patience, seed],
+    }
     model, history = train(
         data,
         config,
@@ -312,6 +357,8 @@ def train_from_dataset(
         log_dir=log_dir,
         progress=progress,
         minutes=minutes,
+        resume=state_path(out),
+        run_key=run_key,
     )
     test = rmse(model, episode_batch(data, split_indices(data, "test"), config))
     summary = {
@@ -329,4 +376,15 @@ def train_from_dataset(
         "batch_size": batch_size,
     }
     save_checkpoint(model, out, preset, summary)
+    state_path(out).unlink(missing_ok=True)
     return summary
+
+
+def check_splits(data: Dataset, paths: Sequence) -> None:
+    """Refuse a dataset lacking a training, validation or test episode (``episode_index % 10``)."""
+    empty = [name for name in ("train", "validation", "test") if len(split_indices(data, name)) == 0]
+    if empty:
+        raise ValueError(
+            f"{', '.join(map(str, paths))}: {len(data)} episodes leave the {' and '.join(empty)} split empty "
+            "(episode i goes to test if i % 10 == 8, validation if 9, training otherwise); generate at least 10"
+        )

@@ -37,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from merge_env.files import MiB, npz_arrays, read_regular_file
+
 FORMAT = "merge-ramp-dataset"
 SCHEMA_VERSION = 2
 READABLE_VERSIONS = (1, 2)  # version 1 lacks the plans
@@ -45,6 +47,12 @@ STEP_KEYS = ("obs", "u1", "u2", "episode", "t")
 PLAN_KEY = "plan"  # (S, H): the CAV's plan at each step, from schema version 2
 EPISODE_KEYS = ("episode_index", "seed", "driver", "cav_params")
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
+# Bounds on what a dataset's files may declare, far above any dataset generated here (a chunk of
+# 100 episodes is about 2 MB), so that a damaged or hostile file is refused before it is inflated.
+MAX_MANIFEST_BYTES = 16 * MiB
+MAX_CHUNK_BYTES = 1024 * MiB
+MAX_CHUNKS = 100_000
+OBS_LIMIT = 1e5  # |y_t| entries, m, m/s or m/s^2: the scenario's own bounds are 1e4 and below
 
 
 class DatasetError(ValueError):
@@ -80,10 +88,10 @@ def read_manifest(path: str | Path) -> dict[str, Any]:
         raise DatasetError(f"{path}: not a merge-ramp dataset (a dataset is a directory)")
     file = path / MANIFEST
     try:
-        manifest = json.loads(file.read_text())
+        manifest = json.loads(read_regular_file(file, MAX_MANIFEST_BYTES, DatasetError))
     except FileNotFoundError:
         raise DatasetError(f"{path}: not a merge-ramp dataset (no {MANIFEST})") from None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError, RecursionError) as err:
         raise DatasetError(f"{file}: unreadable manifest ({type(err).__name__})") from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         raise DatasetError(f"{file}: not a merge-ramp dataset manifest")
@@ -94,25 +102,26 @@ def read_manifest(path: str | Path) -> dict[str, Any]:
     bad = [k for k, kind in MANIFEST_KEYS.items() if not isinstance(manifest.get(k), kind)]
     if bad:
         raise DatasetError(f"{file}: manifest lacks or mistypes {bad}")
+    count = manifest["num_chunks"]
+    if isinstance(count, bool) or not 1 <= count <= MAX_CHUNKS or len(manifest["chunks"]) > count:
+        raise DatasetError(
+            f"{file}: num_chunks must be an integer in [1, {MAX_CHUNKS}] covering its {len(manifest['chunks'])} "
+            f"finished chunks, got {count!r}"
+        )
     return manifest
 
 
 def read_chunk(path: Path, expected_sha256: str) -> dict[str, np.ndarray]:
     """A chunk's arrays, after checking its checksum and its arrays' shapes."""
     try:
-        data = path.read_bytes()
+        data = read_regular_file(path, MAX_CHUNK_BYTES, DatasetError)
     except FileNotFoundError:
         raise DatasetError(f"{path}: chunk listed in the manifest is missing") from None
-    except OSError as err:
-        raise DatasetError(f"{path}: unreadable chunk ({err.strerror})") from None
     if sha256(data) != expected_sha256:
         raise DatasetError(f"{path}: checksum mismatch (the file is truncated or was altered)")
-    try:
-        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except (ValueError, OSError, zipfile.BadZipFile) as err:
-        raise DatasetError(f"{path}: unreadable chunk ({err})") from None
+    arrays = npz_arrays(data, path, MAX_CHUNK_BYTES, DatasetError)
     _check_shapes(path, arrays)
+    _check_values(path, arrays)
     return arrays
 
 
@@ -125,6 +134,20 @@ def _check_shapes(path: Path, a: dict[str, np.ndarray]) -> None:
     bad = [k for k in steps if len(a[k]) != s] + [k for k in EPISODE_KEYS if len(a[k]) != e]
     if a["obs"].shape[1:] != (6,) or bad or a["offsets"].shape != (e + 1,) or a["offsets"][-1] != s:
         raise DatasetError(f"{path}: inconsistent array shapes {sorted(set(bad) | {'obs', 'offsets'})}")
+
+
+def _check_values(path: Path, a: dict[str, np.ndarray]) -> None:
+    """Refuse values no episode can have: they would pass silently into a model or an RMSE."""
+    offsets = a["offsets"]
+    if offsets[0] != 0 or np.any(np.diff(offsets) < 1):
+        raise DatasetError(f"{path}: offsets must start at 0 and increase (each episode has at least one row)")
+    if any(a[k].dtype.kind != "f" for k in ("obs", "u1", "u2", "driver")):
+        raise DatasetError(f"{path}: obs, u1, u2 and driver must be float arrays")
+    last = np.zeros(len(a["obs"]), bool)
+    last[offsets[1:] - 1] = True  # final rows carry no action (NaN)
+    for key, values in (("obs", a["obs"]), ("driver", a["driver"]), ("u1", a["u1"][~last]), ("u2", a["u2"][~last])):
+        if not np.all(np.isfinite(values)) or np.any(np.abs(values) > OBS_LIMIT):
+            raise DatasetError(f"{path}: {key} holds values that are not finite or exceed {OBS_LIMIT:g} in magnitude")
 
 
 @dataclass

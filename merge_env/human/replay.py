@@ -30,6 +30,7 @@ nuPlan and Waymax evaluate against reactive agents).
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -37,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from merge_env.backend import NUMPY, SCALAR
+from merge_env.files import read_regular_file
 from merge_env.human.idm import idm_geometry, ramp_idm_accel
 from merge_env.human.protocol import DriverFamily
 
@@ -85,12 +87,12 @@ def read_logs(path: str | Path, dt: float) -> ReplayLogs:
         ValueError: naming the file and what is wrong with it.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: no replay log there (a regular CSV file with columns vehicle,t,z,v)")
-    if path.stat().st_size > MAX_LOG_BYTES:
-        raise ValueError(f"{path}: {path.stat().st_size} bytes, over the {MAX_LOG_BYTES} a replay log may have")
+    try:
+        text = read_regular_file(path, MAX_LOG_BYTES).decode()
+    except (FileNotFoundError, UnicodeDecodeError):
+        raise ValueError(f"{path}: no replay log there (a regular UTF-8 CSV file with columns vehicle,t,z,v)") from None
     rows: dict[str, list[tuple[float, float, float]]] = {}
-    with path.open(newline="") as f:
+    with io.StringIO(text, newline="") as f:
         reader = csv.DictReader(f)
         if reader.fieldnames is None or not {"vehicle", "t", "z", "v"} <= set(reader.fieldnames):
             raise ValueError(f"{path}: a replay log needs the header vehicle,t,z,v, got {reader.fieldnames}")
