@@ -22,6 +22,7 @@ from merge_env.config import MergeRampConfig, default_config
 from merge_env.dynamics import feasible_interval, integrate
 
 RHO_RANGE = (0.0, 5.0)
+MAX_HORIZON = 200  # steps: 40 s at the paper's 0.2 s, longer than any episode; bounds the solver's memory
 """Allowed look-ahead rho, s: how far ahead, at each vehicle's speed, the conflict term looks."""
 
 
@@ -59,8 +60,9 @@ class MPCConfig:
     rho: float = 1.0
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.horizon, int) and self.horizon >= 1):
-            raise ValueError(f"MPCConfig.horizon must be an integer >= 1, got {self.horizon!r}")
+        h = self.horizon
+        if isinstance(h, bool) or not (isinstance(h, int) and 1 <= h <= MAX_HORIZON):
+            raise ValueError(f"MPCConfig.horizon must be an integer in [1, {MAX_HORIZON}], got {h!r}")
         for name in ("dt", "omega3", "eps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"MPCConfig.{name} must be > 0, got {getattr(self, name)!r}")

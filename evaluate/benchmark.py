@@ -321,8 +321,10 @@ def _check_arguments(agents, rhos, episodes, workers, backend, ray_address, chec
     bad = [r for r in rhos if not (isinstance(r, (int, float)) and lo <= r <= hi)]
     if bad or not rhos:
         raise ValueError(f"rho must be in [{lo:g}, {hi:g}] s, got {list(rhos)}")
-    if not (isinstance(check_ipopt, int) and check_ipopt >= 0):
+    if isinstance(check_ipopt, bool) or not (isinstance(check_ipopt, int) and check_ipopt >= 0):
         raise ValueError(f"check_ipopt must be an integer >= 0, got {check_ipopt!r}")
+    if check_ipopt and not any(agent_spec(a).takes_rho for a in agents):
+        raise ValueError("--check-ipopt reruns an MPC row through IPOPT, and no MPC agent is among the agents")
 
 
 def ipopt_check(rows, seed: int, n: int, config: MergeRampConfig) -> dict[str, Any]:

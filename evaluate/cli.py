@@ -18,7 +18,7 @@ from pathlib import Path
 import gymnasium as gym
 
 from agents import agent_spec, available_agents, benchmark_agents, load_agent
-from agents.mpc_problem import RHO_RANGE
+from agents.mpc_problem import MAX_HORIZON, RHO_RANGE
 from agents.shipped import AIS_MODELS
 from evaluate.benchmark import DRIVERS as BENCHMARK_DRIVERS
 from evaluate.benchmark import ENVS as BENCHMARK_ENVS
@@ -36,6 +36,7 @@ from train.jobs.executor import BACKENDS, stop_on_signals
 from train.jobs.files import save_figure, write_json
 from train.jobs.outputs import OutputDir, check_output_file
 from train.ngsim.fixture import fixture_files
+from train.ngsim.format import NGSIM_LOCATIONS
 from train.rollouts import run_episode
 
 INTERRUPTED = 130
@@ -45,19 +46,36 @@ RHO_HELP = (
 )
 
 
+# Upper bounds of the count and size options, far above any run here (the paper's benchmark is
+# 5000 episodes a row), so that a typo is refused before it takes the machine's memory; each
+# option's help states its range (docs/cli.md).
+MAX_SEED = 2**32 - 1  # numpy's and SUMO's seeds
+MAX_EPISODES = 100_000
+MAX_CHUNK = 10_000
+MAX_POPULATION = 1_000
+MAX_WORKERS = 1_024
+MAX_ENVS = 10_000
+MAX_EPOCHS = 100_000
+MAX_TIMESTEPS = 10**9
+MAX_LANE = 1_000
+
+
 # -- argument types: each refuses a bad value with one line -------------------------------------
-def positive_int(text: str) -> int:
-    value = _int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
-    return value
+def int_in(lo: int, hi: int):
+    """The argparse type of an integer in ``[lo, hi]``."""
+
+    def parse(text: str) -> int:
+        value = _int(text)
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be an integer in [{lo}, {hi}], got {text}")
+        return value
+
+    return parse
 
 
-def non_negative_int(text: str) -> int:
-    value = _int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text}")
-    return value
+positive_int = int_in(1, MAX_EPISODES)
+seed_value = int_in(0, MAX_SEED)
+SEED_HELP = f"episode i is reset(seed=SEED + i), SEED 0 to {MAX_SEED} (default: 0)"
 
 
 def _int(text: str) -> int:
@@ -127,9 +145,7 @@ def _simulate(args: argparse.Namespace) -> int:
     env_id, fields = family_setting(args.driver if args.driver in BENCHMARK_DRIVERS else "irl")
     if args.state is not None:
         options["state"] = tuple(args.state)
-    figure = check_output_file(args.figure or Path(args.out) / f"{args.agent}_seed{args.seed}.png", "--figure")
-    if args.json:
-        check_output_file(args.json, "--json")
+    figure = check_output_file(args.figure or Path(args.out) / f"{args.agent}_seed{args.seed}.png", "--figure", True)
     env = gym.make(env_id, config=fields)
     agent = load_agent(args.agent, env=env, **_mpc_options(args))
     record = run_episode(env, agent, seed=args.seed, options=options or None)
@@ -174,10 +190,12 @@ def _add_simulate(sub) -> None:
         metavar=("Z1", "V1", "Z2", "V2"),
         help="initial state, m and m/s (default: sampled from the seed)",
     )
-    sim.add_argument("--seed", type=non_negative_int, default=0, help="episode seed (default: 0)")
+    sim.add_argument("--seed", type=seed_value, default=0, help=f"episode seed, 0 to {MAX_SEED} (default: 0)")
     sim.add_argument("--rho", type=rho_value, help=RHO_HELP + " (default: 1.0)")
     sim.add_argument(
-        "--horizon", type=positive_int, help="an MPC agent's horizon, steps (default: 10; an AIS agent's: its model's)"
+        "--horizon",
+        type=int_in(1, MAX_HORIZON),
+        help=f"an MPC agent's horizon, 1 to {MAX_HORIZON} steps (default: 10; an AIS agent's: its model's)",
     )
     sim.add_argument(
         "--model", type=non_empty, help="an AIS agent's model: a shipped name (e.g. safe-h20) or a checkpoint"
@@ -210,14 +228,14 @@ def _generate(args: argparse.Namespace) -> int:
         env, fields = family_setting(args.driver)
         config.update(fields)
     _check_backend(args)
-    if args.json:
-        check_output_file(args.json, "--json")
+    if args.rho is not None and args.strategy != "safe":
+        raise ValueError(f"--rho is the safe strategy's MPC look-ahead; the {args.strategy} strategy has no MPC")
     spec = GenerationSpec(
         args.strategy,
         args.episodes,
         seed=args.seed,
         chunk_size=args.chunk_size,
-        rho=args.rho,
+        rho=1.0 if args.rho is None else args.rho,
         config=config,
         env=env,
     )
@@ -235,9 +253,10 @@ def _generate(args: argparse.Namespace) -> int:
 def _add_parallel(parser) -> None:
     parser.add_argument(
         "--workers",
-        type=positive_int,
+        type=int_in(1, MAX_WORKERS),
         default=1,
-        help="processes, or CPUs of a local Ray instance; the result does not depend on it (default: 1)",
+        help=f"processes, or CPUs of a local Ray instance, at most {MAX_WORKERS}; the result does not depend on it "
+        "(default: 1)",
     )
     parser.add_argument(
         "--backend",
@@ -265,7 +284,12 @@ def _add_generate(sub) -> None:
         choices=STRATEGIES,
         help="safe: MPC against an online IRL estimate; exploratory: the CAV as a random IRL driver",
     )
-    gen.add_argument("--episodes", type=positive_int, default=2000, help="number of episodes (default: 2000)")
+    gen.add_argument(
+        "--episodes",
+        type=positive_int,
+        default=2000,
+        help=f"number of episodes, at most {MAX_EPISODES} (default: 2000)",
+    )
     gen.add_argument(
         "--driver",
         choices=BENCHMARK_DRIVERS,
@@ -280,14 +304,19 @@ def _add_generate(sub) -> None:
     )
     gen.add_argument(
         "--seed",
-        type=non_negative_int,
+        type=seed_value,
         default=DEFAULT_SEED,
-        help=f"episode e is reset(seed=SEED + e) (default: {DEFAULT_SEED})",
+        help=f"episode e is reset(seed=SEED + e), SEED 0 to {MAX_SEED} (default: {DEFAULT_SEED})",
     )
     _add_parallel(gen)
     gen.add_argument("--out", required=True, help="dataset directory; an unfinished one with the same options resumes")
-    gen.add_argument("--chunk-size", type=positive_int, default=100, help="episodes per chunk file (default: 100)")
-    gen.add_argument("--rho", type=rho_value, default=1.0, help="the safe strategy's " + RHO_HELP + " (default: 1.0)")
+    gen.add_argument(
+        "--chunk-size",
+        type=int_in(1, MAX_CHUNK),
+        default=100,
+        help=f"episodes per chunk file, at most {MAX_CHUNK} (default: 100)",
+    )
+    gen.add_argument("--rho", type=rho_value, help="with --strategy safe, " + RHO_HELP + " (default: 1.0)")
     for name, unit in (("log10-w1", ""), ("log10-w2", ""), ("v-ref", " (m/s)")):
         gen.add_argument(
             f"--{name}",
@@ -332,6 +361,8 @@ def _train_ais(args: argparse.Namespace) -> int:
         f"{s['train_seconds']:.0f} s; validation RMSE {s['best_val_rmse']:.4f} m, test RMSE {s['test_rmse']:.4f} m"
     )
     print(f"checkpoint: {args.out}")
+    if args.json:
+        write_json(args.json, s)
     return 0
 
 
@@ -339,9 +370,9 @@ def _evaluate_ais(args: argparse.Namespace) -> int:
     from evaluate.ais_eval import evaluate_ais  # torch
 
     name = Path(args.model).stem if args.model not in AIS_MODELS else args.model
-    figure = check_output_file(args.figure or Path(args.out) / f"{name}_on_{Path(args.dataset).name}.png", "--figure")
-    if args.json:
-        check_output_file(args.json, "--json")
+    figure = check_output_file(
+        args.figure or Path(args.out) / f"{name}_on_{Path(args.dataset).name}.png", "--figure", True
+    )
     r = evaluate_ais(
         args.model, args.dataset, figure, floor=not args.no_floor, particles=args.particles, split=args.split
     )
@@ -394,12 +425,17 @@ def _add_ais(sub) -> None:
     tr.add_argument("--preset", default="paper", choices=["paper", "default"], help="model sizes (default: paper)")
     tr.add_argument("--out", required=True, help="checkpoint path (.pt)")
     tr.add_argument(
-        "--epochs", type=positive_int, default=300, help="most epochs; early stopping on validation RMSE (default: 300)"
+        "--epochs",
+        type=int_in(1, MAX_EPOCHS),
+        default=300,
+        help=f"most epochs, at most {MAX_EPOCHS}; early stopping on validation RMSE (default: 300)",
     )
-    tr.add_argument("--seed", type=non_negative_int, default=0)
+    tr.add_argument(
+        "--seed", type=seed_value, default=0, help=f"initial weights and batch order, 0 to {MAX_SEED} (default: 0)"
+    )
     tr.add_argument(
         "--patience",
-        type=positive_int,
+        type=int_in(1, MAX_EPOCHS),
         default=30,
         help="epochs without a better validation RMSE before stopping (default: 30)",
     )
@@ -408,13 +444,21 @@ def _add_ais(sub) -> None:
         action="store_true",
         help="give the decoder the CAV's H planned actions instead of its first one",
     )
-    tr.add_argument("--batch-size", type=positive_int, default=32, help="episodes per gradient step (default: 32)")
+    tr.add_argument(
+        "--batch-size",
+        type=positive_int,
+        default=32,
+        help=f"episodes per gradient step, at most {MAX_EPISODES} (default: 32)",
+    )
     tr.add_argument(
         "--minutes", type=positive_float, help="wall-clock budget; no epoch starts after it (default: no limit)"
     )
     tr.add_argument("--tensorboard", metavar="DIR", help="write TensorBoard logs to DIR (needs tensorboard)")
+    tr.add_argument("--json", metavar="PATH", help="also write the training summary as JSON")
     tr.add_argument(
-        "--horizon", type=positive_int, help="predicted steps H, for an MPC of that horizon (default: the preset's 10)"
+        "--horizon",
+        type=int_in(1, MAX_HORIZON),
+        help=f"predicted steps H, 1 to {MAX_HORIZON}, for an MPC of that horizon (default: the preset's 10)",
     )
     tr.set_defaults(run=_train_ais)
     ev = sub.add_parser("evaluate-ais", help="RMSE of an AIS model's HDV predictions on held-out episodes")
@@ -438,10 +482,10 @@ def _add_ais(sub) -> None:
     ev.add_argument("--no-floor", action="store_true", help="skip the Bayes floor (about a minute per 200 episodes)")
     ev.add_argument(
         "--particles",
-        type=positive_int,
+        type=int_in(1, MAX_ENVS),
         default=256,
         metavar="K",
-        help="posterior particles per episode for the floor (default: 256)",
+        help=f"posterior particles per episode for the floor, at most {MAX_ENVS} (default: 256)",
     )
     ev.set_defaults(run=_evaluate_ais)
 
@@ -465,28 +509,41 @@ def _train_sb3(args: argparse.Namespace) -> int:
         f"return {last.get('mean_return', float('nan')):.1f}, unsafe {last.get('unsafe_pct', float('nan')):.0f} %"
     )
     print(f"policy: {args.out}/policy.safetensors, learning curve: {args.out}/curve.png")
+    if args.json:
+        write_json(args.json, s)
     return 0
 
 
 def _add_sb3(sub) -> None:
     sb = sub.add_parser("train-sb3", help="train a stable-baselines3 PPO or SAC baseline on MergeRamp-v0")
     sb.add_argument("--algo", required=True, choices=["ppo", "sac"])
-    sb.add_argument("--timesteps", type=positive_int, default=300_000, help="env steps (default: 300000)")
-    sb.add_argument("--n-envs", type=positive_int, default=8, help="parallel envs (default: 8)")
-    sb.add_argument("--seed", type=non_negative_int, default=0)
+    sb.add_argument(
+        "--timesteps",
+        type=int_in(1, MAX_TIMESTEPS),
+        default=300_000,
+        help=f"env steps, at most {MAX_TIMESTEPS} (default: 300000)",
+    )
+    sb.add_argument(
+        "--n-envs", type=int_in(1, MAX_WORKERS), default=8, help=f"parallel envs, at most {MAX_WORKERS} (default: 8)"
+    )
+    sb.add_argument("--seed", type=seed_value, default=0, help=f"SB3's seed, 0 to {MAX_SEED} (default: 0)")
     sb.add_argument("--out", required=True, help="output directory (the policy, curve.png, SB3 checkpoints)")
-    sb.add_argument("--eval-every", type=positive_int, default=20_000, help="steps between evaluations and checkpoints")
+    sb.add_argument(
+        "--eval-every",
+        type=int_in(1, MAX_TIMESTEPS),
+        default=20_000,
+        help="steps between evaluations and checkpoints (default: 20000)",
+    )
     sb.add_argument(
         "--tensorboard", action="store_true", help="write TensorBoard logs under OUT/tb (needs tensorboard)"
     )
+    sb.add_argument("--json", metavar="PATH", help="also write the training summary as JSON")
     sb.set_defaults(run=_train_sb3)
 
 
 # -- benchmark and closed loop -------------------------------------------------------------------
 def _benchmark(args: argparse.Namespace) -> int:
     _check_backend(args)
-    if args.json:
-        check_output_file(args.json, "--json")
     summary = benchmark(
         args.agents,
         args.rho,
@@ -548,33 +605,38 @@ def _add_benchmark(sub) -> None:
         help=RHO_HELP + "; a row per value for the MPC agents (default: 0.6 0.8 1.0)",
     )
     b.add_argument(
-        "--episodes", type=positive_int, default=100, help="episodes a row (default: 100; the paper used 5000)"
+        "--episodes",
+        type=positive_int,
+        default=100,
+        help=f"episodes a row, at most {MAX_EPISODES} (default: 100; the paper used 5000)",
     )
-    b.add_argument("--seed", type=non_negative_int, default=0, help="episode i is reset(seed=SEED + i) (default: 0)")
+    b.add_argument("--seed", type=seed_value, default=0, help=SEED_HELP)
     _add_parallel(b)
     b.add_argument("--out", default="benchmark", help="output directory; a rerun resumes it (default: benchmark)")
     b.add_argument(
         "--check-ipopt",
-        type=non_negative_int,
+        type=int_in(0, MAX_EPISODES),
         default=0,
         metavar="N",
-        help="also run N episodes of the first MPC row through the per-episode IPOPT loop and compare",
+        help="also run N episodes of the first MPC row through the per-episode IPOPT loop and compare "
+        "(an MPC agent among --agents; default: 0)",
     )
     b.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
     b.set_defaults(run=_benchmark)
 
 
 def _closed_loop(args: argparse.Namespace) -> int:
-    if args.json:
-        check_output_file(args.json, "--json")
     if args.model is not None and not any(agent_spec(a).takes_model for a in args.agents):
         raise ValueError("--model is for the AIS agents, and none is among --agents")
+    given = [f"--{k}" for k in ("solver", "horizon") if getattr(args, k) is not None]
+    if given and not any(agent_spec(a).takes_rho for a in args.agents):
+        raise ValueError(f"{'/'.join(given)}: only for the MPC agents, and none is among --agents")
     result = closed_loop(
         args.agents,
         args.rho,
         args.episodes,
         args.seed,
-        args.solver,
+        args.solver or "auto",
         args.horizon,
         args.model,
         args.n_envs,
@@ -598,13 +660,14 @@ def _add_closed_loop(sub) -> None:
         help="registered agents (default: mpc-cv mpc-oracle idm)",
     )
     c.add_argument("--rho", nargs="+", type=rho_value, default=[0.6, 1.0], help=RHO_HELP + " (default: 0.6 1.0)")
-    c.add_argument("--episodes", type=positive_int, default=1000, help="episodes a row (default: 1000)")
-    c.add_argument("--seed", type=non_negative_int, default=0, help="episode i is reset(seed=SEED + i) (default: 0)")
+    c.add_argument(
+        "--episodes", type=positive_int, default=1000, help=f"episodes a row, at most {MAX_EPISODES} (default: 1000)"
+    )
+    c.add_argument("--seed", type=seed_value, default=0, help=SEED_HELP)
     c.add_argument(
         "--solver",
-        default="auto",
         choices=["auto", "ipopt", "sqp", "batched"],
-        help="the MPC solver (auto: SQP for one episode, batched for a batch)",
+        help="the MPC agents' solver (default: auto, SQP for one episode and batched for a batch)",
     )
     c.add_argument(
         "--horizon",
@@ -614,14 +677,17 @@ def _add_closed_loop(sub) -> None:
     c.add_argument(
         "--model", type=non_empty, help="the AIS agents' model: a shipped name (e.g. safe-h20) or a checkpoint"
     )
-    c.add_argument("--n-envs", type=positive_int, default=250, help="episodes stepped together (default: 250)")
+    c.add_argument(
+        "--n-envs",
+        type=int_in(1, MAX_ENVS),
+        default=250,
+        help=f"episodes stepped together, at most {MAX_ENVS} (default: 250)",
+    )
     c.add_argument("--json", metavar="PATH", help="also write the results as JSON")
     c.set_defaults(run=_closed_loop)
 
 
 def _falsify(args: argparse.Namespace) -> int:
-    if args.json:
-        check_output_file(args.json, "--json")
     s = falsify(
         args.agent,
         args.rho,
@@ -666,14 +732,24 @@ def _add_falsify(sub) -> None:
         "(default: irl; for replay, which log and its time offset; sumo runs MergeRampSumo-v0)",
     )
     f.add_argument("--rho", type=rho_value, help="an MPC agent's " + RHO_HELP + " (default: 1.0)")
-    f.add_argument("--budget", type=positive_int, default=2000, help="episodes the search may run (default: 2000)")
-    f.add_argument("--population", type=positive_int, default=32, help="episodes a CMA-ES generation (default: 32)")
+    f.add_argument(
+        "--budget",
+        type=positive_int,
+        default=2000,
+        help=f"episodes the search may run, at most {MAX_EPISODES} (default: 2000)",
+    )
+    f.add_argument(
+        "--population",
+        type=int_in(2, MAX_POPULATION),
+        default=32,
+        help=f"episodes a CMA-ES generation, 2 to {MAX_POPULATION} (default: 32)",
+    )
     f.add_argument(
         "--random-budget",
-        type=non_negative_int,
+        type=int_in(0, MAX_EPISODES),
         help="episodes of the random-sampling baseline run beside it; 0 runs none (default: the budget)",
     )
-    f.add_argument("--seed", type=non_negative_int, default=0, help="the search's seed (default: 0)")
+    f.add_argument("--seed", type=seed_value, default=0, help=f"the search's seed, 0 to {MAX_SEED} (default: 0)")
     f.add_argument(
         "--env",
         choices=BENCHMARK_ENVS,
@@ -690,8 +766,6 @@ def _ngsim(args: argparse.Namespace) -> int:
     from evaluate.ngsim_validation import validate_ngsim  # torch
 
     OutputDir(args.out, "ngsim")  # checked before the data is read
-    if args.json:
-        check_output_file(args.json, "--json")
     data = args.data or fixture_files()
     s = validate_ngsim(
         data,
@@ -737,19 +811,33 @@ def _add_ngsim(sub) -> None:
         "(default: the shipped synthetic fixture, in raw form)",
     )
     n.add_argument("--out", default="ngsim", help="output directory (default: ngsim)")
-    n.add_argument("--location", default="i-80", help="CSV rows of this Location only, or 'all' (default: i-80)")
-    n.add_argument("--ramp-lane", type=int, default=7, help="Lane_ID of the on-ramp (default: 7, I-80's)")
-    n.add_argument("--target-lane", type=int, default=6, help="Lane_ID the ramp merges into (default: 6, I-80's)")
     n.add_argument(
-        "--epochs", type=positive_int, default=300, help="most epochs; early stopping on validation RMSE (default: 300)"
+        "--location",
+        default="i-80",
+        choices=[*NGSIM_LOCATIONS, "all"],
+        help="CSV rows of this Location only, or all (default: i-80)",
+    )
+    n.add_argument(
+        "--ramp-lane", type=int_in(0, MAX_LANE), default=7, help="Lane_ID of the on-ramp (default: 7, I-80's)"
+    )
+    n.add_argument(
+        "--target-lane", type=int_in(0, MAX_LANE), default=6, help="Lane_ID the ramp merges into (default: 6, I-80's)"
+    )
+    n.add_argument(
+        "--epochs",
+        type=int_in(1, MAX_EPOCHS),
+        default=300,
+        help=f"most epochs, at most {MAX_EPOCHS}; early stopping on validation RMSE (default: 300)",
     )
     n.add_argument(
         "--patience",
-        type=positive_int,
+        type=int_in(1, MAX_EPOCHS),
         default=30,
         help="epochs without a better validation RMSE before stopping (default: 30)",
     )
-    n.add_argument("--seed", type=non_negative_int, default=0, help="the vehicle split and the training (default: 0)")
+    n.add_argument(
+        "--seed", type=seed_value, default=0, help=f"the vehicle split and the training, 0 to {MAX_SEED} (default: 0)"
+    )
     n.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
     n.set_defaults(run=_ngsim)
 
@@ -773,12 +861,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _check_file_options(args: argparse.Namespace) -> None:
+    """Refuse, before any work, a ``--json`` or ``--figure`` path that cannot be written."""
+    for option in ("json", "figure"):
+        if getattr(args, option, None):
+            check_output_file(getattr(args, option), f"--{option}", figure=option == "figure")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``merge-ramp`` console script."""
     args = build_parser().parse_args(argv)
     allocator.keep_freed_memory()
     prog = f"merge-ramp {args.command}"
     try:
+        _check_file_options(args)
         with stop_on_signals():
             return args.run(args)
     except KeyboardInterrupt:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 from pathlib import Path
 
 from filelock import FileLock, Timeout
@@ -29,9 +30,18 @@ class OutputError(ValueError):
     """An output path cannot be used; the message names it and says why."""
 
 
-def check_output_file(path: str | os.PathLike, what: str = "--out") -> Path:
-    """Check that a file can be written at ``path`` (its folder is made if missing)."""
+def check_output_file(path: str | os.PathLike, what: str = "--out", figure: bool = False) -> Path:
+    """Check that a file can be written at ``path`` (its folder is made if missing), and with
+    ``figure`` that matplotlib can write the format its suffix names (PNG if it has none)."""
     path = Path(path)
+    if figure and path.suffix:
+        from matplotlib.figure import Figure
+
+        formats = Figure().canvas.get_supported_filetypes()
+        if path.suffix.lstrip(".").lower() not in formats:
+            raise OutputError(
+                f"{what} {path}: no figure format {path.suffix!r}; use one of {', '.join(sorted(formats))}"
+            )
     if path.is_dir():
         raise OutputError(f"{what} {path} is a directory; give a file path")
     if path.exists() and not os.access(path, os.W_OK):
@@ -48,6 +58,11 @@ def _check_creatable(folder: Path, what: str, target: Path) -> None:
         raise OutputError(f"{what} {target}: {existing} is a file, not a directory")
     if not os.access(existing, os.W_OK | os.X_OK):
         raise OutputError(f"{what} {target}: {existing} is not writable")
+    try:  # access() says yes to root everywhere, and to read-only or virtual file systems
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as err:
+        raise OutputError(f"{what} {target}: cannot write in {existing} ({err.strerror})") from None
 
 
 class OutputDir:

@@ -106,6 +106,10 @@ class RawTable:
         )
 
 
+# The Location values of the NGSIM CSV.
+NGSIM_LOCATIONS = ("i-80", "us-101", "lankershim", "peachtree")
+
+
 def read_ngsim(path: str | Path, location: str | None = "i-80") -> RawTable:
     """Read a raw NGSIM file or the NGSIM CSV (told apart by a ``Vehicle_ID`` header line).
 
