@@ -45,6 +45,12 @@ def evaluate_ais(
     """
     path = ais_path(model_ref)
     model, meta = load_checkpoint(path)
+    c = model.config
+    if (c.obs_dim, c.outputs, c.actions) != (6, 1, 1):
+        raise ValueError(
+            f"{path}: a model of {c.obs_dim} inputs and {c.outputs} outputs a step (NGSIM's shape) cannot score "
+            "a generated dataset, whose steps have 6 inputs and 1 predicted position; `merge-ramp ngsim` scores it"
+        )
     data = load_dataset(dataset)
     trained_on = [meta["extra"].get("dataset_fingerprint"), *meta["extra"].get("dataset_fingerprints", [])]
     same = fingerprint(data.manifest) in trained_on  # its training data, or one of its sources
@@ -52,6 +58,8 @@ def evaluate_ais(
         raise ValueError(f"split must be auto, test or all, got {split!r}")
     chosen = ("test" if same else "all") if split == "auto" else split
     episodes = split_indices(data, chosen)
+    if len(episodes) == 0:
+        raise ValueError(f"{dataset}: its {len(data)} episodes leave the {chosen} split empty; generate at least 10")
     batch = episode_batch(data, episodes, model.config)
     spec = data.manifest["spec"]
     family = family_of_run(spec.get("env", ENV_ID), spec.get("config", {}))

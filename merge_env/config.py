@@ -218,7 +218,8 @@ def _validate(c: MergeRampConfig) -> None:
     _number("dt", c.dt, 0.0, 10.0, lo_open=True)
     _number("conflict_point", c.conflict_point, 0.0, MAX_DISTANCE, lo_open=True)
     _number("exit_distance", c.exit_distance, 0.0, MAX_DISTANCE, lo_open=True)
-    if not (isinstance(c.max_episode_steps, int) and 1 <= c.max_episode_steps <= MAX_STEPS):
+    steps = c.max_episode_steps
+    if isinstance(steps, bool) or not (isinstance(steps, int) and 1 <= steps <= MAX_STEPS):
         raise ConfigError(f"max_episode_steps must be an integer in [1, {MAX_STEPS}], got {c.max_episode_steps!r}")
     u1 = _set_interval(c, "cav_accel", -MAX_ACCEL, MAX_ACCEL)
     v1 = _set_interval(c, "cav_speed", 0.0, MAX_SPEED)

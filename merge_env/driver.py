@@ -57,7 +57,10 @@ class Driver:
 
     def __post_init__(self) -> None:
         for name in ("w1", "w2", "w3", "v_ref"):
-            object.__setattr__(self, name, float(getattr(self, name)))
+            value = getattr(self, name)
+            if isinstance(value, (bool, np.bool_, str)):
+                raise ValueError(f"driver {name} must be a number, got {value!r}")
+            object.__setattr__(self, name, float(value))
         lo, hi = WEIGHT_RANGE
         for name in ("w1", "w2", "w3"):
             value = getattr(self, name)
@@ -82,7 +85,7 @@ class Driver:
                 f"driver must have keys w1, w2, v_ref (and optionally w3); "
                 f"missing {sorted(missing)}, unknown {sorted(unknown)}"
             )
-        return cls(**{k: float(v) for k, v in values.items()})
+        return cls(**dict(values))  # __post_init__ checks and converts each value
 
 
 PRESETS: dict[str, Driver] = {

@@ -39,6 +39,16 @@ def action_space(config: MergeRampConfig) -> spaces.Box:
     return spaces.Box(np.float32(lo), np.float32(hi), shape=(1,), dtype=np.float32)
 
 
+def checked_seed(seed: Any, name: str = "seed") -> int | None:
+    """``seed`` as an int, or ``None``; a bool, a negative number or a non-integer is refused (numpy
+    would take ``True`` as the seed 1)."""
+    if seed is None:
+        return None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"{name} must be None or an integer >= 0, got {seed!r}")
+    return int(seed)
+
+
 def scalar_action(action) -> float:
     """The CAV's commanded acceleration from a shape-(1,) array or a scalar.
 
@@ -107,7 +117,7 @@ class MergeRampEnv(gym.Env):
         """Start an episode; ``options`` may fix ``"state": (z1, v1, z2, v2)`` and ``"driver"``
         (IRL weights, or the parameters of the driver's family); a driver that places the HDV
         itself (a replayed log) sets ``z2, v2``."""
-        super().reset(seed=seed)
+        super().reset(seed=checked_seed(seed))
         options = dict(options or {})
         fixed = options.pop("driver", None) if self.human is not None else None
         state, driver = self.scenario.initial_conditions(self.scenario.draw([self.np_random]), options)

@@ -12,7 +12,7 @@ from gymnasium.vector.utils import batch_space
 
 from merge_env.backend import NUMPY
 from merge_env.config import MergeRampConfig, make_config
-from merge_env.env import action_space, checked_placement, observation_space, start_driver
+from merge_env.env import action_space, checked_placement, checked_seed, observation_space, start_driver
 from merge_env.human import DriverFamily, checked_accelerations, driver_name, make_human
 from merge_env.metrics import EpisodeStats, episode_metrics
 from merge_env.reward import total_reward
@@ -61,7 +61,7 @@ class MergeRampVectorEnv(VectorEnv):
         render_mode: str | None = None,
         **overrides: Any,
     ):
-        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+        if isinstance(num_envs, (bool, np.bool_)) or not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if render_mode is not None:
             raise ValueError("MergeRampVectorEnv does not render; render a single MergeRampEnv instead")
@@ -135,11 +135,11 @@ class MergeRampVectorEnv(VectorEnv):
         if seed is None:
             return [None] * self.num_envs
         if isinstance(seed, (int, np.integer)):
-            return [int(seed) + i for i in range(self.num_envs)]
+            return [checked_seed(seed) + i for i in range(self.num_envs)]
         seeds = list(seed)
         if len(seeds) != self.num_envs:
             raise ValueError(f"seed must be an int or a sequence of {self.num_envs} seeds, got {len(seeds)}")
-        return seeds
+        return [checked_seed(s, f"seed[{i}]") for i, s in enumerate(seeds)]  # None keeps that sub-env's generator
 
     def _reset_envs(self, mask: np.ndarray, options: dict) -> None:
         idx = np.flatnonzero(mask)

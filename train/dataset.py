@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from merge_env.driver import WEIGHT_RANGE
 from merge_env.files import MiB, npz_arrays, read_regular_file
 
 FORMAT = "merge-ramp-dataset"
@@ -129,6 +130,9 @@ def _check_shapes(path: Path, a: dict[str, np.ndarray]) -> None:
     missing = [k for k in STEP_KEYS + EPISODE_KEYS + ("offsets",) if k not in a]
     if missing:
         raise DatasetError(f"{path}: missing arrays {missing}")
+    flat = [k for k in STEP_KEYS + EPISODE_KEYS + ("offsets",) if a[k].ndim == 0]
+    if flat or a["obs"].ndim != 2:
+        raise DatasetError(f"{path}: arrays {flat or ['obs']} have the wrong number of dimensions")
     s, e = len(a["obs"]), len(a["seed"])
     steps = STEP_KEYS + ((PLAN_KEY,) if PLAN_KEY in a else ())
     bad = [k for k in steps if len(a[k]) != s] + [k for k in EPISODE_KEYS if len(a[k]) != e]
@@ -145,9 +149,11 @@ def _check_values(path: Path, a: dict[str, np.ndarray]) -> None:
         raise DatasetError(f"{path}: obs, u1, u2 and driver must be float arrays")
     last = np.zeros(len(a["obs"]), bool)
     last[offsets[1:] - 1] = True  # final rows carry no action (NaN)
-    for key, values in (("obs", a["obs"]), ("driver", a["driver"]), ("u1", a["u1"][~last]), ("u2", a["u2"][~last])):
-        if not np.all(np.isfinite(values)) or np.any(np.abs(values) > OBS_LIMIT):
-            raise DatasetError(f"{path}: {key} holds values that are not finite or exceed {OBS_LIMIT:g} in magnitude")
+    driver = a["driver"][~np.isnan(a["driver"])]  # NaN where the family has no such parameter (SUMO's)
+    checks = (("obs", a["obs"], OBS_LIMIT), ("u1", a["u1"][~last], OBS_LIMIT), ("u2", a["u2"][~last], OBS_LIMIT))
+    for key, values, limit in (*checks, ("driver", driver, WEIGHT_RANGE[1])):
+        if not np.all(np.isfinite(values)) or np.any(np.abs(values) > limit):
+            raise DatasetError(f"{path}: {key} holds values that are not finite or exceed {limit:g} in magnitude")
 
 
 @dataclass

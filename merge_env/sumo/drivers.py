@@ -15,6 +15,24 @@ import numpy as np
 
 from merge_env.sumo.network import CAR_FOLLOWING_MODELS, GAP_ACCEPTANCE
 
+# Each numeric SUMO driver parameter's range: the HDV's acceleration bounds (3 and 5 m/s^2), and
+# SUMO's own limits for the rest.
+LIMITS = {
+    "accel": (0.1, 3.0),
+    "decel": (0.1, 5.0),
+    "tau": (0.1, 5.0),
+    "sigma": (0.0, 1.0),
+    "min_gap": (0.0, 20.0),
+    "desired_speed": (1.0, 40.0),
+    "impatience": (0.0, 1.0),
+}
+
+
+def _is_real(value: Any) -> bool:
+    return (
+        isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool) and np.isfinite(value)
+    )
+
 
 @dataclass(frozen=True)
 class SumoDriver:
@@ -47,17 +65,9 @@ class SumoDriver:
     def __post_init__(self) -> None:
         if self.model not in CAR_FOLLOWING_MODELS:
             raise ValueError(f"SUMO driver model must be one of {list(CAR_FOLLOWING_MODELS)}, got {self.model!r}")
-        for name, lo, hi in (
-            ("accel", 0.1, 3.0),
-            ("decel", 0.1, 5.0),
-            ("tau", 0.1, 5.0),
-            ("sigma", 0.0, 1.0),
-            ("min_gap", 0.0, 20.0),
-            ("desired_speed", 1.0, 40.0),
-            ("impatience", 0.0, 1.0),
-        ):
+        for name, (lo, hi) in LIMITS.items():
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and lo <= value <= hi):
+            if not (_is_real(value) and lo <= value <= hi):
                 raise ValueError(f"SUMO driver {name} must be in [{lo:g}, {hi:g}], got {value!r}")
         if self.timegap_minor not in GAP_ACCEPTANCE:
             raise ValueError(
@@ -89,6 +99,22 @@ class SumoDriverDistribution:
     min_gap: tuple[float, float] = (1.5, 3.0)
     desired_speed: tuple[float, float] = (10.0, 16.0)
     impatience: tuple[float, float] = (0.0, 0.5)
+
+    def __post_init__(self) -> None:
+        for name, allowed in (("models", CAR_FOLLOWING_MODELS), ("timegap_minor", GAP_ACCEPTANCE)):
+            values = getattr(self, name)
+            if not (isinstance(values, (tuple, list)) and values and all(v in allowed for v in values)):
+                raise ValueError(
+                    f"SumoDriverDistribution.{name} must be a non-empty tuple of {list(allowed)}, got {values!r}"
+                )
+        for name, (lo, hi) in LIMITS.items():
+            pair = getattr(self, name)
+            ok = isinstance(pair, (tuple, list)) and len(pair) == 2 and all(map(_is_real, pair))
+            if not (ok and lo <= pair[0] <= pair[1] <= hi):
+                raise ValueError(
+                    f"SumoDriverDistribution.{name} must be a (low, high) pair with {lo:g} <= low <= high <= {hi:g}, "
+                    f"got {pair!r}"
+                )
 
     def sample(self, rng: np.random.Generator) -> SumoDriver:
         """One driver from ``rng``: the model and gap acceptance first, then each range in field order."""

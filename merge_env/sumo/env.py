@@ -148,6 +148,26 @@ def place_pairs(
             ls.vehicle.setPreviousSpeed(vid, v)
 
 
+def checked_sumo_options(config: MergeRampConfig, human, drivers) -> SumoDriverDistribution:
+    """The SUMO drivers to draw from, after checking, when the env is made, what SUMO would only
+    refuse at ``reset``: the step length, and that no other driver family is asked for."""
+    if human is not None:
+        raise ValueError(
+            f"MergeRampSumo-v0's HDV is SUMO's: driver={config.driver!r} is not used; choose SUMO drivers "
+            "with drivers= (a SumoDriverDistribution), or run that driver in MergeRamp-v0"
+        )
+    ms = config.dt * 1000.0
+    if ms < 1.0 or abs(ms - round(ms)) > 1e-9:
+        raise ValueError(
+            f"MergeRampSumo-v0: dt must be a whole number of milliseconds (SUMO's step), got {config.dt!r} s"
+        )
+    if drivers is None:
+        return SumoDriverDistribution()
+    if not isinstance(drivers, SumoDriverDistribution):
+        raise ValueError(f"drivers must be a SumoDriverDistribution (or None for the default), got {drivers!r}")
+    return drivers
+
+
 class MergeRampSumoEnv(MergeRampEnv):
     """The scenario of MergeRamp-v0 with the HDV driven by SUMO.
 
@@ -175,12 +195,7 @@ class MergeRampSumoEnv(MergeRampEnv):
         **overrides: Any,
     ):
         super().__init__(render_mode, config, **overrides)
-        if self.human is not None:
-            raise ValueError(
-                f"MergeRampSumo-v0's HDV is SUMO's: driver={self.config.driver!r} is not used; choose SUMO drivers "
-                "with drivers= (a SumoDriverDistribution), or run that driver in MergeRamp-v0"
-            )
-        self.drivers = drivers or SumoDriverDistribution()
+        self.drivers = checked_sumo_options(self.config, self.human, drivers)
         self._directory = build_network(self.config, None if cache is None else Path(cache))
         self._lanes = lanes_per_copy(self._directory)
         self._sim = simulation()

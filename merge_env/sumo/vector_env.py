@@ -26,9 +26,10 @@ from gymnasium.vector import AutoresetMode
 from merge_env.backend import NUMPY
 from merge_env.config import MergeRampConfig
 from merge_env.dynamics import bounded_step
+from merge_env.env import checked_seed
 from merge_env.scenario import StepOutcome
 from merge_env.sumo.drivers import SumoDriver, SumoDriverDistribution
-from merge_env.sumo.env import as_driver, place_pairs, simulation
+from merge_env.sumo.env import as_driver, checked_sumo_options, place_pairs, simulation
 from merge_env.sumo.network import SEED_PERIOD, build_network, lanes_per_copy, sumo_seed
 from merge_env.vector_env import MergeRampVectorEnv
 
@@ -68,12 +69,7 @@ class MergeRampSumoVectorEnv(MergeRampVectorEnv):
                 "which would move the running pairs): autoreset_mode must be DISABLED"
             )
         super().__init__(num_envs, config, AutoresetMode.DISABLED, render_mode, **overrides)
-        if self.human is not None:
-            raise ValueError(
-                f"MergeRampSumo-v0's HDV is SUMO's: driver={self.config.driver!r} is not used; choose SUMO drivers "
-                "with drivers= (a SumoDriverDistribution), or run that driver in MergeRamp-v0"
-            )
-        self.drivers = drivers or SumoDriverDistribution()
+        self.drivers = checked_sumo_options(self.config, self.human, drivers)
         self._directory = build_network(self.config, None if cache is None else Path(cache), copies=self.num_envs)
         self._lanes = lanes_per_copy(self._directory)
         self._sim = simulation()
@@ -97,7 +93,12 @@ class MergeRampSumoVectorEnv(MergeRampVectorEnv):
         """The first of the sub-envs' seeds, which must follow one another (one SUMO seed for all)."""
         if seed is None or isinstance(seed, (int, np.integer)):
             return None if seed is None else int(seed)
-        seeds = [int(s) for s in seed]
+        if any(s is None for s in seed):
+            raise ValueError(
+                "seed: SUMO takes one seed for all the copies, so give an int, or consecutive ints, or seed=None; "
+                f"got a sequence holding None ({list(seed)[:4]})"
+            )
+        seeds = [checked_seed(s, "seed") for s in seed]
         if len(seeds) != self.num_envs or seeds != list(range(seeds[0], seeds[0] + self.num_envs)):
             raise ValueError(
                 f"seed must be an int or {self.num_envs} consecutive ints (SUMO takes one seed for all the copies), "
