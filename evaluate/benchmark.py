@@ -35,6 +35,7 @@ from agents.shipped import ais_path, sb3_policy_dir
 from evaluate.report import PAPER_TABLE_I, write_matrix, write_outputs
 from merge_env import __version__
 from merge_env.config import MergeRampConfig, default_config, make_config
+from merge_env.files import MiB, read_regular_file
 from merge_env.human import IRL
 from merge_env.registration import ENV_ID, ENV_IDS, SUMO_ENV_ID
 from train.families import DRIVERS, SUMO
@@ -45,6 +46,7 @@ from train.jobs.outputs import OutputDir
 from train.rollouts import run_rounds, run_sequential, run_vectorised
 
 CHUNK = 100
+MAX_CHUNK_BYTES = 64 * MiB  # far above the JSON record of a chunk of CHUNK episodes
 ENVS = ENV_IDS
 """The envs the benchmark runs in: MergeRamp-v0 (in vector envs), MergeRampSumo-v0 (one episode at a
 time, SUMO's simulation being one per process)."""
@@ -164,8 +166,8 @@ def read_chunk(path: Path, chunk: Chunk) -> dict[str, Any]:
         BenchmarkError: naming the file, if it is unreadable, empty, or for other episodes.
     """
     try:
-        result = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        result = json.loads(read_regular_file(path, MAX_CHUNK_BYTES, BenchmarkError))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
         raise BenchmarkError(
             f"{path}: corrupt benchmark chunk ({type(err).__name__}); delete it to recompute it"
         ) from None

@@ -37,6 +37,7 @@ from evaluate.benchmark import check_agents_for_env, driver_setting
 from evaluate.plots import episode_figure
 from merge_env import __version__
 from merge_env.config import MergeRampConfig
+from merge_env.files import MiB, read_regular_file
 from merge_env.human import IRL, make_human
 from merge_env.registration import ENV_ID, SUMO_ENV_ID
 from merge_env.sumo.drivers import SumoDriverDistribution
@@ -49,6 +50,7 @@ STATE = ("z1", "v1", "z2", "v2")
 DIMENSIONS = (*STATE, "log10_w1", "log10_w2", "v_ref")
 SUMO_CHOICES = ("model", "timegap_minor")  # drawn from lists: a unit stretch per choice
 SUMO_RANGES = ("accel", "decel", "tau", "sigma", "min_gap", "desired_speed", "impatience")
+MAX_CACHE_BYTES = 256 * MiB  # far above the cache of the largest search --budget allows
 EPISODE_SEEDS = {"cma": 0, "random": 10**7}  # episode k of a search is reset(seed=base + k)
 
 
@@ -257,8 +259,8 @@ class _Cache:
         self.batches: dict[str, dict] = {}
         if path.exists():
             try:
-                saved = json.loads(path.read_text())
-            except (OSError, ValueError):
+                saved = json.loads(read_regular_file(path, MAX_CACHE_BYTES))
+            except (OSError, ValueError, RecursionError):
                 raise ValueError(f"{path}: unreadable falsifier cache; delete it to start over") from None
             if saved.get("identity") == identity:
                 self.batches = saved.get("batches", {})

@@ -47,6 +47,19 @@ def read_regular_file(path: str | os.PathLike, max_bytes: int, error: type[Excep
     return data
 
 
+def check_regular_file(path: str | os.PathLike, error: type[Exception] = ValueError) -> int:
+    """The size of the regular file at ``path``, for readers that stream it (no size limit)."""
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise error(f"{path}: no such file") from None
+    except OSError as err:
+        raise error(f"{path}: cannot read it ({err.strerror})") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise error(f"{path}: not a regular file (a device, FIFO or directory); refusing to read it")
+    return info.st_size
+
+
 def stored_zip(data: bytes, name: str | Path, max_bytes: int, error: type[Exception] = ValueError) -> zipfile.ZipFile:
     """``data`` opened as a zip archive whose entries are all stored (not compressed) and fit in it.
 

@@ -1,5 +1,7 @@
 """The AIS world model: causality, loss, training, checkpoints, the wrapper, shipped models."""
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -9,16 +11,31 @@ from agents import load_agent
 from agents.ais_model import AISModel, CheckpointError, load_checkpoint, make_config
 from agents.ais_wrapper import AISWorldModelWrapper
 from agents.shipped import AIS_MODELS, load_ais
-from train.ais_training import episode_batch, mmd_surrogate, rmse, save_checkpoint, split_indices, train
+from train.ais_training import (
+    TrainingDiverged,
+    episode_batch,
+    mmd_surrogate,
+    rmse,
+    save_checkpoint,
+    split_indices,
+    train,
+    train_from_dataset,
+)
 from train.dataset import load_dataset
 from train.generate import GenerationSpec, generate
+from train.training_state import TrainingStateError, state_path
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
+def tiny_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("ais") / "data"
     generate(GenerationSpec("exploratory", 10, seed=3, chunk_size=10), out, progress=False)
-    return load_dataset(out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny(tiny_dir):
+    return load_dataset(tiny_dir)
 
 
 def test_encoder_is_causal():
@@ -164,3 +181,62 @@ def test_training_on_two_datasets_keeps_each_ones_splits(tmp_path):
     other.manifest = {**other.manifest, "env_config": {**other.manifest["env_config"], "dt": 0.1}}
     with pytest.raises(DatasetError, match="different step lengths"):
         combine_datasets([other, load_dataset(b)])
+
+
+def _interrupt_after(monkeypatch, epochs: int) -> None:
+    """Make training stop with Ctrl-C right after saving its state for the ``epochs``-th time."""
+    import train.ais_training as ais_training
+
+    real, calls = ais_training.save_state, []
+
+    def save_then_interrupt(*args, **kwargs):
+        real(*args, **kwargs)
+        calls.append(1)
+        if len(calls) == epochs:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(ais_training, "save_state", save_then_interrupt)
+
+
+def test_an_interrupted_training_resumes_to_the_uninterrupted_weights(tiny_dir, tmp_path, monkeypatch):
+    straight = train_from_dataset(str(tiny_dir), "paper", str(tmp_path / "a.pt"), epochs=6, progress=False)
+    _interrupt_after(monkeypatch, 3)
+    with pytest.raises(KeyboardInterrupt):
+        train_from_dataset(str(tiny_dir), "paper", str(tmp_path / "b.pt"), epochs=6, progress=False)
+    state = state_path(tmp_path / "b.pt")
+    assert state.is_file() and not (tmp_path / "b.pt").exists()
+    monkeypatch.undo()
+    resumed = train_from_dataset(str(tiny_dir), "paper", str(tmp_path / "b.pt"), epochs=6, progress=False)
+    assert resumed["epochs"] == straight["epochs"] == 6 and not state.exists()
+    a, _ = load_checkpoint(tmp_path / "a.pt")
+    b, _ = load_checkpoint(tmp_path / "b.pt")
+    for key, value in a.state_dict().items():
+        assert torch.equal(value, b.state_dict()[key]), key
+
+
+def test_a_training_state_of_other_options_is_not_resumed(tiny_dir, tmp_path, monkeypatch):
+    _interrupt_after(monkeypatch, 1)
+    with pytest.raises(KeyboardInterrupt):
+        train_from_dataset(str(tiny_dir), "paper", str(tmp_path / "m.pt"), epochs=4, progress=False)
+    monkeypatch.undo()
+    with pytest.raises(TrainingStateError, match=r"m\.pt\.training: the unfinished run there had other options"):
+        train_from_dataset(str(tiny_dir), "paper", str(tmp_path / "m.pt"), epochs=5, progress=False)
+
+
+def test_a_loss_turning_non_finite_stops_and_keeps_the_last_good_state(tiny_dir, tmp_path, monkeypatch):
+    import train.ais_training as ais_training
+
+    real, calls = ais_training.mmd_surrogate, []
+
+    def diverging(*args, **kwargs):
+        calls.append(1)
+        loss = real(*args, **kwargs)
+        return loss * math.nan if len(calls) > 1 else loss  # the first epoch has one batch
+
+    monkeypatch.setattr(ais_training, "mmd_surrogate", diverging)
+    out = tmp_path / "m.pt"
+    with pytest.raises(
+        TrainingDiverged, match=r"non-finite in epoch 1; the state after epoch 0 is kept in .*m\.pt\.training"
+    ):
+        train_from_dataset(str(tiny_dir), "paper", str(out), epochs=4, progress=False)
+    assert not out.exists() and state_path(out).is_file()

@@ -51,6 +51,25 @@ def test_the_vector_env_refuses_malformed_reset_options():
     assert obs.shape == (3, 6) and set(info["driver"]) == {"w1", "w2", "w3", "v_ref"}
 
 
+@pytest.mark.parametrize(
+    ("make", "expected"),
+    [
+        (lambda: make_config(max_episode_steps=True), "max_episode_steps must be an integer"),
+        (lambda: gym.make("MergeRamp-v0").reset(seed=True), "seed must be None or an integer >= 0, got True"),
+        (lambda: MergeRampVectorEnv(num_envs=True), "num_envs must be an integer >= 1, got True"),
+        (lambda: MergeRampVectorEnv(3).reset(seed=[0, True, 2]), r"seed\[1\] must be None or an integer"),
+        (lambda: make_config(driver={"w1": True, "w2": 1.0, "v_ref": 12.0}), "driver w1 must be a number, got True"),
+        (
+            lambda: gym.make("MergeRamp-v0").reset(options={"driver": {"w1": 1.0, "w2": False, "v_ref": 12.0}}),
+            "driver w2 must be a number, got False",
+        ),
+    ],
+)
+def test_booleans_are_not_numbers(make, expected):
+    with pytest.raises(ValueError, match=expected):
+        make()
+
+
 @pytest.mark.parametrize("dtype", [complex, object, bool, str])
 def test_actions_of_non_real_dtypes_are_refused(dtype):
     venv = MergeRampVectorEnv(2)

@@ -12,7 +12,7 @@ libsumo = pytest.importorskip("libsumo")
 
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-from merge_env.sumo.drivers import SumoDriver  # noqa: E402
+from merge_env.sumo.drivers import SumoDriver, SumoDriverDistribution  # noqa: E402
 from merge_env.sumo.env import MergeRampSumoEnv  # noqa: E402
 
 
@@ -88,6 +88,35 @@ def test_one_env_per_process_and_bad_options():
         b.reset(options={"driver": {"model": "Wiedemann"}})
     with pytest.raises(ValueError, match="timegap_minor"):
         SumoDriver(timegap_minor=0.7)
+
+
+@pytest.mark.parametrize(
+    ("options", "expected"),
+    [
+        ({"drivers": "x"}, "drivers must be a SumoDriverDistribution"),
+        ({"drivers": SumoDriverDistribution}, "drivers must be a SumoDriverDistribution"),
+        ({"dt": 0.0001}, "dt must be a whole number of milliseconds"),
+    ],
+)
+def test_the_sumo_env_checks_its_options_when_made(options, expected):
+    with pytest.raises(ValueError, match=expected):
+        gym.make("MergeRampSumo-v0", **options)
+
+
+@pytest.mark.parametrize(
+    ("fields", "expected"),
+    [
+        ({"accel": (5.0, 1.0)}, "accel must be a \\(low, high\\) pair with 0.1 <= low <= high <= 3"),
+        ({"accel": True}, "accel must be a \\(low, high\\) pair"),
+        ({"sigma": (0.0, float("nan"))}, "sigma must be a \\(low, high\\) pair"),
+        ({"models": ()}, "models must be a non-empty tuple"),
+    ],
+)
+def test_a_sumo_driver_distribution_checks_its_ranges(fields, expected):
+    with pytest.raises(ValueError, match=expected):
+        SumoDriverDistribution(**fields)
+    with pytest.raises(ValueError, match="accel must be in"):
+        SumoDriver(accel=True)
 
 
 def test_missing_extra_is_named(monkeypatch):

@@ -28,10 +28,12 @@ from tqdm import tqdm
 
 from agents import load_agent
 from merge_env.config import MergeRampConfig, make_config
+from merge_env.files import read_regular_file
 from merge_env.registration import ENV_ID, ENV_IDS
 from train.dataset import (
     FORMAT,
     MANIFEST,
+    MAX_CHUNK_BYTES,
     SCHEMA_VERSION,
     DatasetError,
     chunk_bytes,
@@ -165,9 +167,11 @@ def _start_manifest(spec: GenerationSpec, out: Path) -> dict[str, Any]:
         raise DatasetError(f"{out} holds a different dataset ({old.get('spec')}); choose another --out")
     kept = {}
     for name, digest in old.get("chunks", {}).items():
-        file = out / name
-        if file.exists() and sha256(file.read_bytes()) == digest:
-            kept[name] = digest
+        try:
+            if sha256(read_regular_file(out / name, MAX_CHUNK_BYTES, DatasetError)) == digest:
+                kept[name] = digest
+        except (FileNotFoundError, DatasetError):
+            pass  # missing, or not a regular file of a chunk's size: computed again
     return {**fresh, "chunks": kept}
 
 

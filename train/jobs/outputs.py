@@ -18,6 +18,7 @@ from pathlib import Path
 
 from filelock import FileLock, Timeout
 
+from merge_env.files import MiB, read_regular_file
 from train.jobs.files import write_json
 
 MARKER = ".merge-ramp.json"
@@ -121,8 +122,8 @@ def owner_of(directory: Path) -> str | None:
     marker = directory / MARKER
     if marker.is_file():
         try:
-            return str(json.loads(marker.read_text())["command"])
-        except (OSError, ValueError, KeyError, TypeError):
+            return str(json.loads(read_regular_file(marker, MiB))["command"])
+        except (OSError, ValueError, KeyError, TypeError, RecursionError):
             raise OutputError(f"{marker}: unreadable output marker; remove it if the directory is yours") from None
     for name, command in _LEGACY.items():
         if (directory / name).exists():

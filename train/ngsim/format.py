@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from merge_env.files import check_regular_file
+
 RAW_COLUMNS = (
     "Vehicle_ID",
     "Frame_ID",
@@ -119,9 +121,10 @@ def read_ngsim(path: str | Path, location: str | None = "i-80") -> RawTable:
             ``None`` keeps every location, one group each).  Raw files have no location column.
     """
     path = Path(path)
+    check_regular_file(path, NGSIMFormatError)
     try:
         with open(path, newline="") as f:
-            first = f.readline()
+            first = f.readline(4096)
     except OSError as err:
         raise NGSIMFormatError(f"{path}: cannot read ({err.strerror})") from None
     if first.lstrip().lower().startswith("vehicle_id"):
