@@ -31,6 +31,10 @@ from train.training_state import load_state, save_state, state_path
 SPLITS = {"test": 8, "validation": 9}
 
 
+class TrainingDiverged(ValueError):
+    """The training loss, or every validation RMSE, turned NaN or infinite."""
+
+
 @dataclass
 class EpisodeBatch:
     """Padded episodes: observations (E, T, obs_dim), decoder actions (E, T, action_dim),
@@ -263,16 +267,14 @@ def fit(
         if resume is not None:
             state = {"model": model.state_dict(), "optimiser": optimiser.state_dict(), "rng": rng.bit_generator.state}
             save_state(resume, run_key or {}, {**state, "scheduler": scheduler.state_dict(), "run": run})
+    if run["best"] is None:
+        raise TrainingDiverged("no epoch gave a finite validation RMSE; no checkpoint was written")
     model.load_state_dict(run["best"])
     model.eval()
     if writer is not None:
         writer.close()
     seconds = time.perf_counter() - start
     return model, {"epochs": run["history"], "best_val_rmse": run["best_rmse"], "train_seconds": seconds}
-
-
-class TrainingDiverged(ValueError):
-    """The training loss turned NaN or infinite."""
 
 
 def _train_epoch(model, batch: EpisodeBatch, batches: list, rng, optimiser, epoch: int, resume: Path | None) -> float:
