@@ -37,29 +37,40 @@ ROOT = Path(__file__).resolve().parents[1]
 API = "import sys\ntry:\n    {call}\nexcept ValueError as err:\n    print(err, file=sys.stderr); sys.exit(2)\n"
 
 
-def measured(argv: list[str]) -> dict:
+# The child reports its own peak: ru_maxrss would carry over this process's at fork and exec, but
+# VmHWM is its address space's alone.
+PEAK = (
+    "import atexit, os\n"
+    "def _peak():\n"
+    "    kb = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')][0]\n"
+    "    open(os.environ['PEAK_FILE'], 'w').write(kb)\n"
+    "atexit.register(_peak)\n"
+)
+
+
+def measured(argv: list[str], peak_file: Path) -> dict:
     """Run ``argv`` to the end: exit status, last stderr line, wall seconds, peak RSS in MB."""
     start = time.perf_counter()
-    child = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    err = child.stderr.read()
-    _, status, usage = os.wait4(child.pid, 0)
-    child.returncode = os.waitstatus_to_exitcode(status)
-    lines = [line for line in err.strip().splitlines() if "it/s]" not in line and "%|" not in line]
+    env = {**os.environ, "PEAK_FILE": str(peak_file)}
+    done = subprocess.run(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    lines = [line for line in done.stderr.strip().splitlines() if "it/s]" not in line and "%|" not in line]
     return {
-        "exit": child.returncode,
+        "exit": done.returncode,
         "lines": len(lines),
         "message": lines[-1] if lines else "",
         "seconds": round(time.perf_counter() - start, 2),
-        "peak_rss_mb": round(usage.ru_maxrss / 1024, 1),  # kB on Linux
+        "peak_rss_mb": round(int(peak_file.read_text()) / 1024, 1),
     }
 
 
 def cli(*argv: str) -> list[str]:
-    return [sys.executable, "-m", "evaluate.cli", *argv]
+    code = f"import runpy, sys\nsys.argv = ['merge-ramp', *{list(argv)!r}]\n"
+    code += "runpy.run_module('evaluate.cli', run_name='__main__')"
+    return [sys.executable, "-c", PEAK + code]
 
 
 def api(imports: str, call: str) -> list[str]:
-    return [sys.executable, "-c", imports + "\n" + API.format(call=call)]
+    return [sys.executable, "-c", PEAK + imports + "\n" + API.format(call=call)]
 
 
 def load_policy(path: Path) -> list[str]:
@@ -288,7 +299,7 @@ def main() -> int:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, argv in cases(Path(tmp)):
-            row = {"case": name, **measured(argv)}
+            row = {"case": name, **measured(argv, Path(tmp) / "peak")}
             row["message"] = row["message"].replace(tmp, "TMP")
             rows.append(row)
             figures = f"exit {row['exit']} {row['seconds']:6.2f} s {row['peak_rss_mb']:7.1f} MB"
