@@ -246,6 +246,8 @@ def fit(
     batches = [order[i : i + batch_size] for i in range(0, len(order), batch_size)]
     start = time.perf_counter() - run["seconds"]
     first = len(run["history"])
+    if saved is not None and progress:
+        tqdm.write(f"train-ais: resuming at epoch {first} of {epochs} from {resume}")
     bar = tqdm(range(first, epochs), initial=first, total=epochs, disable=not progress, desc="train-ais")
     for epoch in bar:
         if run["since_best"] >= patience or (minutes is not None and time.perf_counter() - start > 60.0 * minutes):
