@@ -143,6 +143,10 @@ def falsify(
     spec = agent_spec(agent)
     if rho is not None and not spec.takes_rho:
         raise ValueError(f"rho is for the MPC agents, not {agent}")
+    if isinstance(population, bool) or not (isinstance(population, int) and population >= 2):
+        raise ValueError(
+            f"population must be an integer >= 2 (CMA-ES needs two episodes a generation), got {population!r}"
+        )
     if not (isinstance(budget, int) and budget >= population):
         raise ValueError(f"budget must be an integer >= the population ({population}), got {budget!r}")
     random_budget = budget if random_budget is None else random_budget

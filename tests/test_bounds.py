@@ -319,3 +319,21 @@ def test_evaluate_ais_refuses_an_ngsim_model(dataset, tmp_path):
     path.write_bytes(checkpoint_bytes(AISModel(make_config("ngsim")), "ngsim", {}))
     done = _cli("evaluate-ais", "--model", str(path), "--dataset", str(dataset), "--no-floor", "--out", str(tmp_path))
     _one_line(done, "ngsim.pt: a model of 9 inputs and 2 outputs a step (NGSIM's shape) cannot score")
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["simulate", "--agent", "mpc-cv", "--horizon", "100000"], "--horizon: must be an integer in [1, 200]"),
+        (["benchmark", "--episodes", "1000000000000"], "--episodes: must be an integer in [1, 100000]"),
+        (["generate", "--strategy", "safe", "--out", "d", "--episodes", "1000000000000"], "--episodes: must be"),
+        (["falsify", "--agent", "idm", "--population", "1000000000"], "--population: must be an integer in [2, 1000]"),
+        (["falsify", "--agent", "idm", "--population", "1"], "--population: must be an integer in [2, 1000]"),
+        (["simulate", "--seed", str(2**32)], "--seed: must be an integer in [0, 4294967295]"),
+        (["benchmark", "--seed", str(2**63)], "--seed: must be an integer in [0, 4294967295]"),
+    ],
+)
+def test_counts_and_sizes_past_their_bounds_are_refused_before_any_work(tmp_path, argv, expected):
+    done = _cli(*(str(tmp_path / a) if a == "d" else a for a in argv))
+    _one_line(done, expected)
+    assert not any(tmp_path.iterdir()), "nothing is written for a refused command"

@@ -175,14 +175,6 @@ def _one_line_error(capsys, argv, expected):
         (["benchmark", "--agents", "nobody"], "invalid choice: 'nobody'"),
         (["train-ais", "--dataset", "x", "--out", "m.pt", "--epochs", "0"], "--epochs: must be an integer in [1,"),
         (["generate", "--strategy", "safe", "--out", "d", "--workers", "0"], "--workers: must be an integer in [1,"),
-        # counts and sizes past their documented bounds, refused before any work
-        (["simulate", "--agent", "mpc-cv", "--horizon", "100000"], "--horizon: must be an integer in [1, 200]"),
-        (["benchmark", "--episodes", "1000000000000"], "--episodes: must be an integer in [1, 100000]"),
-        (["generate", "--strategy", "safe", "--out", "d", "--episodes", "1000000000000"], "--episodes: must be"),
-        (["falsify", "--agent", "idm", "--population", "1000000000"], "--population: must be an integer in [2, 1000]"),
-        (["falsify", "--agent", "idm", "--population", "1"], "--population: must be an integer in [2, 1000]"),
-        (["simulate", "--seed", str(2**32)], "--seed: must be an integer in [0, 4294967295]"),
-        (["benchmark", "--seed", str(2**63)], "--seed: must be an integer in [0, 4294967295]"),
         # outputs and formats checked before any work
         (["train-ais", "--dataset", "x", "--out", "/proc/x/m.pt"], "--out /proc/x/m.pt: cannot write in /proc"),
         (["benchmark", "--json", "/proc/x/a.json"], "--json /proc/x/a.json: cannot write in /proc"),
