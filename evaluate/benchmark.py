@@ -275,6 +275,8 @@ def _run_plan(out: Path, plan: dict, episodes: int, workers, backend, ray_addres
                 results[c.key] = read_chunk(path, c)
             else:
                 todo.append(c)
+    if progress and results:
+        tqdm.write(f"benchmark: resuming, {len(results)} of {len(results) + len(todo)} chunks read from {out}/chunks")
     with (
         tqdm(
             total=len(plan) * episodes,

@@ -40,6 +40,11 @@ from train.ngsim.format import NGSIM_LOCATIONS
 from train.rollouts import run_episode
 
 INTERRUPTED = 130
+DESCRIPTION = (
+    "merge-ramp: a CAV merging with human drivers. Each command prints a summary, and with --json PATH "
+    "writes it as JSON; an error is one line with exit status 2 (--debug shows the traceback); Ctrl-C "
+    "stops a long job and keeps what it finished (benchmark, generate, falsify and train-ais resume on a rerun)."
+)
 RHO_HELP = (
     f"the MPC's look-ahead rho, s, in [{RHO_RANGE[0]:g}, {RHO_RANGE[1]:g}]: its conflict term measures each "
     "vehicle's distance to the conflict point rho seconds ahead at its current speed"
@@ -422,7 +427,12 @@ def _add_ais(sub) -> None:
         metavar="DIR",
         help="dataset directory (merge-ramp generate); several are combined, each keeping its splits",
     )
-    tr.add_argument("--preset", default="paper", choices=["paper", "default"], help="model sizes (default: paper)")
+    tr.add_argument(
+        "--preset",
+        default="default",
+        choices=["paper", "default"],
+        help="model sizes: the paper's, or the larger default the shipped agents use (default: default)",
+    )
     tr.add_argument("--out", required=True, help="checkpoint path (.pt)")
     tr.add_argument(
         "--epochs",
@@ -494,6 +504,11 @@ def _add_ais(sub) -> None:
 def _train_sb3(args: argparse.Namespace) -> int:
     from train.sb3_training import train_sb3  # stable-baselines3 and torch
 
+    if args.eval_every > args.timesteps:
+        raise ValueError(
+            f"--eval-every {args.eval_every} is more than --timesteps {args.timesteps}: no evaluation would run"
+        )
+
     s = train_sb3(
         args.algo,
         args.timesteps,
@@ -516,7 +531,7 @@ def _train_sb3(args: argparse.Namespace) -> int:
 
 def _add_sb3(sub) -> None:
     sb = sub.add_parser("train-sb3", help="train a stable-baselines3 PPO or SAC baseline on MergeRamp-v0")
-    sb.add_argument("--algo", required=True, choices=["ppo", "sac"])
+    sb.add_argument("--algo", required=True, choices=["ppo", "sac"], help="the algorithm: ppo or sac")
     sb.add_argument(
         "--timesteps",
         type=int_in(1, MAX_TIMESTEPS),
@@ -631,6 +646,9 @@ def _closed_loop(args: argparse.Namespace) -> int:
     given = [f"--{k}" for k in ("solver", "horizon") if getattr(args, k) is not None]
     if given and not any(agent_spec(a).takes_rho for a in args.agents):
         raise ValueError(f"{'/'.join(given)}: only for the MPC agents, and none is among --agents")
+    others = [a for a in args.agents if not agent_spec(a).takes_rho]
+    if others and any(agent_spec(a).takes_rho for a in args.agents):
+        print(f"--rho, --solver and --horizon apply to the MPC agents only; {', '.join(others)} run once each")
     result = closed_loop(
         args.agents,
         args.rho,
@@ -671,8 +689,8 @@ def _add_closed_loop(sub) -> None:
     )
     c.add_argument(
         "--horizon",
-        type=positive_int,
-        help="the MPC horizon, steps (default: the paper's 10; an AIS agent's: its model's)",
+        type=int_in(1, MAX_HORIZON),
+        help=f"the MPC agents' horizon, 1 to {MAX_HORIZON} steps (default: 10; an AIS agent's: its model's)",
     )
     c.add_argument(
         "--model", type=non_empty, help="the AIS agents' model: a shipped name (e.g. safe-h20) or a checkpoint"
@@ -688,12 +706,19 @@ def _add_closed_loop(sub) -> None:
 
 
 def _falsify(args: argparse.Namespace) -> int:
+    out = args.out or Path("falsify") / (args.agent + (f"_vs_{args.driver}" if args.driver else ""))
+    used = args.budget // args.population * args.population
+    if used != args.budget:
+        print(
+            f"--budget {args.budget} runs {used} episodes: {args.budget // args.population} whole generations of "
+            f"--population {args.population}"
+        )
     s = falsify(
         args.agent,
         args.rho,
         args.budget,
         args.seed,
-        args.out,
+        out,
         args.population,
         random_budget=args.random_budget,
         env=args.env,
@@ -705,20 +730,25 @@ def _falsify(args: argparse.Namespace) -> int:
         if not r["episodes"]:
             continue
         first = r["episodes_to_first_unsafe"]
+        found = f"the first after {first} episodes" if first else "none within the budget"
         print(
-            f"{label:16s} smallest min_conflict_distance {r['best_distance']:.3f} m; {r['unsafe_found']} unsafe "
-            f"episodes of {r['episodes']}; first unsafe after {first if first else 'none within the budget'}; "
-            f"{r['collisions_found']} collisions, {r['cav_responsible_found']} unsafe by the CAV's doing"
+            f"{label:16s} smallest min_conflict_distance {r['best_distance']:.3f} m; "
+            f"{_count(r['unsafe_found'], 'unsafe episode')} of {r['episodes']} ({found}); "
+            f"{_count(r['collisions_found'], 'collision')}, {r['cav_responsible_found']} unsafe by the CAV's doing"
         )
     w = s["worst"][0]
     print(
         f"worst episode: reset(seed={w['seed']}, options={w['options']}) -> "
         f"{w['metrics']['min_conflict_distance']:.3f} m, {w['metrics']['order']}"
     )
-    print(f"summary.json, evaluations.json, progress.png and worst_episode.png in {args.out}/")
+    print(f"summary.json, evaluations.json, progress.png and worst_episode.png in {out}/")
     if args.json:
         write_json(args.json, s)
     return 0
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" + ("" if n == 1 else "s")
 
 
 def _add_falsify(sub) -> None:
@@ -731,7 +761,7 @@ def _add_falsify(sub) -> None:
         help=f"the human-driver family whose parameters are searched: {', '.join(BENCHMARK_DRIVERS)} "
         "(default: irl; for replay, which log and its time offset; sumo runs MergeRampSumo-v0)",
     )
-    f.add_argument("--rho", type=rho_value, help="an MPC agent's " + RHO_HELP + " (default: 1.0)")
+    f.add_argument("--rho", type=rho_value, help="for an MPC agent, " + RHO_HELP + " (default: 1.0)")
     f.add_argument(
         "--budget",
         type=positive_int,
@@ -756,7 +786,11 @@ def _add_falsify(sub) -> None:
         default=BENCHMARK_ENVS[0],
         help="the env searched, whose HDV's numbers are searched over (default: MergeRamp-v0)",
     )
-    f.add_argument("--out", default="falsify", help="output directory; a rerun resumes it (default: falsify)")
+    f.add_argument(
+        "--out",
+        help="output directory; a rerun resumes it, and another search's is refused "
+        "(default: falsify/AGENT, or falsify/AGENT_vs_FAMILY with --driver)",
+    )
     f.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
     f.set_defaults(run=_falsify)
 
@@ -843,7 +877,7 @@ def _add_ngsim(sub) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="merge-ramp", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="merge-ramp", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"merge-ramp {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -858,6 +892,8 @@ def build_parser() -> argparse.ArgumentParser:
         _add_ngsim,
     ):
         add(sub)
+    for command in sub.choices.values():
+        command.set_defaults(parser=command)  # so an unknown option is reported with its command's help
     return parser
 
 
@@ -870,7 +906,10 @@ def _check_file_options(args: argparse.Namespace) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``merge-ramp`` console script."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:
+        args.parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     allocator.keep_freed_memory()
     prog = f"merge-ramp {args.command}"
     try:

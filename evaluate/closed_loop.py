@@ -14,6 +14,7 @@ import numpy as np
 
 from agents import agent_spec, load_agent
 from evaluate.benchmark import rows_of
+from evaluate.report import format_rho
 from merge_env.config import default_config
 from merge_env.metrics import conflict_distance
 from train.rollouts import RolloutHooks, run_vectorised
@@ -110,7 +111,8 @@ def closed_loop(
         r = evaluate_agent(name, episodes, seed, n_envs, **kwargs)
         results.append(r)
         report(
-            f"{name:12s} rho={rho!s:4s} unsafe {r['unsafe_pct']:5.1f} %  collision {r['collision_pct']:5.1f} %  "
+            f"{name:12s} rho={format_rho(rho):4s} unsafe {r['unsafe_pct']:5.1f} %  "
+            f"collision {r['collision_pct']:5.1f} %  "
             f"travel {r['mean_travel_time']:6.2f} s  energy {r['mean_energy']:6.2f}  fallbacks {r['fallbacks']}  "
             f"({r['seconds']:.0f} s)"
         )

@@ -163,6 +163,8 @@ def falsify(
     options = {} if rho is None else {"rho": rho}
     with OutputDir(out, "falsify") as out:
         cache = _Cache(out / "evaluations.json", _identity(agent, options, seed, population, config, env))
+        if progress and cache.batches:
+            tqdm.write(f"falsify: resuming, {len(cache.batches)} batches of {population} read from {cache.path}")
         evaluate = _Evaluator(agent, options, config, cache, env, driver)
         cma_run = _cma_search(evaluate, budget, seed, population, progress)
         random_run = _random_search(evaluate, random_budget, seed, population, progress)
@@ -266,8 +268,12 @@ class _Cache:
                 saved = json.loads(read_regular_file(path, MAX_CACHE_BYTES))
             except (OSError, ValueError, RecursionError):
                 raise ValueError(f"{path}: unreadable falsifier cache; delete it to start over") from None
-            if saved.get("identity") == identity:
-                self.batches = saved.get("batches", {})
+            if saved.get("identity") != identity:
+                raise ValueError(
+                    f"{path.parent} holds a search with another agent, options, seed or population; "
+                    "choose another --out, or delete it to start over"
+                )
+            self.batches = saved.get("batches", {})
 
     def get(self, key: str, points: np.ndarray) -> list[dict] | None:
         batch = self.batches.get(key)

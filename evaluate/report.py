@@ -101,7 +101,7 @@ def markdown_table(table: list[dict], paper_column: bool = True) -> str:
         paper = PAPER_TABLE_I.get((r["agent"], r["rho"]))
         cells = [
             r["agent"],
-            "-" if r["rho"] is None else f"{r['rho']:g}",
+            format_rho(r["rho"]),
             f"{r['safe']}/{r['episodes']}",
             f"{r['safe_pct']:.1f}",
             f"{r['collision_pct']:.1f}",
@@ -234,7 +234,14 @@ def write_matrix(out: Path, results: dict[tuple, list[dict]], drivers: list[str]
 
 
 def _row_label(agent: str, rho) -> str:
-    return agent if rho is None else f"{agent} ρ={rho:.1f}"
+    return agent if rho is None else f"{agent} ρ={format_rho(rho)}"
+
+
+def format_rho(rho: float | None) -> str:
+    """ρ as every table prints it: ``1.0``, ``0.6``, ``0.65``; ``-`` for an agent without one."""
+    if rho is None:
+        return "-"
+    return f"{rho:.1f}" if round(rho, 1) == rho else f"{rho:g}"
 
 
 def matrix_markdown(cells: dict, lines: list[tuple], drivers: list[str], episodes: int) -> str:

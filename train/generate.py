@@ -127,6 +127,8 @@ def generate(
         manifest = _start_manifest(spec, out)
         todo = [i for i in range(spec.num_chunks) if chunk_name(i) not in manifest["chunks"]]
         done = spec.episodes - sum(len(spec.chunk_episodes(i)) for i in todo)
+        if progress and done:
+            tqdm.write(f"generate: resuming, {spec.num_chunks - len(todo)} of {spec.num_chunks} chunks kept in {out}")
         made = 0
         with (
             tqdm(total=spec.episodes, initial=done, disable=not progress, desc=f"{spec.strategy} episodes") as bar,
