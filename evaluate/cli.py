@@ -35,6 +35,7 @@ from train.jobs import allocator
 from train.jobs.executor import BACKENDS, stop_on_signals
 from train.jobs.files import save_figure, write_json
 from train.jobs.outputs import OutputDir, check_output_file
+from train.jobs.threads import DEFAULT_THREADS, use_threads
 from train.ngsim.fixture import fixture_files
 from train.ngsim.format import NGSIM_LOCATIONS
 from train.rollouts import run_episode
@@ -880,6 +881,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="merge-ramp", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"merge-ramp {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
+    parser.add_argument(
+        "--threads",
+        type=int_in(1, MAX_WORKERS),
+        default=DEFAULT_THREADS,
+        help=f"torch's threads in this process (default: {DEFAULT_THREADS}: the models are small, and more "
+        "threads slow them on a busy machine; see docs/performance.md)",
+    )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for add in (
         _add_simulate,
@@ -911,6 +919,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if unknown:
         args.parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     allocator.keep_freed_memory()
+    use_threads(args.threads)
     prog = f"merge-ramp {args.command}"
     try:
         _check_file_options(args)

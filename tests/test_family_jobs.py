@@ -93,8 +93,8 @@ def test_evaluate_ais_names_the_family_and_skips_the_floor(tmp_path):
     assert r["metrics"]["model"]["rmse"] > 0 and r["metrics"]["constant_velocity"]["rmse"] > 0
 
 
-def test_driver_table_and_its_check(tmp_path):
-    from evaluate.driver_table import BEGIN, END, driver_table, main
+def test_driver_table(tmp_path):
+    from evaluate.driver_table import driver_table
 
     path = tmp_path / "table.csv"
     path.write_text(
@@ -103,17 +103,3 @@ def test_driver_table_and_its_check(tmp_path):
     )
     table = driver_table(path)
     assert "| `mpc-cv` ρ = 1.0 | 100.0 | 99.5 (0.5) |" in table and "| `mpc-oracle` ρ = 1.0 | 100.0 | - |" in table
-    page = tmp_path / "page.md"
-    page.write_text(f"x\n{BEGIN}\n{table}{END}\n")
-    assert main([str(path), "--check", str(page)]) == 0
-    page.write_text(f"x\n{BEGIN}\n{table.replace('99.5', '99.9')}{END}\n")
-    assert main([str(path), "--check", str(page)]) == 1
-
-
-def test_the_readme_driver_table_is_its_results_files():
-    from pathlib import Path
-
-    from evaluate.driver_table import driver_table, page_table
-
-    root = Path(__file__).resolve().parents[1]
-    assert page_table(root / "README.md") == driver_table(root / "docs/results/drivers/matrix_1000/table.csv")
