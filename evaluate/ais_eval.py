@@ -17,9 +17,22 @@ from evaluate.bayes_floor import bayes_floor, summarise
 from merge_env.human import IRL
 from merge_env.registration import ENV_ID
 from train.ais_training import episode_batch, predictions, rmse, split_indices
-from train.dataset import fingerprint, load_dataset
+from train.dataset import fingerprint, load_dataset, seen_by
 from train.families import family_of_run
 from train.jobs.files import save_figure
+
+
+def model_saw(extra: dict[str, Any], data) -> np.ndarray:
+    """Which episodes of ``data`` the model of checkpoint metadata ``extra`` trained or validated on:
+    by env seed within the same strategy and env (``trained_on``); for a checkpoint without that
+    record, its training split if ``data`` is its training dataset (by fingerprint)."""
+    if "trained_on" in extra:
+        return seen_by(extra["trained_on"], data)
+    fingerprints = [extra.get("dataset_fingerprint"), *extra.get("dataset_fingerprints", [])]
+    seen = np.zeros(len(data), bool)
+    if fingerprint(data.manifest) in fingerprints:
+        seen[split_indices(data, "train")] = seen[split_indices(data, "validation")] = True
+    return seen
 
 
 def evaluate_ais(
@@ -52,14 +65,21 @@ def evaluate_ais(
             "a generated dataset, whose steps have 6 inputs and 1 predicted position; `merge-ramp ngsim` scores it"
         )
     data = load_dataset(dataset)
-    trained_on = [meta["extra"].get("dataset_fingerprint"), *meta["extra"].get("dataset_fingerprints", [])]
-    same = fingerprint(data.manifest) in trained_on  # its training data, or one of its sources
     if split not in ("auto", "test", "all"):
         raise ValueError(f"split must be auto, test or all, got {split!r}")
+    seen = model_saw(meta["extra"], data)
+    same = bool(seen.any())
     chosen = ("test" if same else "all") if split == "auto" else split
-    episodes = split_indices(data, chosen)
-    if len(episodes) == 0:
+    candidates = split_indices(data, chosen)
+    episodes = candidates[~seen[candidates]]
+    left_out = len(candidates) - len(episodes)
+    if len(candidates) == 0:
         raise ValueError(f"{dataset}: its {len(data)} episodes leave the {chosen} split empty; generate at least 10")
+    if len(episodes) == 0:
+        raise ValueError(
+            f"{dataset}: the model trained or validated on all {left_out} episodes of the {chosen} split "
+            "(the same env seeds of the same strategy and env); generate others with another --seed"
+        )
     batch = episode_batch(data, episodes, model.config)
     spec = data.manifest["spec"]
     family = family_of_run(spec.get("env", ENV_ID), spec.get("config", {}))
@@ -68,9 +88,11 @@ def evaluate_ais(
         "preset": meta["preset"],
         "dataset": str(dataset),
         "driver_family": family,
-        "split": chosen if same or chosen == "test" else "all (not the training dataset)",
+        "split": chosen,
         "training_data": same,
         "episodes": len(episodes),
+        "left_out": left_out,
+        "left_out_why": "the model trained or validated on them" if left_out else None,
         **rmse(model, batch),
     }
     out.update(_by_episode_step(model, batch))

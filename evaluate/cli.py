@@ -382,9 +382,10 @@ def _evaluate_ais(args: argparse.Namespace) -> int:
     r = evaluate_ais(
         args.model, args.dataset, figure, floor=not args.no_floor, particles=args.particles, split=args.split
     )
+    left = f"; {r['left_out']} left out: {r['left_out_why']}" if r["left_out"] else ""
     print(
-        f"{r['model']} ({r['preset']}) on {r['dataset']} ({r['driver_family']} drivers), {r['split']}: "
-        f"{r['episodes']} episodes"
+        f"{r['model']} ({r['preset']}) on {r['dataset']} ({r['driver_family']} drivers), {r['split']} split: "
+        f"{r['episodes']} episodes the model never saw{left}"
     )
     for name, m in r["metrics"].items():
         print(

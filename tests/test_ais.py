@@ -240,3 +240,22 @@ def test_a_loss_turning_non_finite_stops_and_keeps_the_last_good_state(tiny_dir,
     ):
         train_from_dataset(str(tiny_dir), "paper", str(out), epochs=4, progress=False)
     assert not out.exists() and state_path(out).is_file()
+
+
+def test_a_regenerated_training_dataset_is_recognised_and_only_unseen_episodes_are_scored(tiny_dir, tmp_path):
+    from evaluate.ais_eval import evaluate_ais
+
+    model = tmp_path / "m.pt"
+    train_from_dataset(str(tiny_dir), "paper", str(model), epochs=1, progress=False)
+    again = tmp_path / "again"  # the same command again: other files, the same episodes
+    generate(GenerationSpec("exploratory", 10, seed=3, chunk_size=5), again, progress=False)
+    r = evaluate_ais(str(model), str(again), floor=False, progress=False, split="all")
+    assert (r["episodes"], r["left_out"]) == (1, 9) and r["training_data"]
+    assert r["left_out_why"] == "the model trained or validated on them"
+    other = tmp_path / "other"  # the same seeds with another strategy are other episodes
+    generate(GenerationSpec("safe", 10, seed=3, chunk_size=10), other, progress=False)
+    assert evaluate_ais(str(model), str(other), floor=False, progress=False, split="all")["left_out"] == 0
+    seen = tmp_path / "seen"  # only episodes the model trained on
+    generate(GenerationSpec("exploratory", 8, seed=3), seen, progress=False)
+    with pytest.raises(ValueError, match="the model trained or validated on all 8 episodes of the all split"):
+        evaluate_ais(str(model), str(seen), floor=False, progress=False, split="all")

@@ -23,7 +23,7 @@ import torch
 from tqdm import tqdm
 
 from agents.ais_model import AISConfig, AISModel, CheckpointError, checkpoint_bytes, load_checkpoint, make_config
-from train.dataset import Dataset, combine_datasets, fingerprint, load_dataset
+from train.dataset import Dataset, combine_datasets, fingerprint, load_dataset, training_episodes
 from train.jobs.files import write_bytes
 from train.jobs.outputs import OutputError, check_output_file
 from train.training_state import load_state, save_state, state_path
@@ -365,7 +365,12 @@ def train_from_dataset(
         run_key=run_key,
     )
     test = rmse(model, episode_batch(data, split_indices(data, "test"), config))
+    seen = [
+        training_episodes(d, np.concatenate([split_indices(d, "train"), split_indices(d, "validation")]))
+        for d in sources
+    ]
     summary = {
+        "trained_on": {key: seeds for part in seen for key, seeds in part.items()},
         "dataset": str(paths[0]) if len(paths) == 1 else [str(p) for p in paths],
         "dataset_fingerprint": fingerprint(data.manifest),
         "dataset_fingerprints": [fingerprint(d.manifest) for d in sources],

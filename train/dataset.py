@@ -209,6 +209,24 @@ def load_dataset(path: str | Path, allow_partial: bool = False) -> Dataset:
     return Dataset(manifest, steps, episodes, np.concatenate([[0], np.cumsum(lengths)]))
 
 
+def run_key(spec: dict[str, Any]) -> str:
+    """What makes two datasets' episodes of one env seed the same episode: the strategy, the env and
+    its config (not the episode count, chunk size or first seed)."""
+    kept = {k: v for k, v in spec.items() if k not in ("episodes", "chunk_size", "seed")}
+    return hashlib.sha256(json.dumps(kept, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def training_episodes(data: Dataset, rows: np.ndarray) -> dict[str, list[int]]:
+    """``{run key: env seeds}`` of the episodes ``rows`` of a single (not combined) dataset."""
+    return {run_key(data.manifest["spec"]): sorted(int(s) for s in data.episodes["seed"][rows])}
+
+
+def seen_by(trained_on: dict[str, list[int]], data: Dataset) -> np.ndarray:
+    """Which episodes of ``data`` a model trained on ``trained_on`` saw (E,) bools."""
+    seeds = trained_on.get(run_key(data.manifest["spec"]), [])
+    return np.isin(data.episodes["seed"], np.asarray(seeds, dtype=np.int64))
+
+
 def fingerprint(manifest: dict[str, Any]) -> str:
     """A dataset's identity: the hash of its spec and chunk checksums."""
     text = repr((manifest.get("spec"), sorted(manifest.get("chunks", {}).items())))
