@@ -9,6 +9,7 @@ import numpy as np
 import torch
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import FixedLocator, NullLocator
 
 from agents.ais_model import load_checkpoint
 from agents.bayes import PosteriorConfig
@@ -118,8 +119,8 @@ def evaluate_ais(
         }
         bands = per_step_band(floor_error**2, mask)
     if figure:
-        longest = int(batch.mask[..., 0].sum(1).argmax())
-        save_figure(prediction_figure(model, batch.take([longest]), f"AIS ({meta['preset']}) on {dataset}"), figure)
+        shown = most_interactive(batch, model.config.horizon)
+        save_figure(prediction_figure(model, batch.take([shown]), f"AIS ({meta['preset']}) on {dataset}"), figure)
         out["figure"] = str(figure)
         by_step = Path(figure).with_name(Path(figure).stem + "_by_step" + Path(figure).suffix)
         save_figure(by_step_figure(error, targets, mask, bands, f"AIS ({meta['preset']}) on {dataset}"), by_step)
@@ -197,6 +198,32 @@ def _by_episode_step(model, batch) -> dict[str, Any]:
     }
 
 
+MOVING_M = 30.0  # an HDV that drives at least this far in its episode is not just waiting
+
+
+def most_interactive(batch, horizon: int) -> int:
+    """The episode whose HDV changes its acceleration most (the spread of ``u2_prev``) while it
+    drives on (at least :data:`MOVING_M`), among those longer than the horizon: one where there
+    is something to predict. The longest episode, which Fig. 3 used to show, is often an HDV
+    standing still at its stop line for the whole episode."""
+    valid = batch.mask[..., 0].numpy() > 0
+    obs = batch.obs.numpy()
+    score = np.full(len(obs), -np.inf)
+    for e in range(len(obs)):
+        rows = obs[e][valid[e]]
+        if len(rows) > horizon:
+            moved = rows[-1, 3] - rows[0, 3] >= MOVING_M
+            score[e] = rows[:, 5].std() - (0.0 if moved else 1e3)  # a waiting HDV only if none drives on
+    return int(score.argmax())
+
+
+def _error_ticks(limits: tuple[float, float]) -> list[float]:
+    """0 and the decades from 0.1 m out to the axis's limits, on each side that has data."""
+    lo, hi = limits
+    decades = [10.0**k for k in range(-1, 4)]
+    return [-d for d in reversed(decades) if -d >= lo] + [0.0] + [d for d in decades if d <= hi]
+
+
 def prediction_figure(model, one, title: str, times: int = 5) -> Figure:
     """Predicted (dashed) and reference (solid) HDV positions over the horizon from several times
     of one episode (``one``: an :class:`~train.ais_training.EpisodeBatch` of one episode), and below
@@ -222,6 +249,8 @@ def prediction_figure(model, one, title: str, times: int = 5) -> Figure:
         err.plot(t * cfg.dt + k_dt[valid], (residual[t] - targets[t])[valid], "-o", ms=3, color=f"C{i}")
     err.axhline(0.0, color="0.3", lw=1)
     err.set_yscale("symlog", linthresh=0.05)  # linear within 5 cm, so that late, small errors show
+    err.yaxis.set_major_locator(FixedLocator(_error_ticks(err.get_ylim())))
+    err.yaxis.set_minor_locator(NullLocator())  # symlog's own ticks crowd the labels around 0
     ax.set_ylabel("HDV position z2 (m)")
     err.set_ylabel("prediction error (m, symlog)")
     err.set_xlabel("time (s)")

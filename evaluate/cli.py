@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import gymnasium as gym
+from gymnasium.wrappers import RenderCollection
 
 from agents import agent_spec, available_agents, benchmark_agents, load_agent
 from agents.mpc_problem import MAX_HORIZON, RHO_RANGE
@@ -33,7 +34,7 @@ from train.families import driver_setting as family_setting
 from train.generate import DEFAULT_SEED, STRATEGIES, GenerationSpec, generate
 from train.jobs import allocator
 from train.jobs.executor import BACKENDS, stop_on_signals
-from train.jobs.files import save_figure, write_json
+from train.jobs.files import save_animation, save_figure, write_json
 from train.jobs.outputs import OutputDir, check_output_file
 from train.jobs.threads import DEFAULT_THREADS, use_threads
 from train.ngsim.fixture import fixture_files
@@ -152,9 +153,16 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.state is not None:
         options["state"] = tuple(args.state)
     figure = check_output_file(args.figure or Path(args.out) / f"{args.agent}_seed{args.seed}.png", "--figure", True)
-    env = gym.make(env_id, config=fields)
+    if args.video and Path(args.video).suffix.lower() != ".gif":
+        raise ValueError(f"--video {args.video}: the animation is a GIF; give a path ending in .gif")
+    video = args.video and check_output_file(args.video, "--video")
+    env = gym.make(env_id, config=fields, render_mode="rgb_array" if video else None)
+    if video:
+        env = RenderCollection(env)  # a frame after the reset and after every step
     agent = load_agent(args.agent, env=env, **_mpc_options(args))
     record = run_episode(env, agent, seed=args.seed, options=options or None)
+    if video:
+        save_animation(env.render(), video, fps=env.metadata["render_fps"])
     m, d = record.metrics, record.driver
     described = ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in d.items())
     print(f"agent {args.agent}, seed {args.seed}, driver {described}, {len(record.actions)} steps")
@@ -162,7 +170,7 @@ def _simulate(args: argparse.Namespace) -> int:
         print(f"  {name:22s} {value:.4g}" if isinstance(value, float) else f"  {name:22s} {value}")
     title = f"{args.agent} vs {args.driver or 'irl'} driver (seed {args.seed})"
     save_figure(episode_figure(record, env.unwrapped.config, title), figure)
-    print(f"figure: {figure}")
+    print(f"figure: {figure}" + (f", animation: {video} ({len(record.actions) + 1} frames)" if video else ""))
     if args.json:
         write_json(
             args.json, {"agent": args.agent, "seed": args.seed, "driver": d, "steps": len(record.actions), "metrics": m}
@@ -209,6 +217,9 @@ def _add_simulate(sub) -> None:
     sim.add_argument("--out", default="simulate", help="directory of the figure AGENT_seedSEED.png (default: simulate)")
     sim.add_argument("--figure", help="figure path instead (the format follows its suffix)")
     sim.add_argument("--json", metavar="PATH", help="also write the metrics as JSON")
+    sim.add_argument(
+        "--video", metavar="PATH", help="also write the episode as a GIF animation, a frame a step, in real time"
+    )
     sim.set_defaults(run=_simulate)
 
 

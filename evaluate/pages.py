@@ -10,7 +10,8 @@ A figure quoted in a page (``README.md``, ``docs/**/*.md``) is written as::
 with ``FILE`` a JSON file under ``docs/results/``, ``KEY`` the dotted path of a number in it (list
 items by their index, or ``name=value`` for the first item whose ``name`` is ``value``), and
 ``FORMAT`` one of :data:`FORMATS`. A table is written as ``<!-- table NAME -->`` ... ``<!-- /table
--->`` around the output of ``TABLES[NAME]``. Markdown shows neither marker. ``tests/test_pages.py``
+-->`` around the output of ``TABLES[NAME]``. Markdown shows neither marker. Each benchmark's
+``table.md`` is likewise made again from its ``summary.json``. ``tests/test_pages.py``
 runs the check, so a page cannot drift from its results file; after measuring again, this
 command updates every page that quotes the figure.
 """
@@ -26,7 +27,8 @@ from pathlib import Path
 from typing import Any
 
 from evaluate.driver_table import driver_table
-from evaluate.report import format_rho
+from evaluate.report import format_rho, markdown_table
+from merge_env.registration import ENV_ID
 from train.jobs.files import write_text
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,6 +124,19 @@ TABLES: dict[str, Callable[[], str]] = {
 }
 
 
+def results_tables() -> dict[Path, str]:
+    """Each benchmark's ``table.md`` under docs/results/ (the single-family ones, whose summary
+    holds its rows), as :func:`evaluate.report.markdown_table` makes it from ``summary.json``."""
+    out = {}
+    for summary_path in sorted(RESULTS.rglob("summary.json")):
+        table = summary_path.with_name("table.md")
+        summary = json.loads(summary_path.read_text())
+        if table.exists() and isinstance(summary.get("rows"), list) and "drivers" not in summary:
+            irl = summary.get("env", ENV_ID) == ENV_ID
+            out[table] = markdown_table(summary["rows"], paper_column=irl)
+    return out
+
+
 def pages() -> list[Path]:
     """The pages that may quote figures: the README and every Markdown page under docs/."""
     return [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
@@ -152,6 +167,9 @@ def differences() -> list[str]:
             pairs = enumerate(zip(text.splitlines(), new.splitlines()), 1)
             line = next((i for i, (a, b) in pairs if a != b), len(text.splitlines()))
             out.append(f"{page.relative_to(ROOT)}:{line}: differs from its results file")
+    for table, text in results_tables().items():
+        if table.read_text() != text:
+            out.append(f"{table.relative_to(ROOT)}: differs from its summary.json")
     return out
 
 
@@ -169,6 +187,10 @@ def main(argv: list[str] | None = None) -> int:
         if new != text:
             write_text(page, new)
             print(f"updated {page.relative_to(ROOT)}")
+    for table, text in results_tables().items():
+        if table.read_text() != text:
+            write_text(table, text)
+            print(f"updated {table.relative_to(ROOT)}")
     return 0
 
 

@@ -103,14 +103,14 @@ def markdown_table(table: list[dict], paper_column: bool = True) -> str:
             r["agent"],
             format_rho(r["rho"]),
             f"{r['safe']}/{r['episodes']}",
-            f"{r['safe_pct']:.1f}",
-            f"{r['collision_pct']:.1f}",
-            f"{r['mean_travel_time']:.2f}",
-            f"{r['arrived_pct']:.1f}",
-            f"{r['mean_energy']:.2f}",
-            f"{r['rms_jerk']:.2f}",
-            f"{r['median_pet']:.2f}",
-            f"{r['decision_ms_median']:.3f} / {r['decision_ms_p95']:.3f}",
+            _number(r, "safe_pct", ".1f"),
+            _number(r, "collision_pct", ".1f"),
+            _number(r, "mean_travel_time", ".2f"),
+            _number(r, "arrived_pct", ".1f"),  # not recorded before 0.3
+            _number(r, "mean_energy", ".2f"),
+            _number(r, "rms_jerk", ".2f"),
+            _number(r, "median_pet", ".2f"),
+            f"{_number(r, 'decision_ms_median', '.3f')} / {_number(r, 'decision_ms_p95', '.3f')}",
         ]
         if paper_column:
             cells.append("" if paper is None else f"{paper} ({100 * paper / 5000:.1f} %)")
@@ -235,6 +235,12 @@ def write_matrix(out: Path, results: dict[tuple, list[dict]], drivers: list[str]
 
 def _row_label(agent: str, rho) -> str:
     return agent if rho is None else f"{agent} ρ={format_rho(rho)}"
+
+
+def _number(row: dict, key: str, fmt: str) -> str:
+    """``row[key]`` in ``fmt``; ``-`` where it is missing, or undefined (NaN; ``None`` in JSON)."""
+    value = row.get(key)
+    return "-" if value is None or value != value else format(value, fmt)
 
 
 def format_rho(rho: float | None) -> str:

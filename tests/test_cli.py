@@ -253,3 +253,39 @@ def test_outputs_are_checked_before_any_work(tmp_path, capsys):
         _one_line_error(capsys, argv, expected)
     assert a_file.read_text() == "mine"
     locked.chmod(0o700)
+
+
+def test_simulate_writes_an_animation_of_one_frame_a_step(tmp_path, capsys):
+    from PIL import Image
+
+    video, record = tmp_path / "episode.gif", tmp_path / "episode.json"
+    argv = ["simulate", "--agent", "idm", "--seed", "3", "--out", str(tmp_path), "--video", str(video)]
+    assert main([*argv, "--json", str(record)]) == 0
+    steps = json.loads(record.read_text())["steps"]
+    with Image.open(video) as gif:
+        assert gif.format == "GIF" and gif.n_frames == steps + 1  # the reset's frame, then one a step
+        assert gif.size == (720, 300)
+    _one_line_error(capsys, [*argv[:-1], str(tmp_path / "episode.mp4")], "the animation is a GIF")
+
+
+def test_every_option_has_help_without_doubled_words_and_every_command_takes_json():
+    import re
+
+    from evaluate.cli import build_parser
+
+    parser = build_parser()
+    commands = next(a for a in parser._actions if a.dest == "command").choices
+    for name, command in commands.items():
+        options = {o for a in command._actions for o in a.option_strings}
+        assert "--json" in options, name
+        for action in command._actions:
+            if action.option_strings and action.dest != "help":
+                assert action.help, f"{name} {action.option_strings} has no help"
+                assert not re.search(r"'s the\b", action.help), f"{name} {action.option_strings}: {action.help}"
+    assert "``" not in (parser.description or "")
+
+
+def test_an_unknown_option_points_to_its_commands_help(capsys):
+    _one_line_error(
+        capsys, ["benchmark", "--nosuch"], "unrecognized arguments: --nosuch (see merge-ramp benchmark --help)"
+    )

@@ -63,3 +63,11 @@ def test_random_budget_zero_runs_cma_es_alone(tmp_path):
     assert sorted(cache["batches"]) == ["cma-0", "cma-1"]
     with pytest.raises(ValueError, match="random_budget"):
         falsify("idm", budget=64, out=tmp_path / "x", progress=False, random_budget=5)
+
+
+def test_another_search_in_the_same_directory_is_refused_not_replaced(tmp_path):
+    falsify("idm", budget=32, seed=5, out=tmp_path, progress=False, random_budget=0)
+    saved = (tmp_path / "evaluations.json").read_bytes()
+    with pytest.raises(ValueError, match="holds a search with another agent, options, seed or population"):
+        falsify("constant-speed", budget=32, seed=5, out=tmp_path, progress=False, random_budget=0)
+    assert (tmp_path / "evaluations.json").read_bytes() == saved

@@ -64,6 +64,24 @@ def write_json(path: str | os.PathLike, data: Any) -> Path:
     return write_text(path, text)
 
 
+def save_animation(frames, path: str | os.PathLike, fps: float) -> Path:
+    """Write ``frames`` (each an ``(H, W, 3)`` uint8 array) as a looping GIF at ``fps``, atomically.
+
+    Pillow, which matplotlib installs, writes it; MP4 would need ffmpeg, which nothing here does.
+    """
+    from PIL import Image
+
+    images = [Image.fromarray(frame) for frame in frames]
+    if not images:
+        raise ValueError(f"{path}: no frames to write")
+    duration = round(1000.0 / fps)  # ms a frame
+
+    def write(tmp: str) -> None:
+        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0)
+
+    return atomic_write(path, write)
+
+
 def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> Path:
     """Save ``fig`` atomically; the format follows the file name's suffix."""
     fmt = Path(path).suffix.lstrip(".") or "png"
