@@ -1,10 +1,10 @@
 """How many threads torch uses in a command's own process.
 
 The models here are small (538 to about 30 000 parameters), so torch's default of one thread per
-core gains little on them, and on a loaded machine those threads wait on one another: `merge-ramp
-ngsim` took ten times as long with the default as with one thread on a busy 2-core machine. The
-figures are in docs/performance.md. Commands therefore use :data:`DEFAULT_THREADS` unless given
-``--threads``. Workers of multi-process jobs always use one (:data:`train.jobs.executor.ONE_THREAD`).
+core gains nothing on them, and on a busy machine those threads wait on one another, several
+times slower than one thread (the figures: docs/performance.md). Commands therefore use
+:data:`DEFAULT_THREADS` unless given ``--threads``. Workers of multi-process jobs always use one
+(:data:`train.jobs.executor.ONE_THREAD`).
 """
 
 from __future__ import annotations
