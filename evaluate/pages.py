@@ -8,8 +8,9 @@ A figure quoted in a page (``README.md``, ``docs/**/*.md``) is written as::
     <!-- fig FILE KEY FORMAT -->VALUE<!-- /fig -->
 
 with ``FILE`` a JSON file under ``docs/results/``, ``KEY`` the dotted path of a number in it (list
-items by their index, or ``name=value`` for the first item whose ``name`` is ``value``), and
-``FORMAT`` one of :data:`FORMATS`. A table is written as ``<!-- table NAME -->`` ... ``<!-- /table
+items by their index, or ``name=value`` for the first item whose ``name`` is ``value``; ``_``
+for a space in a name), or ``KEY/KEY`` for the ratio of two, and ``FORMAT`` one of
+:data:`FORMATS`. A table is written as ``<!-- table NAME -->`` ... ``<!-- /table
 -->`` around the output of ``TABLES[NAME]``. Markdown shows neither marker. Each benchmark's
 ``table.md`` is likewise made again from its ``summary.json``. ``tests/test_pages.py``
 runs the check, so a page cannot drift from its results file; after measuring again, this
@@ -50,6 +51,8 @@ FORMATS: dict[str, Callable[[float], str]] = {
     "f2": lambda x: f"{x:.2f}",
     "int": lambda x: f"{round(x)}",
     "ratio": lambda x: f"{x:.1f} times",
+    "ratio2": lambda x: f"{x:.2f} times",
+    "thousands": lambda x: f"{round(x, -2):,.0f}".replace(",", " "),  # 59 200
     "mb": lambda x: f"{x:.0f} MB",
 }
 
@@ -62,8 +65,10 @@ def lookup(data: Any, key: str) -> Any:
             data = next(item for item in data if str(item.get(name)) == value)
         elif isinstance(data, list):
             data = data[int(part)]
-        else:
+        elif part in data:
             data = data[part]
+        else:
+            data = next(v for k, v in data.items() if k.replace(" ", "_") == part)
     return data
 
 
@@ -71,7 +76,9 @@ def figure(file: str, key: str, fmt: str) -> str:
     """The text of the figure at ``key`` of results file ``file``, in format ``fmt``."""
     path = RESULTS / file
     try:
-        value = lookup(json.loads(path.read_text()), key)
+        data = json.loads(path.read_text())
+        parts = [float(lookup(data, k)) for k in key.split("/")]
+        value = parts[0] / parts[1] if len(parts) == 2 else parts[0]
     except (OSError, ValueError, KeyError, IndexError, StopIteration, TypeError) as err:
         raise ValueError(f"{path}: no figure {key!r} ({type(err).__name__}: {err})") from None
     return FORMATS[fmt](float(value))
