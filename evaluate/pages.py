@@ -68,7 +68,10 @@ def lookup(data: Any, key: str) -> Any:
         elif part in data:
             data = data[part]
         else:
-            data = next(v for k, v in data.items() if k.replace(" ", "_") == part)
+            named = [v for k, v in data.items() if k.replace(" ", "_") == part]
+            if not named:
+                raise KeyError(part)
+            data = named[0]
     return data
 
 
