@@ -175,10 +175,10 @@ def train(
     log_dir: str | None = None,
     progress: bool = True,
     minutes: float | None = None,
-    **resume: Any,
+    **resuming: Any,
 ):
     """Train a model of ``config`` on ``data``'s training split, early-stopped on validation RMSE
-    (see :func:`fit` for the arguments, ``resume`` and ``run_key`` among them).
+    (see :func:`fit` for the arguments; ``resuming`` takes its ``resume`` and ``run_key``).
 
     Returns:
         ``(model, history)``: the best model (by validation RMSE) and the per-epoch figures.
@@ -188,7 +188,7 @@ def train(
     train_batch = episode_batch(data, split_indices(data, "train"), config)
     val_batch = episode_batch(data, split_indices(data, "validation"), config)
     return fit(
-        model, train_batch, val_batch, epochs, batch_size, lr, patience, seed, log_dir, progress, minutes, **resume
+        model, train_batch, val_batch, epochs, batch_size, lr, patience, seed, log_dir, progress, minutes, **resuming
     )
 
 
