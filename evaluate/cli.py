@@ -55,7 +55,7 @@ RHO_HELP = (
 
 # Upper bounds of the count and size options, far above any run here (the paper's benchmark is
 # 5000 episodes a row), so that a typo is refused before it takes the machine's memory; each
-# option's help states its range (docs/cli.md).
+# option's help states its range (docs/limits.md).
 MAX_SEED = 2**32 - 1  # numpy's and SUMO's seeds
 MAX_EPISODES = 100_000
 MAX_CHUNK = 10_000
@@ -80,7 +80,7 @@ def int_in(lo: int, hi: int):
     return parse
 
 
-positive_int = int_in(1, MAX_EPISODES)
+episode_count = int_in(1, MAX_EPISODES)
 seed_value = int_in(0, MAX_SEED)
 SEED_HELP = f"episode i is reset(seed=SEED + i), SEED 0 to {MAX_SEED} (default: 0)"
 
@@ -303,7 +303,7 @@ def _add_generate(sub) -> None:
     )
     gen.add_argument(
         "--episodes",
-        type=positive_int,
+        type=episode_count,
         default=2000,
         help=f"number of episodes, at most {MAX_EPISODES} (default: 2000)",
     )
@@ -469,7 +469,7 @@ def _add_ais(sub) -> None:
     )
     tr.add_argument(
         "--batch-size",
-        type=positive_int,
+        type=episode_count,
         default=32,
         help=f"episodes per gradient step, at most {MAX_EPISODES} (default: 32)",
     )
@@ -634,7 +634,7 @@ def _add_benchmark(sub) -> None:
     )
     b.add_argument(
         "--episodes",
-        type=positive_int,
+        type=episode_count,
         default=100,
         help=f"episodes a row, at most {MAX_EPISODES} (default: 100; the paper used 5000)",
     )
@@ -692,7 +692,7 @@ def _add_closed_loop(sub) -> None:
     )
     c.add_argument("--rho", nargs="+", type=rho_value, default=[0.6, 1.0], help=RHO_HELP + " (default: 0.6 1.0)")
     c.add_argument(
-        "--episodes", type=positive_int, default=1000, help=f"episodes a row, at most {MAX_EPISODES} (default: 1000)"
+        "--episodes", type=episode_count, default=1000, help=f"episodes a row, at most {MAX_EPISODES} (default: 1000)"
     )
     c.add_argument("--seed", type=seed_value, default=0, help=SEED_HELP)
     c.add_argument(
@@ -777,7 +777,7 @@ def _add_falsify(sub) -> None:
     f.add_argument("--rho", type=rho_value, help="for an MPC agent, " + RHO_HELP + " (default: 1.0)")
     f.add_argument(
         "--budget",
-        type=positive_int,
+        type=episode_count,
         default=2000,
         help=f"episodes the search may run, at most {MAX_EPISODES} (default: 2000)",
     )
