@@ -206,15 +206,15 @@ def most_interactive(batch, horizon: int) -> int:
     drives on (at least :data:`MOVING_M`), among those longer than the horizon: one where there
     is something to predict. The longest episode, which Fig. 3 used to show, is often an HDV
     standing still at its stop line for the whole episode."""
-    valid = batch.mask[..., 0].numpy() > 0
-    obs = batch.obs.numpy()
-    score = np.full(len(obs), -np.inf)
-    for e in range(len(obs)):
-        rows = obs[e][valid[e]]
-        if len(rows) > horizon:
-            moved = rows[-1, 3] - rows[0, 3] >= MOVING_M
-            score[e] = rows[:, 5].std() - (0.0 if moved else 1e3)  # a waiting HDV only if none drives on
-    return int(score.argmax())
+    valid = batch.mask[..., 0].numpy() > 0  # a prefix of each episode's rows
+    obs = batch.obs.numpy().astype(np.float64)
+    rows = valid.sum(1)
+    u2 = np.where(valid, obs[..., 5], 0.0)
+    mean = u2.sum(1) / np.maximum(rows, 1)
+    spread = np.sqrt((np.where(valid, obs[..., 5] - mean[:, None], 0.0) ** 2).sum(1) / np.maximum(rows, 1))
+    moved = obs[np.arange(len(obs)), np.maximum(rows - 1, 0), 3] - obs[:, 0, 3] >= MOVING_M
+    score = spread - np.where(moved, 0.0, 1e3)  # a waiting HDV only if none drives on
+    return int(np.where(rows > horizon, score, -np.inf).argmax())
 
 
 def _error_ticks(limits: tuple[float, float]) -> list[float]:

@@ -35,12 +35,11 @@ def read_regular_file(path: str | os.PathLike, max_bytes: int, error: type[Excep
     except OSError as err:
         raise error(f"{path}: cannot read it ({err.strerror})") from None
     with os.fdopen(fd, "rb") as file:
-        mode = os.fstat(fd).st_mode
-        if not stat.S_ISREG(mode):
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
             raise error(f"{path}: not a regular file (a device, FIFO or directory); refusing to read it")
-        size = os.fstat(fd).st_size
-        if size > max_bytes:
-            raise error(f"{path}: {size} bytes, over the {max_bytes} such a file may have")
+        if info.st_size > max_bytes:
+            raise error(f"{path}: {info.st_size} bytes, over the {max_bytes} such a file may have")
         data = file.read(max_bytes + 1)
     if len(data) > max_bytes:  # it grew while being read
         raise error(f"{path}: over the {max_bytes} bytes such a file may have")
