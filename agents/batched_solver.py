@@ -31,6 +31,7 @@ from typing import NamedTuple
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
+from agents import ipm_kernel
 from agents.mpc_problem import (
     BatchSolution,
     MPCConfig,
@@ -223,12 +224,13 @@ class BatchedSolver:
         dual_spread: float = 1e10,
         projection: float | None = 0.01,
         patience: int | None = 5,
+        compiled: bool = True,
     ):
         self.cfg = cfg
         self.mu_initial, self.mu_final, self.rel_tol, self.mu_stall = mu_initial, mu_final, rel_tol, mu_stall
         self.shrink, self.max_iter, self.interior = shrink, max_iter, interior
         self.centring, self.complementarity, self.dual_spread = centring, complementarity, dual_spread
-        self.projection, self.patience = projection, patience
+        self.projection, self.patience, self.compiled = projection, patience, compiled
         h = cfg.horizon
         zs, vs = (np.array(x) for x in cav_rollout(0.0, 0.0, np.eye(h), cfg.dt))
         self.speed_map = vs  # (H, H): d v_{k+1} / d u_j, from the dynamics themselves
@@ -243,6 +245,13 @@ class BatchedSolver:
         )
         # (H, 3H): minus the chain rule from the derivatives in (x, own) to those in u.
         self._descent_map = -np.concatenate([np.eye(h), vs, self.offset_map]).T
+        self._maps = np.ascontiguousarray(np.stack([vs, self.offset_map, constant.reshape(h, h)]))
+        self._kernel_problem = ipm_kernel.Problem(*(float(getattr(cfg, f)) for f in ipm_kernel.Problem._fields))
+        self._kernel_options = ipm_kernel.Options(
+            float(mu_initial), float(mu_final), float(rel_tol), float(mu_stall), float(shrink), int(max_iter),
+            float(interior), float(centring), float(complementarity), float(dual_spread),
+            -1.0 if projection is None else float(projection), -1 if patience is None else int(patience),
+        )  # fmt: skip
         self.failed_starts = self.abandoned_starts = self.newton_steps = 0
 
     # -- the interface shared with the CasADi solvers -------------------------------------------------
@@ -267,31 +276,52 @@ class BatchedSolver:
             z2_hat, v2_hat: (n, H) predicted HDV positions and speeds at steps 1..H.
             guesses: (n, G, H) initial plans, m/s^2.
         """
-        with _one_blas_thread():
-            return self._solve_batch(z0, v0, z2_hat, v2_hat, guesses)
-
-    def _solve_batch(self, z0, v0, z2_hat, v2_hat, guesses) -> BatchSolution:
         z0, v0 = np.asarray(z0, float), np.asarray(v0, float)
-        n, g, h = np.shape(guesses)
-
-        def rep(x):  # one column per start
-            return np.repeat(np.asarray(x, float), g, axis=0)
-
-        u0 = np.ascontiguousarray(np.reshape(guesses, (n * g, h)).T, dtype=float)  # C order: see _columns
+        z2_hat, v2_hat, guesses = (np.asarray(a, float) for a in (z2_hat, v2_hat, guesses))
+        n = len(z0)
         abandoned = self.abandoned_starts
-        u, value, converged = self._solve_starts(
-            rep(z0), rep(v0), rep(z2_hat).T, rep(v2_hat).T, u0, np.repeat(np.arange(n), g)
-        )
-        self.failed_starts += int(np.count_nonzero(~converged)) - (self.abandoned_starts - abandoned)
-        value = np.where(converged, value, np.inf).reshape(n, g)
+        plans, value = self._starts(z0, v0, z2_hat, v2_hat, guesses)
+        self.failed_starts += int(np.count_nonzero(np.isinf(value))) - (self.abandoned_starts - abandoned)
         best = np.argmin(value, axis=1)
-        plans = u.T.reshape(n, g, h)[np.arange(n), best]
-        objective = value[np.arange(n), best]
+        plans, objective = plans[np.arange(n), best], value[np.arange(n), best]
         failed = ~np.isfinite(objective)
         if failed.any():
             plans[failed] = braking_plan(v0[failed], self.cfg).T
             objective[failed] = self.objective(plans[failed], z0[failed], v0[failed], z2_hat[failed], v2_hat[failed])
         return BatchSolution(plans, objective, ~failed, failed)
+
+    def _starts(self, z0, v0, z2_hat, v2_hat, guesses) -> tuple[np.ndarray, np.ndarray]:
+        """Every start's plan (n, G, H) and objective (n, G), inf where it did not converge."""
+        if self.compiled:
+            return self._compiled_starts(z0, v0, z2_hat, v2_hat, guesses)
+        with _one_blas_thread():
+            return self._numpy_starts(z0, v0, z2_hat, v2_hat, guesses)
+
+    def _numpy_starts(self, z0, v0, z2_hat, v2_hat, guesses):
+        """:meth:`_starts` in numpy (:meth:`_solve_starts`)."""
+        n, g, h = guesses.shape
+
+        def rep(x):  # one column per start
+            return np.repeat(x, g, axis=0)
+
+        u0 = np.ascontiguousarray(guesses.reshape(n * g, h).T)  # C order: see _columns
+        u, value, converged = self._solve_starts(
+            rep(z0), rep(v0), rep(z2_hat).T, rep(v2_hat).T, u0, np.repeat(np.arange(n), g)
+        )
+        return u.T.reshape(n, g, h), np.where(converged, value, np.inf).reshape(n, g)
+
+    def _compiled_starts(self, z0, v0, z2_hat, v2_hat, guesses):
+        """:meth:`_starts` compiled (:func:`agents.ipm_kernel.solve_problems`)."""
+        # C-contiguous arguments only: a strided one would compile (and cache) another signature.
+        z0, v0, guesses = (np.ascontiguousarray(a) for a in (z0, v0, guesses))
+        other = np.ascontiguousarray(conflict_offset(z2_hat, v2_hat, self.cfg))
+        u, value, counts = np.empty_like(guesses), np.empty(guesses.shape[:2]), np.zeros(2, np.int64)
+        ipm_kernel.solve_problems(
+            z0, v0, other, guesses, self._kernel_problem, self._kernel_options, self._maps, u, value, counts
+        )
+        self.newton_steps += int(counts[0])
+        self.abandoned_starts += int(counts[1])
+        return u, value
 
     def objective(self, u, z0, v0, z2_hat, v2_hat) -> np.ndarray:
         """MPC objectives (n,) of plans ``u`` (n, H) for the problems' data."""

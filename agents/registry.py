@@ -146,11 +146,9 @@ def _mpc(predictor: str, default_j_max: int, default_model: str | None = None, d
             mpc.setdefault("horizon", ais.config.horizon)
         mpc_cfg = MPCConfig.from_env(scenario, rho=rho, **mpc)
         hdv = make_predictor(predictor, env, scenario, mpc_cfg, ais)
-        # SQP for one episode, the batched solver for a batch of them
-        one = make_solver("sqp" if solver == "auto" else solver, mpc_cfg)
-        batch = make_solver("batched", mpc_cfg) if solver == "auto" else one
+        one = make_solver("batched" if solver == "auto" else solver, mpc_cfg)
         guard = _shield(shield, predictor, env, scenario)
-        return IterativeMPCAgent(scenario, hdv, mpc_cfg, one, j_max=j_max, batch_solver=batch, shield=guard)
+        return IterativeMPCAgent(scenario, hdv, mpc_cfg, one, j_max=j_max, shield=guard)
 
     return factory
 

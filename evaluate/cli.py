@@ -698,7 +698,7 @@ def _add_closed_loop(sub) -> None:
     c.add_argument(
         "--solver",
         choices=["auto", "ipopt", "sqp", "batched"],
-        help="the MPC agents' solver (default: auto, SQP for one episode and batched for a batch)",
+        help="the MPC agents' solver (default: auto, the batched solver, compiled)",
     )
     c.add_argument(
         "--horizon",

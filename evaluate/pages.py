@@ -49,6 +49,8 @@ FORMATS: dict[str, Callable[[float], str]] = {
     "min": lambda s: f"{s / 60:.1f} minutes",
     "f1": lambda x: f"{x:.1f}",
     "f2": lambda x: f"{x:.2f}",
+    "f3": lambda x: f"{x:.3f}",
+    "e1": lambda x: f"{x:.0e}",  # 7e-08
     "int": lambda x: f"{round(x)}",
     "ratio": lambda x: f"{x:.1f} times",
     "ratio2": lambda x: f"{x:.2f} times",

@@ -154,8 +154,8 @@ def test_config_validation():
         make_solver("newton", CFG)
 
 
-def _no_start_converges(self, z0, v0, z2_hat, v2_hat, u0, problem=None):
-    return u0, np.zeros(u0.shape[1]), np.zeros(u0.shape[1], bool)
+def _no_start_converges(self, z0, v0, z2_hat, v2_hat, guesses):
+    return guesses.copy(), np.full(guesses.shape[:2], np.inf)
 
 
 @pytest.mark.parametrize("solver", ["ipopt", "batched"])
@@ -163,7 +163,7 @@ def test_forced_solver_failure_gives_fallback_and_count(monkeypatch, solver):
     env = gym.make("MergeRamp-v0")
     agent = load_agent("mpc-cv", env=env, solver=solver)
     monkeypatch.setattr(CasadiSolver, "_start", lambda self, instance, guess: None)
-    monkeypatch.setattr(BatchedSolver, "_solve_starts", _no_start_converges)
+    monkeypatch.setattr(BatchedSolver, "_starts", _no_start_converges)
     obs, _ = env.reset(seed=0)
     action, _ = agent.predict(obs, episode_start=np.array([True]))
     assert action[0] == pytest.approx(max(-3.0, -obs[1] / 0.2))
@@ -304,3 +304,37 @@ def test_a_non_finite_or_infeasible_casadi_answer_is_refused():
     assert solver._start(at_rest, np.zeros(CFG.horizon)) is None
     solver._evaluate = lambda params, guess: (np.zeros(CFG.horizon), 0.0, False)  # the solver's own failure flag
     assert solver._start(at_rest, np.zeros(CFG.horizon)) is None
+
+
+@pytest.mark.parametrize(
+    "options", [{}, {"projection": None, "patience": None}, {"patience": 0}, {"max_iter": 3}], ids=str
+)
+def test_compiled_solver_matches_its_numpy_reference(options):
+    instances = random_instances(300, CFG, seed=4)
+    guesses = np.array([default_guesses(CFG) + [np.zeros(CFG.horizon)]] * len(instances))
+    numpy_solver, compiled = BatchedSolver(CFG, compiled=False, **options), BatchedSolver(CFG, **options)
+    ref, out = (s.solve_batch(*_arrays(instances), guesses) for s in (numpy_solver, compiled))
+    np.testing.assert_array_equal(out.fallback, ref.fallback)
+    np.testing.assert_allclose(out.u, ref.u, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(out.objective, ref.objective, rtol=1e-12)
+    # The same iterations, but for a rare stop one step apart where float64 rounding differs.
+    assert abs(compiled.newton_steps - numpy_solver.newton_steps) <= 0.002 * numpy_solver.newton_steps
+    assert (compiled.abandoned_starts, compiled.failed_starts) == (
+        numpy_solver.abandoned_starts,
+        numpy_solver.failed_starts,
+    )
+
+
+def test_compiled_solver_loads_from_the_disk_cache_in_a_fresh_process():
+    import subprocess
+    import sys
+
+    make_solver("batched", CFG).solve(random_instances(1, CFG)[0], default_guesses(CFG))  # compiled or cached now
+    probe = (
+        "from agents import ipm_kernel as K; from agents.solvers import make_solver, default_guesses;"
+        "from agents.mpc_problem import MPCConfig, random_instances; c = MPCConfig.from_env();"
+        "make_solver('batched', c).solve(random_instances(1, c)[0], default_guesses(c));"
+        "s = K.solve_problems.stats; print(sum(s.cache_hits.values()), sum(s.cache_misses.values()))"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["1", "0"]
