@@ -25,9 +25,11 @@ problem has converged long enough before to a lower objective than theirs (``pat
 from __future__ import annotations
 
 import functools
+import threading
 from collections.abc import Sequence
 from typing import NamedTuple
 
+import numba
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
@@ -45,6 +47,10 @@ from agents.mpc_problem import (
 )
 
 _TINY = np.finfo(float).tiny
+PROBLEMS_A_THREAD = 64
+"""The compiled solver splits a batch over numba's threads (``numba.set_num_threads``), at least
+this many problems a thread: below it, waking a thread costs more than it saves."""
+_PARALLEL = threading.Lock()
 
 
 def batched_cholesky_solve(system: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -316,9 +322,13 @@ class BatchedSolver:
         z0, v0, guesses = (np.ascontiguousarray(a) for a in (z0, v0, guesses))
         other = np.ascontiguousarray(conflict_offset(z2_hat, v2_hat, self.cfg))
         u, value, counts = np.empty_like(guesses), np.empty(guesses.shape[:2]), np.zeros(2, np.int64)
-        ipm_kernel.solve_problems(
-            z0, v0, other, guesses, self._kernel_problem, self._kernel_options, self._maps, u, value, counts
-        )
+        args = (z0, v0, other, guesses, self._kernel_problem, self._kernel_options, self._maps, u, value, counts)
+        blocks = min(numba.get_num_threads(), len(z0) // PROBLEMS_A_THREAD)
+        if blocks > 1:
+            with _PARALLEL:  # numba's default thread pool takes one parallel call at a time
+                ipm_kernel.solve_problems_parallel(*args, blocks)
+        else:
+            ipm_kernel.solve_problems(*args)
         self.newton_steps += int(counts[0])
         self.abandoned_starts += int(counts[1])
         return u, value

@@ -26,7 +26,7 @@ import math
 from collections import namedtuple
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from agents.mpc_problem import conflict_offset, stage_cost, stage_cost_derivatives
 from merge_env.dynamics import integrate
@@ -408,3 +408,20 @@ def _plan_cost(V, u, w, other, maps, c):
     for k in range(h):
         value += _cost(V[w + TX, k], V[w + TX, h + k], V[w + TOWN, k], other[k], c, math.log)
     return value
+
+
+@njit(cache=True, parallel=True)
+def solve_problems_parallel(z0, v0, other, guesses, c, o, maps, out_u, out_value, counts, blocks):
+    """:func:`solve_problems` on ``blocks`` contiguous blocks of the problems, one thread each
+    (numba's threads).  Problems do not interact, so every plan is the one the serial kernel
+    gives, whatever the number of blocks or threads."""
+    n = z0.shape[0]
+    per_block = np.zeros((blocks, 2), np.int64)
+    for b in prange(blocks):
+        lo, hi = b * n // blocks, (b + 1) * n // blocks
+        solve_problems(
+            z0[lo:hi], v0[lo:hi], other[lo:hi], guesses[lo:hi], c, o, maps, out_u[lo:hi], out_value[lo:hi], per_block[b]
+        )
+    for b in range(blocks):
+        counts[0] += per_block[b, 0]
+        counts[1] += per_block[b, 1]

@@ -4,16 +4,16 @@
 
 IPOPT and SQP each solve every instance from a cold guess (zeros) and warm-started from IPOPT's
 optimum shifted by one step, as in a receding horizon; each solver is timed on its own, after one
-untimed pass over the instances.  The batched solver, compiled and in numpy (its reference),
-takes N = 1, 100 and 1000 problems at once, from the two cold starts of the agent (hard braking,
-full acceleration); its time per problem is compared with IPOPT's time per start, and the
-largest difference between the two implementations' plans is printed.  The compiled kernel's
-first call in a fresh process is timed with an empty disk cache (compiling) and with the cache
-it wrote (loading).  Also the iterative agent's
-decision time with the constant-velocity predictor at j_max = 3 (4 starts a solve; iterations 2
-and 3 are skipped, as cv's prediction does not depend on the plan), for one env and, amortised per
-episode-step, for 256 envs decided together, and impc-ais-safe's in one env (its AIS model's
-prediction, j_max = 3 iterations).
+untimed pass over the instances.  The batched solver, in numpy (its reference) and compiled on
+one thread and on numba's threads (a thread a core), takes N = 1, 100 and 1000 problems at
+once, from the two cold starts of the agent (hard braking, full acceleration); its time per
+problem is compared with IPOPT's time per start, and the largest difference between the numpy
+and the compiled plans is printed (the threads' plans must equal the one thread's).  The
+compiled kernel's first call in a fresh process is timed with an empty disk cache (compiling)
+and with the cache it wrote (loading).  Also the iterative agent's decision time with the
+constant-velocity predictor at j_max = 3 (4 starts a solve; iterations 2 and 3 are skipped, as
+cv's prediction does not depend on the plan), for one env and, amortised per episode-step, for
+256 envs decided together, and impc-ais-safe's in one env (its AIS model's prediction, j_max = 3 iterations).
 Targets: sqp <= 0.2 ms median a solve; the compiled batched solver <= 10 us a problem at
 N = 1000 and <= 0.1 ms for one problem; a decision <= 0.2 ms median.
 """
@@ -24,6 +24,7 @@ import argparse
 import time
 
 import gymnasium as gym
+import numba
 import numpy as np
 
 import merge_env
@@ -65,21 +66,26 @@ def main() -> None:
             timed(lambda s=solver, i=inst, w=w: s.solve_from(i, w)) for inst, w in zip(instances, warm)
         ]
     per_problem, steps, differences = {}, {}, {}
+    threads = numba.config.NUMBA_NUM_THREADS
+    kinds = {"numpy": (False, 1), "compiled": (True, 1), "threads": (True, threads)}  # compiled, threads
     for n in (1, 100, 1000):
         instances = random_instances(n, cfg, seed=2)
         data = [np.array([getattr(i, f) for i in instances]) for f in ("z0", "v0", "z2_hat", "v2_hat")]
         guesses = np.array([default_guesses(cfg)] * n)
         plans = {}
-        for compiled in (False, True):
+        for kind, (compiled, count) in kinds.items():
+            numba.set_num_threads(count)
             solver = BatchedSolver(cfg, compiled=compiled)
-            plans[compiled] = solver.solve_batch(*data, guesses).u  # untimed: compiles or loads the kernel
+            plans[kind] = solver.solve_batch(*data, guesses).u  # untimed: compiles or loads the kernel
             repeats = 3 if compiled or n > 1 else 30
-            key = f"batched {'compiled' if compiled else 'numpy'} N={n}"
+            key = f"batched {kind} N={n}"
             per_problem[key] = (
                 min(timed(lambda s=solver, d=data, g=guesses: s.solve_batch(*d, g)) for _ in range(repeats)) / n
             )
             steps[key] = solver.newton_steps / ((repeats + 1) * 2 * n)
-        differences[n] = float(np.abs(plans[True] - plans[False]).max())
+        numba.set_num_threads(1)
+        differences[n] = float(np.abs(plans["compiled"] - plans["numpy"]).max())
+        assert np.array_equal(plans["threads"], plans["compiled"]), "the threads changed a plan"
     decisions = {f"mpc-cv {name}": decision_times("mpc-cv", name, j_max=3) for name in ("sqp", "batched")}
     decisions["impc-ais-safe batched"] = decision_times("impc-ais-safe", "batched")
     amortised = batch_decision_time(256)
@@ -109,7 +115,8 @@ def main() -> None:
     )
     print(
         f"compiled kernel, first call in a fresh process: {first_call['compile_s']:.1f} s compiling (empty cache), "
-        f"{first_call['load_s']:.2f} s loading (its cache)"
+        f"{first_call['load_s']:.2f} s loading (its cache); the threaded one "
+        f"{first_call['compile_threaded_s']:.1f} s / {first_call['load_threaded_s']:.2f} s"
     )
     if args.json:
         from train.jobs.files import write_json
@@ -119,9 +126,9 @@ def main() -> None:
             {
                 "median_ms": {name: 1e3 * float(np.median(t)) for name, t in times.items()},
                 "batched_us_per_problem": {
-                    kind: {str(n): 1e6 * per_problem[f"batched {kind} N={n}"] for n in (1, 100, 1000)}
-                    for kind in ("compiled", "numpy")
+                    kind: {str(n): 1e6 * per_problem[f"batched {kind} N={n}"] for n in (1, 100, 1000)} for kind in kinds
                 },
+                "numba_threads": threads,
                 "newton_steps_per_start": {str(n): steps[f"batched compiled N={n}"] for n in (1, 100, 1000)},
                 "compiled_vs_numpy": {
                     str(n): per_problem[f"batched numpy N={n}"] / per_problem[f"batched compiled N={n}"]
@@ -137,30 +144,35 @@ def main() -> None:
 
 
 def kernel_first_call() -> dict[str, float]:
-    """Seconds of the compiled kernel's first call in a fresh process: with an empty disk cache
-    (numba compiles it and writes the cache), then again with that cache (numba loads it)."""
+    """Seconds of the compiled kernels' first calls in a fresh process, the serial one (one
+    problem) and the threaded one (200 problems on two threads): with an empty disk cache (numba
+    compiles them and writes the cache), then again with that cache (numba loads them)."""
     import os
     import subprocess
     import sys
     import tempfile
 
     probe = (
-        "import time; import numpy as np; from agents.solvers import make_solver, default_guesses;"
+        "import time; import numba, numpy as np; from agents.solvers import make_solver, default_guesses;"
         "from agents.mpc_problem import MPCConfig, random_instances; c = MPCConfig.from_env();"
-        "s = make_solver('batched', c); i = random_instances(1, c)[0]; t = time.perf_counter();"
-        "s.solve(i, default_guesses(c)); print(time.perf_counter() - t)"
+        "s = make_solver('batched', c); i = random_instances(200, c); t = time.perf_counter();"
+        "s.solve(i[0], default_guesses(c)); t1 = time.perf_counter(); numba.set_num_threads(2);"
+        "d = [np.array([getattr(p, f) for p in i]) for f in ('z0', 'v0', 'z2_hat', 'v2_hat')];"
+        "s.solve_batch(*d, np.array([default_guesses(c)] * 200)); print(t1 - t, time.perf_counter() - t1)"
     )
     with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-        compile_s, load_s = (
-            float(
-                subprocess.run(
-                    [sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True
-                ).stdout
-            )
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache, "NUMBA_NUM_THREADS": "2"}
+        run = [sys.executable, "-c", probe]
+        (compile_s, compile_threads_s), (load_s, load_threads_s) = (
+            map(float, subprocess.run(run, env=env, capture_output=True, text=True, check=True).stdout.split())
             for _ in range(2)
         )
-    return {"compile_s": compile_s, "load_s": load_s}
+    return {
+        "compile_s": compile_s,
+        "load_s": load_s,
+        "compile_threaded_s": compile_threads_s,
+        "load_threaded_s": load_threads_s,
+    }
 
 
 def batch_decision_time(n: int, steps: int = 30) -> float:

@@ -897,8 +897,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--threads",
         type=int_in(1, MAX_WORKERS),
         default=DEFAULT_THREADS,
-        help=f"torch's threads in this process (default: {DEFAULT_THREADS}: the models are small, and more "
-        "threads slow them on a busy machine; see docs/performance.md)",
+        help=f"torch's and the compiled MPC solver's threads in this process (default: {DEFAULT_THREADS}: the "
+        "models are small, and more threads slow them on a busy machine; see docs/performance.md)",
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for add in (

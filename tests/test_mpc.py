@@ -14,6 +14,7 @@ from agents.mpc_problem import (
     MPCInstance,
     bound_violation,
     braking_plan,
+    conflict_offset,
     objective,
     random_instances,
     stage_cost,
@@ -338,3 +339,22 @@ def test_compiled_solver_loads_from_the_disk_cache_in_a_fresh_process():
     )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["1", "0"]
+
+
+def test_compiled_solver_gives_the_same_plans_on_any_number_of_threads():
+    from agents import ipm_kernel
+
+    instances = random_instances(150, CFG, seed=8)
+    solver = BatchedSolver(CFG)
+    z0, v0, z2_hat, v2_hat = _arrays(instances)
+    guesses = np.array([default_guesses(CFG)] * len(instances))
+    other = conflict_offset(z2_hat, v2_hat, CFG)
+    outputs = []
+    for blocks in (None, 1, 3, 7):  # None: the serial kernel
+        out = np.empty_like(guesses), np.empty(guesses.shape[:2]), np.zeros(2, np.int64)
+        args = (z0, v0, other, guesses, solver._kernel_problem, solver._kernel_options, solver._maps, *out)
+        ipm_kernel.solve_problems(*args) if blocks is None else ipm_kernel.solve_problems_parallel(*args, blocks)
+        outputs.append(out)
+    for out in outputs[1:]:
+        for mine, serial in zip(out, outputs[0]):
+            np.testing.assert_array_equal(mine, serial)

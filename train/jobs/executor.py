@@ -2,7 +2,7 @@
 this process, in a pool of spawned single-threaded workers, or as Ray tasks, and their results
 come back as each finishes, so the caller can save it at once and a rerun can skip it.
 
-Workers start with :data:`WORKER_ENVIRONMENT`: one BLAS and OpenMP thread each (several threads
+Workers start with :data:`WORKER_ENVIRONMENT`: one BLAS, OpenMP and numba thread each (several threads
 per worker oversubscribe the cores and make answers depend on the thread count), and the allocator
 settings of :mod:`train.jobs.allocator`.  They ignore Ctrl-C, which the parent handles: an
 interrupt (Ctrl-C or SIGTERM, see :func:`stop_on_signals`) terminates the pool at once, so every
@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from train.jobs import allocator
 
-ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+ONE_THREAD = dict.fromkeys(("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"), "1")
 WORKER_ENVIRONMENT = {**ONE_THREAD, **allocator.ENVIRONMENT}
 BACKENDS = ("process", "ray")
 _PR_SET_PDEATHSIG = 1  # prctl's option number (linux/prctl.h)
