@@ -104,6 +104,8 @@ PRESETS = {
     "paper": AISConfig(),
     # chosen on validation RMSE (docs/ais.md)
     "default": AISConfig(encoder=(64, 64), state_dim=32, decoder=(64, 64)),
+    # twice the default's widths, for data of several driver families (docs/ais.md)
+    "large": AISConfig(encoder=(128, 128), state_dim=64, decoder=(128, 128)),
     # the paper's NGSIM network (docs/specification.md, section 7): Linear(9,8)-ReLU-Linear(8,16)-ReLU-
     # GRU(16->24); Linear(24+3,32)-ReLU-Linear(32,64)-ReLU-Linear(64,2); 10 Hz, H = 1.
     "ngsim": AISConfig(

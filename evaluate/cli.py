@@ -443,8 +443,9 @@ def _add_ais(sub) -> None:
     tr.add_argument(
         "--preset",
         default="default",
-        choices=["paper", "default"],
-        help="model sizes: the paper's, or the larger default the shipped agents use (default: default)",
+        choices=["paper", "default", "large"],
+        help="model sizes: the paper's, the larger default the shipped agents use, or twice the default's "
+        "widths (default: default)",
     )
     tr.add_argument("--out", required=True, help="checkpoint path (.pt)")
     tr.add_argument(

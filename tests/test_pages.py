@@ -10,9 +10,10 @@ def test_every_quoted_figure_and_table_matches_its_results_file():
 
 
 def test_a_figure_that_disagrees_with_its_file_is_found_and_rewritten():
-    page = "took <!-- fig benchmark_paper/summary_ais_timed_run.json seconds min_s -->5 min 14 s<!-- /fig --> here"
+    page = "took <!-- fig benchmark_paper/summary_ais_timed_run.json seconds min_s -->99 min 0 s<!-- /fig --> here"
     fixed = pages.rendered(page)
-    assert fixed != page and "-->4 min 47 s<!--" in fixed
+    expected = pages.figure("benchmark_paper/summary_ais_timed_run.json", "seconds", "min_s")
+    assert expected != "99 min 0 s" and fixed == page.replace("99 min 0 s", expected)
     assert pages.rendered(fixed) == fixed
 
 
