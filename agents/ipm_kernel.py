@@ -60,9 +60,8 @@ Options = namedtuple(
 
 # error_model="numpy": a division by zero gives inf or NaN as in the numpy reference, unchecked.
 _JIT = dict(cache=True, error_model="numpy")
-_INLINE = dict(
-    _JIT, inline="always"
-)  # inlined into the kernel when compiled: a fifth faster, compiles in 17 s instead of 11
+# Helpers are inlined into the kernel when it is compiled: a fifth faster, at 17 s of compiling instead of 11.
+_INLINE = dict(_JIT, inline="always")
 
 _cost = njit(**_INLINE)(stage_cost)
 _cost_derivatives = njit(**_INLINE)(stage_cost_derivatives)
