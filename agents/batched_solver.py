@@ -1,4 +1,4 @@
-"""A vectorised primal-dual interior-point solver for many MPC problems at once (numpy, float64).
+"""A primal-dual interior-point solver for many MPC problems at once (float64): numpy, and compiled.
 
 Every problem is the MPC of :mod:`agents.mpc_problem`; its only constraints are linear (the
 action bounds and, through the double integrator, the speed bounds), and the CAV's speeds and
@@ -20,6 +20,9 @@ Where the exact Hessian is not positive definite (the conflict term is concave c
 conflict point), that problem's step uses the Hessian with the concave curvature dropped, which
 is.  Starts leave the batch as they converge, or are abandoned once another start of their
 problem has converged long enough before to a lower objective than theirs (``patience``).
+
+This module's numpy implementation is the reference; :mod:`agents.ipm_kernel` runs the same
+method compiled, a problem at a time, and is what :class:`BatchedSolver` uses by default.
 """
 
 from __future__ import annotations

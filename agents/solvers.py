@@ -4,8 +4,8 @@
   the HDV prediction as parameters: the reference.
 - ``sqp``: CasADi ``sqpmethod`` with qpOASES on the same problem, falling back to IPOPT for a
   start where it reports failure.
-- ``batched``: :class:`agents.batched_solver.BatchedSolver`, a numpy primal-dual interior-point
-  method over many problems at once.
+- ``batched``: :class:`agents.batched_solver.BatchedSolver`, a primal-dual interior-point
+  method over many problems at once, compiled with numba (its numpy implementation the reference).
 
 All have ``solve(instance, guesses) -> Solution`` for one problem and ``solve_batch(z0, v0, z2_hat,
 v2_hat, guesses) -> BatchSolution`` for many.  Every solver tries each initial guess (multi-start:
