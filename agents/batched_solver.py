@@ -204,11 +204,16 @@ class BatchedSolver:
             as a fraction of its distance now (see :meth:`_line_search`); ``None``: no projected
             steps.  It saves most of the Newton steps of starts that cross the box (hard braking
             ending near full acceleration), one action at a time otherwise.
-
         patience: a start still running this many Newton steps after another start of its
             problem converged, and whose objective is still above that start's, is abandoned;
             ``None``: never.  The last few starts of a batch cost a whole step of numpy calls
             each, so abandoning hopeless ones shortens the loop (docs/performance.md).
+        compiled: run the method compiled (:mod:`agents.ipm_kernel`, a problem at a time: 70
+            times faster for one problem, 2.6 times at N = 1000, docs/performance.md); a batch
+            of ``2 * PROBLEMS_A_THREAD`` problems or more is split over numba's threads.
+            ``False``: the numpy implementation here, the reference the compiled one is tested
+            against.  Their plans agree to 1e-8 but where one stops a Newton step earlier on a
+            flat optimum (up to 7e-8, the same objective to 1e-12).
 
     Attributes:
         failed_starts: starts that did not converge, over the solver's life (abandoned ones apart).
