@@ -49,6 +49,11 @@ class PosteriorConfig:
             (the default) turns the test off. It is off because it also fires on IRL drivers:
             on the 8 of the online-estimation test (tests/test_irl.py), whose CAV holds its
             speed past the conflict point, it flags 6.
+        compiled: temper, resample and move with the numba kernels of
+            :mod:`agents.posterior_kernel`; the numpy methods (``False``) are their reference.
+            Both draw the same random numbers; their particles agree up to floating-point
+            rounding, which the sampler's accept and resample decisions can amplify over an
+            episode (the same posterior, another sample of it).
     """
 
     particles: int = 256
@@ -59,6 +64,7 @@ class PosteriorConfig:
     block: int = 128
     mismatch_accel: float = 0.05
     mismatch_steps: int = 0
+    compiled: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.particles, int) and self.particles >= 2):
@@ -94,6 +100,13 @@ class DriverPosterior:
     ):
         self.model, self.prior, self.n = model, prior, n
         self.config = config or PosteriorConfig()
+        self.compiled = self.config.compiled
+        if self.compiled:
+            from agents import posterior_kernel  # numba compiles or loads it on first use
+            from merge_env.compiled import driver_params
+
+            self._kernel = posterior_kernel
+            self._params = np.array(driver_params(model), float)
         k = self.config.particles
         self.lows, self.highs = np.array(prior.lows, float), np.array(prior.highs, float)
         self.x = np.zeros((n, k, 3))
@@ -187,10 +200,15 @@ class DriverPosterior:
             return terms[..., 0]
         newest = np.arange(terms.shape[2])[None, :] == (counts - 1)[:, None]
         scale = np.where(newest, self._beta[idx][:, None], 1.0)
-        return (terms * scale[:, None, :]).sum(axis=2)
+        # Summed in order (a cumulative sum): the padding of shorter histories adds exact zeros,
+        # so an episode's sum does not depend on the others, and the kernel sums alike.
+        return np.cumsum(terms * scale[:, None, :], axis=2)[..., -1]
 
     def _temper(self, idx: np.ndarray) -> None:
         """Bring the newest observation of the episodes ``idx`` in, its exponent from 0 to 1."""
+        if self.compiled:
+            self._temper_compiled(idx)
+            return
         cfg = self.config
         k, target = cfg.particles, cfg.ess_fraction * cfg.particles
         self._beta[idx] = 0.0
@@ -215,6 +233,25 @@ class DriverPosterior:
             todo = todo[self._beta[rows] < 1.0]
             self.levels += 1
         self._beta[idx] = 1.0
+
+    def _temper_compiled(self, idx: np.ndarray) -> None:
+        cfg = self.config
+        levels = 0
+        for i in idx:
+            levels = max(
+                levels,
+                self._kernel.temper(
+                    self._params, self.x[i], self._episode_history(i), self._count[i], self.lows, self.highs,
+                    self.prior.w3, cfg.action_noise, cfg.ess_fraction * cfg.particles, cfg.max_levels, cfg.moves,
+                    self._rngs[i],
+                ),
+            )  # fmt: skip
+        self._beta[idx] = 1.0
+        self.levels += levels
+
+    def _episode_history(self, i: int) -> np.ndarray:
+        """Episode ``i``'s observations (5, count), contiguous (one signature for the kernels)."""
+        return np.ascontiguousarray(self._history[:, i, : self._count[i]])
 
     def _onto_surface(self, idx: np.ndarray, oversample: int = 8) -> None:
         """The posterior after each episode's first interior action, drawn directly.
@@ -260,6 +297,10 @@ class DriverPosterior:
         candidates (m, M, 3; default its own particles) by their log-weights ``logw`` (m, M)."""
         k = self.config.particles
         pool = self.x[idx] if pool is None else pool
+        if self.compiled:
+            for row, i in enumerate(idx):
+                self._kernel.resample(self.x[i], logw[row], np.ascontiguousarray(pool[row]), self._rngs[i])
+            return
         w = np.exp(logw - logw.max(axis=1, keepdims=True))
         cdf = np.cumsum(w / w.sum(axis=1, keepdims=True), axis=1)
         for row, i in enumerate(idx):
@@ -275,6 +316,14 @@ class DriverPosterior:
         straight and the particles' covariance shapes the proposals well.  The Hastings ratio of
         a walk in ``lam`` carries the Jacobian of the map back to ``x``.
         """
+        if self.compiled:
+            cfg = self.config
+            for i in idx:
+                self._kernel.metropolis(
+                    self._params, self.x[i], self._episode_history(i), self._count[i], self._beta[i], self.lows,
+                    self.highs, self.prior.w3, cfg.action_noise, cfg.moves, self._rngs[i],
+                )  # fmt: skip
+            return
         x = self.x[idx]
         current = self._log_likelihoods(idx, x)
         scales = {space: np.full(len(idx), 2.38 / np.sqrt(3.0)) for space in ("x", "lam")}
@@ -292,9 +341,10 @@ class DriverPosterior:
         # A floor on the spread, so that a cloud collapsed onto one point can still move (where
         # the posterior is that narrow, the moves are rejected).
         floor = (1e-6 * (self.highs - self.lows) if space == "x" else 1e-6 * np.abs(y).mean(1)) ** 2 + 1e-300
-        chol = np.linalg.cholesky(cov + np.broadcast_to(floor, (len(idx), 3))[:, :, None] * np.eye(3))
+        chol = _cholesky3(cov + np.broadcast_to(floor, (len(idx), 3))[:, :, None] * np.eye(3))
         noise = np.stack([self._rngs[i].standard_normal((k, 3)) for i in idx])
-        y_new = y + scale[:, None, None] * np.einsum("mij,mkj->mki", chol, noise)
+        step = (chol[:, None, :, :] * noise[:, :, None, :]).sum(axis=3)  # chol @ noise, summed in order
+        y_new = y + scale[:, None, None] * step
         x_new = y_new if space == "x" else _from_lam(y_new)
         inside = np.all((x_new >= self.lows) & (x_new <= self.highs), axis=2)  # NaN (w <= 0) is outside
         x_new = np.where(inside[..., None], x_new, x)
@@ -307,6 +357,19 @@ class DriverPosterior:
         rate = accept.mean(axis=1)
         scale *= np.where(rate > 0.35, 1.3, np.where(rate < 0.15, 0.6, 1.0))
         return np.where(accept[..., None], x_new, x), np.where(accept, proposed, current)
+
+
+def _cholesky3(a: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factors of 3 x 3 positive-definite matrices (..., 3, 3), by the textbook
+    recurrence (LAPACK's order of operations is its own; the kernel's is this one)."""
+    lo = np.zeros_like(a)
+    for i in range(3):
+        for j in range(i + 1):
+            s = a[..., i, j].copy()
+            for q in range(j):
+                s -= lo[..., i, q] * lo[..., j, q]
+            lo[..., i, j] = np.sqrt(s) if i == j else s / lo[..., j, j]
+    return lo
 
 
 def _to_lam(x: np.ndarray) -> np.ndarray:

@@ -28,8 +28,13 @@ from collections import namedtuple
 import numpy as np
 from numba import njit, prange
 
+import agents.mpc_problem
+import merge_env.dynamics
 from agents.mpc_problem import conflict_offset, stage_cost, stage_cost_derivatives
+from merge_env import compiled
 from merge_env.dynamics import integrate
+
+compiled.drop_stale_cache(__file__, compiled.sources_of(agents.mpc_problem, merge_env.dynamics))
 
 _TINY = float(np.finfo(float).tiny)
 

@@ -9,8 +9,12 @@ with numpy arrays.  Both call the same functions in :mod:`merge_env.dynamics`,
 evaluating ``fn`` only where ``cond`` holds: the numpy back-end passes it the subset of the
 arguments, which pays for rare cases (three real roots, a vehicle crossing a point this step).
 
-``on_pair(fn, a, b)`` is ``(fn(a), fn(b))``; the numpy back-end makes it one call on the stacked
-pair, which halves the number of array operations.
+``on_pair(fn, m, a, b, *args)`` is ``(fn(m, a, *args), fn(m, b, *args))``; the numpy back-end
+makes it one call on the stacked pair, which halves the number of array operations.
+
+Functions written for any back-end are marked :func:`compilable`: a compiled kernel can then call
+them with the numba back-end of :mod:`merge_env.compiled`, so that the kernel and the environments
+share one implementation of each equation.
 
 Transcendental functions of the scalar back-end are numpy's own ufuncs applied to Python
 floats, so that a single env and a vector env produce bit-identical trajectories (``math.acos``
@@ -23,6 +27,16 @@ import math
 from types import SimpleNamespace
 
 import numpy as np
+
+COMPILABLE: list = []
+"""The functions marked :func:`compilable`, in the order their modules were imported."""
+
+
+def compilable(fn):
+    """Mark ``fn`` (a function of plain arithmetic and ``xp``, calling only compilable functions)
+    as one numba may compile; returns ``fn`` itself, so that Python calls cost nothing more."""
+    COMPILABLE.append(fn)
+    return fn
 
 
 def _where(cond, a, b):
@@ -45,12 +59,12 @@ def _clip_array(x, lo, hi):
     return np.minimum(np.maximum(x, lo), hi)  # np.clip's Python wrapper costs more than this
 
 
-def _on_pair(fn, a, b):
-    return fn(a), fn(b)
+def _on_pair(fn, m, a, b, *args):
+    return fn(m, a, *args), fn(m, b, *args)
 
 
-def _on_pair_array(fn, a, b):
-    out = fn(np.stack([a, b]))
+def _on_pair_array(fn, m, a, b, *args):
+    out = fn(m, np.stack([a, b]), *args)
     return out[0], out[1]
 
 

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from merge_env.backend import NUMPY
+from merge_env.backend import NUMPY, compilable
 
 
+@compilable
 def extreme_real_roots(a3, a2, a1, a0, xp=NUMPY):
     """Smallest and largest real root of ``a3 u^3 + a2 u^2 + a1 u + a0`` with ``a3 > 0``.
 
@@ -31,6 +32,7 @@ def extreme_real_roots(a3, a2, a1, a0, xp=NUMPY):
     return xp.update_where(disc <= 0.0, (single, single), _three_real_roots, p3, half_q, shift, xp)
 
 
+@compilable
 def _three_real_roots(p3, half_q, shift, xp):
     """Smallest and largest of three real roots (``p3 = p / 3 <= 0``).
 

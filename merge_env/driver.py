@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from merge_env.backend import NUMPY
+from merge_env.backend import NUMPY, compilable
 from merge_env.cubic import extreme_real_roots
 from merge_env.dynamics import feasible_interval
 
@@ -139,6 +139,102 @@ class DriverDistribution:
         return self.from_unit_draws(rng.uniform(self.lows, self.highs))
 
 
+# The driver's equations, as functions of the model ``m`` (anything with DriverModel's attributes)
+# rather than methods: DriverModel takes them as its methods, and a compiled kernel takes the same
+# functions with a tuple of those attributes (agents/posterior_kernel.py), so that each equation
+# has one implementation.
+
+
+@compilable
+def features(m, u, z, v, z_other, v_other, v_ref, xp=NUMPY):
+    """``(phi1, phi2, phi3)`` of acceleration ``u`` (m/s^2) in the given state."""
+    dt = m.dt
+    gap_other = z_other + dt * v_other - m.z_c
+    gap_own = z + dt * v + 0.5 * dt * dt * u - m.z_c
+    phi1 = u * u
+    dv = v + dt * u - v_ref
+    phi2 = dv * dv
+    phi3 = -xp.log(gap_other * gap_other + gap_own * gap_own + m.eps)
+    return phi1, phi2, phi3
+
+
+@compilable
+def cost(m, u, z, v, z_other, v_other, w1, w2, w3, v_ref, xp=NUMPY):
+    """``w1 phi1 + w2 phi2 + w3 phi3`` of acceleration ``u``."""
+    phi1, phi2, phi3 = features(m, u, z, v, z_other, v_other, v_ref, xp)
+    return w1 * phi1 + w2 * phi2 + w3 * phi3
+
+
+@compilable
+def cost_derivatives(m, u, z, v, z_other, v_other, w1, w2, w3, v_ref):
+    """``dJ/du`` and ``d^2J/du^2`` of the cost at acceleration ``u`` (numpy arrays)."""
+    dt = m.dt
+    c = 0.5 * dt * dt
+    gap_other = z_other + dt * v_other - m.z_c
+    a = gap_other * gap_other + m.eps
+    g = z + dt * v + c * u - m.z_c
+    r = a + g * g
+    first = 2.0 * w1 * u + 2.0 * w2 * dt * (v + dt * u - v_ref) - 2.0 * w3 * c * g / r
+    second = 2.0 * w1 + 2.0 * w2 * dt * dt - 2.0 * w3 * c * c * (a - g * g) / (r * r)
+    return first, second
+
+
+@compilable
+def feasible_interval_of(m, v, xp=NUMPY):
+    """``(lo, hi)``: the accelerations within bounds that keep the speed within bounds."""
+    return feasible_interval(v, m.u_min, m.u_max, m.v_min, m.v_max, m.dt, xp)
+
+
+@compilable
+def local_minima(m, z, v, z_other, v_other, w1, w2, w3, v_ref, xp=NUMPY):
+    """The cost's two candidate minimisers ``(u_small, u_large)`` within the feasible interval.
+
+    They are the smallest and largest real roots of the cubic ``dJ/du = 0`` (times the log's
+    argument), clipped to the interval; they coincide where the cost has one minimum.
+    """
+    dt = m.dt
+    c = 0.5 * dt * dt
+    gap_other = z_other + dt * v_other - m.z_c
+    a = gap_other * gap_other + m.eps
+    b = z + dt * v - m.z_c
+    # dJ/du = 2 (alpha u + beta) - 2 w3 c (b + c u) / (a + (b + c u)^2); times the denominator
+    # this is a cubic with leading coefficient alpha c^2 > 0.
+    alpha = w1 + w2 * (dt * dt)
+    beta = w2 * dt * (v - v_ref)
+    ab = a + b * b
+    w3c = w3 * c
+    r_small, r_large = extreme_real_roots(
+        alpha * (c * c),
+        (2.0 * alpha * b + beta * c) * c,
+        alpha * ab + (2.0 * c) * beta * b - w3c * c,
+        beta * ab - w3c * b,
+        xp,
+    )
+    # dJ/du has the sign of the cubic, so the cost's local minima are its smallest and largest
+    # real roots; clipped to the feasible interval, they also cover both ends of it.
+    lo, hi = feasible_interval_of(m, v, xp)
+    return xp.clip(r_small, lo, hi), xp.clip(r_large, lo, hi)
+
+
+@compilable
+def action(m, z, v, z_other, v_other, w1, w2, w3, v_ref, xp=NUMPY):
+    """The exact minimiser of the driver's cost over the feasible interval.
+
+    Arguments are floats (with ``xp=SCALAR``) or broadcastable float64 arrays (``xp=NUMPY``).
+    """
+    u_small, u_large = local_minima(m, z, v, z_other, v_other, w1, w2, w3, v_ref, xp)
+    # Where the two coincide (one minimum, or both clipped to one bound) nothing is compared.
+    args = (m, u_small, u_large, z, v, z_other, v_other, w1, w2, w3, v_ref, xp)
+    return xp.update_where(u_small != u_large, (u_small,), _cheaper, *args)[0]
+
+
+@compilable
+def _cheaper(m, u_small, u_large, z, v, z_other, v_other, w1, w2, w3, v_ref, xp):
+    """``(u,)``: whichever of the two candidates costs less (the smaller on a tie)."""
+    j_small, j_large = xp.on_pair(cost, m, u_small, u_large, z, v, z_other, v_other, w1, w2, w3, v_ref, xp)
+    return (xp.where(j_large < j_small, u_large, u_small),)
+
+
 @dataclass(frozen=True)
 class DriverModel:
     """The feature model and its exact minimiser for one kind of vehicle.
@@ -187,74 +283,9 @@ class DriverModel:
             v_max=config.cav_speed[1],
         )
 
-    def features(self, u, z, v, z_other, v_other, v_ref, xp=NUMPY):
-        """``(phi1, phi2, phi3)`` of acceleration ``u`` (m/s^2) in the given state."""
-        dt = self.dt
-        gap_other = z_other + dt * v_other - self.z_c
-        gap_own = z + dt * v + 0.5 * dt * dt * u - self.z_c
-        phi1 = u * u
-        dv = v + dt * u - v_ref
-        phi2 = dv * dv
-        phi3 = -xp.log(gap_other * gap_other + gap_own * gap_own + self.eps)
-        return phi1, phi2, phi3
-
-    def cost(self, u, z, v, z_other, v_other, w1, w2, w3, v_ref, xp=NUMPY):
-        """``w1 phi1 + w2 phi2 + w3 phi3`` of acceleration ``u``."""
-        phi1, phi2, phi3 = self.features(u, z, v, z_other, v_other, v_ref, xp)
-        return w1 * phi1 + w2 * phi2 + w3 * phi3
-
-    def cost_derivatives(self, u, z, v, z_other, v_other, w1, w2, w3, v_ref):
-        """``dJ/du`` and ``d^2J/du^2`` of the cost at acceleration ``u`` (numpy arrays)."""
-        dt = self.dt
-        c = 0.5 * dt * dt
-        gap_other = z_other + dt * v_other - self.z_c
-        a = gap_other * gap_other + self.eps
-        g = z + dt * v + c * u - self.z_c
-        r = a + g * g
-        first = 2.0 * w1 * u + 2.0 * w2 * dt * (v + dt * u - v_ref) - 2.0 * w3 * c * g / r
-        second = 2.0 * w1 + 2.0 * w2 * dt * dt - 2.0 * w3 * c * c * (a - g * g) / (r * r)
-        return first, second
-
-    def feasible_interval(self, v, xp=NUMPY):
-        """``(lo, hi)``: the accelerations within bounds that keep the speed within bounds."""
-        return feasible_interval(v, self.u_min, self.u_max, self.v_min, self.v_max, self.dt, xp)
-
-    def local_minima(self, z, v, z_other, v_other, w1, w2, w3, v_ref, xp=NUMPY):
-        """The cost's two candidate minimisers ``(u_small, u_large)`` within the feasible interval.
-
-        They are the smallest and largest real roots of the cubic ``dJ/du = 0`` (times the log's
-        argument), clipped to the interval; they coincide where the cost has one minimum.
-        """
-        dt = self.dt
-        c = 0.5 * dt * dt
-        gap_other = z_other + dt * v_other - self.z_c
-        a = gap_other * gap_other + self.eps
-        b = z + dt * v - self.z_c
-        # dJ/du = 2 (alpha u + beta) - 2 w3 c (b + c u) / (a + (b + c u)^2); times the denominator
-        # this is a cubic with leading coefficient alpha c^2 > 0.
-        alpha = w1 + w2 * (dt * dt)
-        beta = w2 * dt * (v - v_ref)
-        ab = a + b * b
-        w3c = w3 * c
-        r_small, r_large = extreme_real_roots(
-            alpha * (c * c),
-            (2.0 * alpha * b + beta * c) * c,
-            alpha * ab + (2.0 * c) * beta * b - w3c * c,
-            beta * ab - w3c * b,
-            xp,
-        )
-        # dJ/du has the sign of the cubic, so the cost's local minima are its smallest and largest
-        # real roots; clipped to the feasible interval, they also cover both ends of it.
-        lo, hi = self.feasible_interval(v, xp)
-        return xp.clip(r_small, lo, hi), xp.clip(r_large, lo, hi)
-
-    def action(self, z, v, z_other, v_other, w1, w2, w3, v_ref, xp=NUMPY):
-        """The exact minimiser of the driver's cost over the feasible interval.
-
-        Arguments are floats (with ``xp=SCALAR``) or broadcastable float64 arrays (``xp=NUMPY``).
-        """
-        u_small, u_large = self.local_minima(z, v, z_other, v_other, w1, w2, w3, v_ref, xp)
-        j_small, j_large = xp.on_pair(
-            lambda u: self.cost(u, z, v, z_other, v_other, w1, w2, w3, v_ref, xp), u_small, u_large
-        )
-        return xp.where(j_large < j_small, u_large, u_small)
+    features = features
+    cost = cost
+    cost_derivatives = cost_derivatives
+    feasible_interval = feasible_interval_of
+    local_minima = local_minima
+    action = action

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from merge_env.backend import NUMPY
+from merge_env.backend import NUMPY, compilable
 
 
 def integrate(z, v, u, dt):
@@ -10,6 +10,7 @@ def integrate(z, v, u, dt):
     return z + dt * v + 0.5 * dt * dt * u, v + dt * u
 
 
+@compilable
 def feasible_interval(v, u_min, u_max, v_min, v_max, dt, xp=NUMPY):
     """``(lo, hi)``: accelerations in ``[u_min, u_max]`` that keep ``v + dt u`` in ``[v_min, v_max]``.
 
