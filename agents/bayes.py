@@ -235,19 +235,18 @@ class DriverPosterior:
         self._beta[idx] = 1.0
 
     def _temper_compiled(self, idx: np.ndarray) -> None:
+        """:meth:`_temper` by the kernel, one episode a call (each draws from its own generator)."""
         cfg = self.config
-        levels = 0
-        for i in idx:
-            levels = max(
-                levels,
-                self._kernel.temper(
-                    self._params, self.x[i], self._episode_history(i), self._count[i], self.lows, self.highs,
-                    self.prior.w3, cfg.action_noise, cfg.ess_fraction * cfg.particles, cfg.max_levels, cfg.moves,
-                    self._rngs[i],
-                ),
-            )  # fmt: skip
+        target = cfg.ess_fraction * cfg.particles
+        fixed = (self.lows, self.highs, self.prior.w3, cfg.action_noise, target, cfg.max_levels, cfg.moves)
+        levels = [
+            self._kernel.temper(
+                self._params, self.x[i], self._episode_history(i), self._count[i], *fixed, self._rngs[i]
+            )
+            for i in idx
+        ]
         self._beta[idx] = 1.0
-        self.levels += levels
+        self.levels += max(levels, default=0)  # as the numpy method counts: the block's longest
 
     def _episode_history(self, i: int) -> np.ndarray:
         """Episode ``i``'s observations (5, count), contiguous (one signature for the kernels)."""
@@ -317,12 +316,12 @@ class DriverPosterior:
         a walk in ``lam`` carries the Jacobian of the map back to ``x``.
         """
         if self.compiled:
-            cfg = self.config
+            fixed = (self.lows, self.highs, self.prior.w3, self.config.action_noise, self.config.moves)
             for i in idx:
+                history = self._episode_history(i)
                 self._kernel.metropolis(
-                    self._params, self.x[i], self._episode_history(i), self._count[i], self._beta[i], self.lows,
-                    self.highs, self.prior.w3, cfg.action_noise, cfg.moves, self._rngs[i],
-                )  # fmt: skip
+                    self._params, self.x[i], history, self._count[i], self._beta[i], *fixed, self._rngs[i]
+                )
             return
         x = self.x[idx]
         current = self._log_likelihoods(idx, x)
