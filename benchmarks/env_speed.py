@@ -5,7 +5,8 @@
 Each env is timed with random actions (resetting when an episode ends), through
 ``gymnasium.make`` with its default wrappers.  Timings interleave the envs over ``--repeats``
 rounds and keep each one's best round, so that load on a shared machine hits all alike.
-Targets: single env >= 0.4x Pendulum-v1; vector env (aggregate) >= 25x Pendulum-v1; with the sumo
+Targets: single env >= 1.0x Pendulum-v1; vector env (aggregate, compiled) >= 100x Pendulum-v1, beside
+the vector env stepped in numpy (``compiled=False``, its reference); with the sumo
 extra, MergeRampSumo-v0 (libsumo in this process) >= 0.2x MergeRamp-v0, and its vector env of
 ``--sumo-pairs`` pairs >= 5x its single env.  The SUMO vector env resets all pairs together, so
 it counts only the steps of pairs whose episode is still running.  The other human-driver
@@ -26,7 +27,7 @@ import merge_env
 
 gym.register_envs(merge_env)
 
-SINGLE_TARGET, VECTOR_TARGET, SUMO_TARGET, SUMO_VECTOR_TARGET = 0.4, 25.0, 0.2, 5.0
+SINGLE_TARGET, VECTOR_TARGET, SUMO_TARGET, SUMO_VECTOR_TARGET = 1.0, 100.0, 0.2, 5.0
 FAMILY_TARGET = 1.0 / 1.2  # of the IRL driver's steps per second
 FAMILIES = ("idm", "replay", "replay-reactive")
 
@@ -100,6 +101,9 @@ def main() -> None:
         "Pendulum-v1": lambda: single_env_rate("Pendulum-v1", args.steps),
         "MergeRamp-v0": lambda: single_env_rate("MergeRamp-v0", args.steps),
         f"MergeRamp-v0 vector N={args.num_envs}": lambda: vector_env_rate(args.num_envs, vector_steps),
+        f"MergeRamp-v0 vector N={args.num_envs} numpy": lambda: vector_env_rate(
+            args.num_envs, vector_steps, compiled=False
+        ),
     }
     for family in () if args.no_families else FAMILIES:
         jobs[f"MergeRamp-v0 {family}"] = lambda f=family: single_env_rate("MergeRamp-v0", args.steps, driver=f)
@@ -130,6 +134,8 @@ def main() -> None:
     vector = best[f"MergeRamp-v0 vector N={args.num_envs}"] / ref
     print(f"single env {single:.2f}x (target >= {SINGLE_TARGET}x): {'met' if single >= SINGLE_TARGET else 'NOT met'}")
     print(f"vector env {vector:.1f}x (target >= {VECTOR_TARGET}x): {'met' if vector >= VECTOR_TARGET else 'NOT met'}")
+    numpy_rate = best[f"MergeRamp-v0 vector N={args.num_envs} numpy"]
+    print(f"vector env compiled {best[f'MergeRamp-v0 vector N={args.num_envs}'] / numpy_rate:.2f}x its numpy reference")
     ratios = {}
     for family in () if args.no_families else FAMILIES:
         for kind, irl in (

@@ -76,7 +76,8 @@ def _update_where_array(cond, old, fn, *args):
     mask = np.asarray(cond)
     if not mask.any():
         return old
-    new = fn(*(np.broadcast_to(a, mask.shape)[mask] if np.ndim(a) else a for a in args))
+    # Arrays are taken where ``cond`` holds; scalars and parameter tuples pass as they are.
+    new = fn(*(np.broadcast_to(a, mask.shape)[mask] if isinstance(a, np.ndarray) and a.ndim else a for a in args))
     out = tuple(np.array(np.broadcast_to(o, mask.shape), dtype=np.float64) for o in old)
     for o, n in zip(out, new):
         o[mask] = n

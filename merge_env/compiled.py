@@ -24,7 +24,10 @@ from numba.extending import register_jitable
 
 import merge_env.cubic
 import merge_env.driver
-import merge_env.dynamics  # each of these imports marks its compilable functions
+import merge_env.dynamics
+import merge_env.metrics
+import merge_env.responsibility
+import merge_env.scenario  # each of these imports marks its compilable functions
 from merge_env.backend import COMPILABLE
 
 for _fn in COMPILABLE:
@@ -79,12 +82,54 @@ def _maximum(a, b):
     return max(a, b)
 
 
+def _floor(x):
+    return math.floor(x) * 1.0  # a float, as numpy's
+
+
+def _isnan(x):
+    return math.isnan(x)
+
+
+def _abs(x):
+    return abs(x)
+
+
 Backend = namedtuple(
     "Backend",
-    ["sqrt", "cbrt", "cos", "arccos", "log", "where", "minimum", "maximum", "clip", "update_where", "on_pair"],
+    [
+        "sqrt",
+        "cbrt",
+        "cos",
+        "arccos",
+        "log",
+        "floor",
+        "isnan",
+        "abs",
+        "where",
+        "minimum",
+        "maximum",
+        "clip",
+        "update_where",
+        "on_pair",
+    ],
 )
 
-_OPS = (_sqrt, _cbrt, _cos, _arccos, _log, _where, _minimum, _maximum, _clip, _update_where, _on_pair)
+_OPS = (
+    _sqrt,
+    _cbrt,
+    _cos,
+    _arccos,
+    _log,
+    _floor,
+    _isnan,
+    _abs,
+    _where,
+    _minimum,
+    _maximum,
+    _clip,
+    _update_where,
+    _on_pair,
+)
 for _fn in _OPS:
     register_jitable(_fn)
 
@@ -93,7 +138,10 @@ for _fn in _OPS:
 def numba_backend():
     """The back-end for one vehicle pair in a compiled kernel (float64 scalars); a kernel builds
     it inside itself (a global one would keep numba from caching the kernel)."""
-    return Backend(_sqrt, _cbrt, _cos, _arccos, _log, _where, _minimum, _maximum, _clip, _update_where, _on_pair)
+    return Backend(
+        _sqrt, _cbrt, _cos, _arccos, _log, _floor, _isnan, _abs, _where, _minimum, _maximum, _clip, _update_where,
+        _on_pair,
+    )  # fmt: skip
 
 
 DriverParams = namedtuple("DriverParams", ["dt", "z_c", "eps", "u_min", "u_max", "v_min", "v_max"])

@@ -5,6 +5,7 @@ from __future__ import annotations
 from merge_env.backend import NUMPY, compilable
 
 
+@compilable
 def integrate(z, v, u, dt):
     """One step of ``z' = z + dt v + dt^2 u / 2``, ``v' = v + dt u`` (SI units)."""
     return z + dt * v + 0.5 * dt * dt * u, v + dt * u
@@ -23,6 +24,7 @@ def feasible_interval(v, u_min, u_max, v_min, v_max, dt, xp=NUMPY):
     return lo, xp.maximum(lo, hi)
 
 
+@compilable
 def stopping_distance(v, u_brake, dt, xp=NUMPY):
     """The distance (m) a vehicle at speed ``v`` (m/s) covers braking at ``u_brake`` (< 0, m/s^2)
     until it stands, stepped as :func:`bounded_step` steps it (speed floor 0): whole steps at
@@ -34,6 +36,7 @@ def stopping_distance(v, u_brake, dt, xp=NUMPY):
     return n * dt * v - 0.5 * loss * dt * n * n + 0.5 * rest * dt
 
 
+@compilable
 def bounded_step(z, v, u, u_min, u_max, v_min, v_max, dt, xp=NUMPY):
     """Apply acceleration ``u`` clipped to the feasible interval and integrate one step.
 

@@ -13,7 +13,7 @@ from merge_env.backend import SCALAR
 from merge_env.config import MergeRampConfig, make_config
 from merge_env.driver import Driver
 from merge_env.human import DriverFamily, checked_accelerations, driver_name, make_human
-from merge_env.metrics import episode_metrics
+from merge_env.metrics import EpisodeStats, episode_metrics
 from merge_env.reward import total_reward
 from merge_env.scenario import Scenario, StepOutcome
 
@@ -94,12 +94,22 @@ class MergeRampEnv(gym.Env):
     Args:
         render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
         config: a :class:`~merge_env.config.MergeRampConfig` or a dict of its fields.
+        compiled: step the IRL driver's episodes with the numba kernel of
+            :mod:`merge_env.step_kernel` (compiled, or loaded from numba's disk cache, on the
+            first step of a process); ``False`` steps in Python floats, the reference it equals
+            bit for bit.
         **overrides: fields of the config, applied on top of ``config``.
     """
 
     metadata: ClassVar[dict] = {"render_modes": ["human", "rgb_array"], "render_fps": 5}
 
-    def __init__(self, render_mode: str | None = None, config: MergeRampConfig | dict | None = None, **overrides: Any):
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        config: MergeRampConfig | dict | None = None,
+        compiled: bool = True,
+        **overrides: Any,
+    ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.config = make_config(config, **overrides)
@@ -112,6 +122,8 @@ class MergeRampEnv(gym.Env):
         self._state: tuple | None = None
         self._done = False
         self._renderer = None
+        self.compiled = bool(compiled)
+        self._kernel = None  # merge_env.step_kernel, its packed parameters and buffers, on the first step
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode; ``options`` may fix ``"state": (z1, v1, z2, v2)`` and ``"driver"``
@@ -123,6 +135,7 @@ class MergeRampEnv(gym.Env):
         state, driver = self.scenario.initial_conditions(self.scenario.draw([self.np_random]), options)
         if self.human is None:
             self._driver_args = tuple(float(x) for x in driver[:, 0])
+            self._driver_column = driver[:, :1].copy()  # (4, 1): the compiled step's form
             self.driver = Driver(*self._driver_args[:2], v_ref=self._driver_args[3], w3=self._driver_args[2])
         else:
             self._driver_args, self.driver = (), self.human
@@ -177,12 +190,29 @@ class MergeRampEnv(gym.Env):
         HDV; an env whose HDV comes from another simulator overrides this."""
         human = self.human
         if human is None:
+            if self.compiled:
+                return self._compiled_step(u)
             return self.scenario.step(self._state, self._stats, u, self._driver_args, SCALAR)
         if isinstance(human, DriverFamily):
             u2 = human.acceleration(self._state)
         else:
             u2 = float(checked_accelerations(human.act(np.array([self._state]), self.np_random), 1, human)[0])
         return self.scenario.move(self._state, self._stats, u, u2, SCALAR)
+
+    def _compiled_step(self, u: float) -> StepOutcome:
+        """:meth:`Scenario.step` by the compiled kernel, in and out of Python floats."""
+        if self._kernel is None:
+            from merge_env import step_kernel  # imports numba: only for a compiled env
+
+            packed = step_kernel.packed(self.scenario.params, self.scenario.hdv)
+            buffers = np.empty((6, 1)), np.empty((9, 1)), np.empty(1), np.empty(1)
+            self._kernel = step_kernel.step, packed, buffers
+        step, packed, (state, stats, distance, requested) = self._kernel
+        action = np.array([u])
+        before, stats_before = np.array(self._state).reshape(6, 1), np.array(self._stats).reshape(9, 1)
+        step(before, stats_before, action, action, self._driver_column, packed, state, stats, distance, requested)
+        nxt, after = tuple(state[:, 0].tolist()), EpisodeStats(*stats[:, 0].tolist())
+        return self.scenario.outcome(nxt, after, float(distance[0]), u, float(requested[0]))
 
     def episode_metrics(self) -> dict[str, Any]:
         """The metrics of the episode so far (those of the final ``info`` once it has ended)."""

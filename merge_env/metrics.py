@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from merge_env.backend import NUMPY
+from merge_env.backend import NUMPY, compilable
 from merge_env.responsibility import RuleArgs, initial_flags, update_flags
 
 METRIC_NAMES = (
@@ -29,6 +29,7 @@ ORDER_NAMES = ("none", "cav_first", "hdv_first")
 """``order`` codes: 0 neither vehicle crossed the conflict point, 1 the CAV first, 2 the HDV first."""
 
 
+@compilable
 def conflict_distance(z1, z2, z_c, xp=NUMPY):
     """``d = sqrt((z1 - z_c)^2 + (z2 - z_c)^2)``, m: distance from "both at the conflict point"."""
     a = z1 - z_c
@@ -36,6 +37,7 @@ def conflict_distance(z1, z2, z_c, xp=NUMPY):
     return xp.sqrt(a * a + b * b)
 
 
+@compilable
 def crossing_time(z, v, u, target, dt, xp=NUMPY):
     """Time into a step, s, at which ``z + v t + u t^2 / 2`` reaches ``target``.
 
@@ -48,6 +50,7 @@ def crossing_time(z, v, u, target, dt, xp=NUMPY):
     return xp.where(denom > 0.0, 2.0 * s / xp.where(denom > 0.0, denom, 1.0), dt)
 
 
+@compilable
 def _time_reached(t0, z, v, u, target, dt, xp):
     return (t0 + crossing_time(z, v, u, target, dt, xp),)
 
@@ -79,6 +82,7 @@ def initial_stats(start: tuple, z_c, rule: RuleArgs, xp=NUMPY) -> EpisodeStats:
     return EpisodeStats(zero, d, zero, zero, nan, nan, nan, committed + zero, violation + zero)
 
 
+@compilable
 def update_stats(
     stats: EpisodeStats, prev, nxt, distance, u1_prev, z_c, z_end, dt, right_of_way: RuleArgs, xp=NUMPY
 ) -> EpisodeStats:

@@ -36,7 +36,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from merge_env.backend import NUMPY
+from merge_env.backend import NUMPY, compilable
 from merge_env.dynamics import stopping_distance
 
 
@@ -74,6 +74,7 @@ class RuleArgs(NamedTuple):
     dt: float  # s: the env's step
 
 
+@compilable
 def rss_stopping_distance(v, response_time: float, accel: float, brake: float):
     """Distance (m) a vehicle at speed ``v`` (m/s) needs to stand still when it accelerates at
     ``accel`` for ``response_time`` s and then brakes at ``brake`` (RSS's worst case)."""
@@ -81,6 +82,7 @@ def rss_stopping_distance(v, response_time: float, accel: float, brake: float):
     return v * response_time + 0.5 * accel * response_time * response_time + v_resp * v_resp / (2.0 * brake)
 
 
+@compilable
 def ramp_committed(z2, v2, rule: RuleArgs, xp=NUMPY):
     """Whether the ramp vehicle at ``(z2, v2)`` can no longer stop before the zone and has not yet
     left it (``z2 < zone_hi``): committing the CAV then is taking the right of way."""
@@ -89,11 +91,13 @@ def ramp_committed(z2, v2, rule: RuleArgs, xp=NUMPY):
     return (z2 < rule.zone_hi) & (z2 + reach > rule.zone_lo)
 
 
+@compilable
 def cav_committed(z1, v1, rule: RuleArgs, xp=NUMPY):
     """Whether the CAV at ``(z1, v1)`` can no longer brake to a stop before the zone."""
     return z1 + stopping_distance(v1, rule.cav_brake, rule.dt, xp) >= rule.zone_lo
 
 
+@compilable
 def initial_flags(z1, v1, z2, v2, rule: RuleArgs, xp=NUMPY) -> tuple:
     """``(committed, violation)`` (each 0.0 or 1.0) of an episode starting in ``(z1, v1, z2,
     v2)``: whether the CAV starts committed, and whether it does so while the ramp vehicle could
@@ -102,16 +106,19 @@ def initial_flags(z1, v1, z2, v2, rule: RuleArgs, xp=NUMPY) -> tuple:
     return xp.where(committed, 1.0, 0.0), xp.where(committed & ramp_committed(z2, v2, rule, xp), 1.0, 0.0)
 
 
+@compilable
 def update_flags(committed, violation, hdv_before: tuple, after: tuple, rule: RuleArgs, xp=NUMPY) -> tuple:
     """``(committed, violation)`` after a step in which the CAV reached ``after = (z1', v1')``:
     the violation is set at the step the CAV commits, from the ramp vehicle's state
     ``hdv_before = (z2, v2)`` before it (the state the CAV decided in). Committing happens once
     (``z1 + stopping_distance(v1)`` never decreases), so the flag carries it from step to step."""
     z2, v2 = hdv_before
-    now = cav_committed(*after, rule, xp)
+    now = cav_committed(after[0], after[1], rule, xp)
     committing = (committed == 0.0) & now
+    return xp.where(now, 1.0, 0.0), xp.update_where(committing, (violation,), _violation, z2, v2, rule, xp)[0]
 
-    def flag(z2, v2):
-        return (xp.where(ramp_committed(z2, v2, rule, xp), 1.0, 0.0),)
 
-    return xp.where(now, 1.0, 0.0), xp.update_where(committing, (violation,), flag, z2, v2)[0]
+@compilable
+def _violation(z2, v2, rule: RuleArgs, xp):
+    """``(1.0,)`` where committing the CAV now takes the right of way, else ``(0.0,)``."""
+    return (xp.where(ramp_committed(z2, v2, rule, xp), 1.0, 0.0),)

@@ -13,11 +13,12 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from merge_env.backend import NUMPY
+from merge_env.backend import NUMPY, compilable
 from merge_env.config import MergeRampConfig
 from merge_env.driver import Driver, DriverModel
 from merge_env.dynamics import bounded_step
 from merge_env.metrics import EpisodeStats, conflict_distance, initial_stats, update_stats
+from merge_env.responsibility import RuleArgs
 from merge_env.reward import reward_terms
 
 STATE_FIELDS = ("z1", "v1", "u1_prev", "z2", "v2", "u2_prev")
@@ -39,12 +40,54 @@ class StepOutcome(NamedTuple):
     """The HDV's acceleration before the env limited it (m/s^2); the applied one is ``state[5]``."""
 
 
+class StepParams(NamedTuple):
+    """The config's numbers that one step uses (SI units; a compiled kernel reads it as a struct)."""
+
+    dt: float
+    conflict_point: float
+    z_end: float
+    cav_accel_lo: float
+    cav_accel_hi: float
+    cav_speed_lo: float
+    cav_speed_hi: float
+    hdv_accel_lo: float
+    hdv_accel_hi: float
+    hdv_min_speed: float
+    right_of_way: RuleArgs
+
+    @classmethod
+    def of(cls, c: MergeRampConfig) -> StepParams:
+        bounds = (*c.cav_accel, *c.cav_speed, *c.hdv_accel, c.hdv_min_speed)
+        return cls(c.dt, c.conflict_point, c.z_end, *bounds, c.right_of_way_args)
+
+
+@compilable
+def move_hdv(z2, v2, u2, p: StepParams, xp=NUMPY):
+    """``(z2', v2', u2_applied)``: the HDV's step with its driver's acceleration ``u2``, limited to
+    its bounds (no upper speed bound)."""
+    return bounded_step(z2, v2, u2, p.hdv_accel_lo, p.hdv_accel_hi, p.hdv_min_speed, math.inf, p.dt, xp)
+
+
+@compilable
+def advance_pair(state: tuple, stats: EpisodeStats, u1, hdv_next: tuple, p: StepParams, xp=NUMPY):
+    """``(state', stats', distance)``: the CAV's step with its box-clipped ``u1`` and the HDV's
+    move to ``hdv_next = (z2', v2', u2_applied)``, then the metrics (see :meth:`Scenario.advance`)."""
+    z1, v1, u1_prev, z2, v2, _ = state
+    z2n, v2n, u2a = hdv_next
+    z1n, v1n, u1a = bounded_step(z1, v1, u1, p.cav_accel_lo, p.cav_accel_hi, p.cav_speed_lo, p.cav_speed_hi, p.dt, xp)
+    distance = conflict_distance(z1n, z2n, p.conflict_point, xp)
+    prev, nxt = (z1, v1, u1a, z2, v2, u2a), (z1n, v1n, z2n)
+    stats = update_stats(stats, prev, nxt, distance, u1_prev, p.conflict_point, p.z_end, p.dt, p.right_of_way, xp)
+    return (z1n, v1n, u1a, z2n, v2n, u2a), stats, distance
+
+
 class Scenario:
     """The equations of MergeRamp-v0 for a given config (docs/specification.md, section 1)."""
 
     def __init__(self, config: MergeRampConfig):
         self.config = config
         self.hdv = DriverModel.for_hdv(config)
+        self.params = StepParams.of(config)
         c = config
         self._right_of_way = c.right_of_way_args
         d = c.driver_distribution
@@ -130,9 +173,7 @@ class Scenario:
     def move(self, state: tuple, stats: EpisodeStats, u1, u2, xp=NUMPY) -> StepOutcome:
         """The step in which the CAV applies ``u1`` and the HDV's driver asks for ``u2`` (m/s^2),
         whichever driver that is: ``u2`` is limited to the HDV's bounds as the CAV's is to its own."""
-        c = self.config
-        z2n, v2n, u2a = bounded_step(state[3], state[4], u2, *c.hdv_accel, c.hdv_min_speed, math.inf, c.dt, xp)
-        return self.advance(state, stats, u1, (z2n, v2n, u2a), xp, requested=u2)
+        return self.advance(state, stats, u1, move_hdv(state[3], state[4], u2, self.params, xp), xp, requested=u2)
 
     def advance(self, state: tuple, stats: EpisodeStats, u1, hdv_next: tuple, xp=NUMPY, requested=None) -> StepOutcome:
         """The step from ``state`` in which the CAV applies ``u1`` (box-clipped, m/s^2) and the HDV
@@ -140,31 +181,22 @@ class Scenario:
         driver of :meth:`step`, or another simulator's): the CAV's dynamics, the metrics and the
         reward, composed once. ``requested`` is the HDV's acceleration before any limit (default:
         the applied one)."""
+        nxt, stats, distance = advance_pair(state, stats, u1, hdv_next, self.params, xp)
+        return self.outcome(nxt, stats, distance, u1, hdv_next[2] if requested is None else requested)
+
+    def outcome(self, state: tuple, stats: EpisodeStats, distance, u1, requested) -> StepOutcome:
+        """The :class:`StepOutcome` of a step that ended in ``state`` at conflict distance
+        ``distance`` (m), the CAV having asked for ``u1`` and the HDV for ``requested`` (m/s^2)."""
         c = self.config
-        z1, v1, u1_prev, z2, v2, _ = state
-        z2n, v2n, u2a = hdv_next
-        z1n, v1n, u1a = bounded_step(z1, v1, u1, *c.cav_accel, *c.cav_speed, c.dt, xp)
-        distance = conflict_distance(z1n, z2n, c.conflict_point, xp)
-        stats = update_stats(
-            stats,
-            (z1, v1, u1a, z2, v2, u2a),
-            (z1n, v1n, z2n),
-            distance,
-            u1_prev,
-            c.conflict_point,
-            c.z_end,
-            c.dt,
-            self._right_of_way,
-            xp,
-        )
+        z1n, v1n, u1a = state[0], state[1], state[2]
         return StepOutcome(
-            state=(z1n, v1n, u1a, z2n, v2n, u2a),
+            state=state,
             stats=stats,
             reward_terms=reward_terms(u1a, v1n, distance, c),
             collision=distance < c.r_collision,
             reached_end=z1n >= c.z_end,
             speed_limited=u1a != u1,
-            hdv_requested=u2a if requested is None else requested,
+            hdv_requested=requested,
         )
 
     def hdv_rollout(self, z2, v2, cav_z, cav_v, driver: tuple, xp=NUMPY):

@@ -34,6 +34,9 @@ class MergeRampVectorEnv(VectorEnv):
             ``info["final_obs"]``), or ``DISABLED`` (reset finished envs with
             ``reset(options={"reset_mask": mask})``).
         render_mode: accepted for ``make_vec`` compatibility; only ``None`` is supported.
+        compiled: step with the numba kernel of :mod:`merge_env.step_kernel` (compiled, or loaded
+            from numba's disk cache, on the first step of a process); ``False`` steps with numpy,
+            the reference it equals bit for bit.
         **overrides: fields of the config.
 
     Step ``info`` holds ``state`` (N, 6) float64, ``driver`` and ``reward_terms`` (dicts of
@@ -59,6 +62,7 @@ class MergeRampVectorEnv(VectorEnv):
         config: MergeRampConfig | dict | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         render_mode: str | None = None,
+        compiled: bool = True,
         **overrides: Any,
     ):
         if isinstance(num_envs, (bool, np.bool_)) or not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
@@ -85,6 +89,8 @@ class MergeRampVectorEnv(VectorEnv):
         self._needs_reset = np.ones(n, dtype=bool)
         self._started = False
         self._driver_view = self._driver_snapshot()
+        self.compiled = bool(compiled)
+        self._kernel = None  # merge_env.step_kernel and its packed parameters, on the first step
 
     # ----------------------------------------------------------------------------------- reset
     def reset(self, *, seed: int | Sequence[int] | None = None, options: dict | None = None):
@@ -243,12 +249,29 @@ class MergeRampVectorEnv(VectorEnv):
         the HDVs; a vector env whose HDVs come from another simulator overrides this."""
         human, state = self.human, tuple(self._state)
         if human is None:
+            if self.compiled:
+                return self._compiled_step(u, u, self._driver)
             return self.scenario.step(state, self._stats, u, tuple(self._driver), NUMPY)
         if isinstance(human, DriverFamily):
             u2 = human.accelerations(state, NUMPY)
         else:
             u2 = checked_accelerations(human.act(self._state.T.copy(), self._act_rng), self.num_envs, human)
+        if self.compiled:
+            return self._compiled_step(u, np.asarray(u2, float), np.empty((4, 0)))
         return self.scenario.move(state, self._stats, u, u2, NUMPY)
+
+    def _compiled_step(self, u: np.ndarray, u2: np.ndarray, drivers: np.ndarray) -> StepOutcome:
+        """:meth:`Scenario.step` (``drivers`` (4, N): the IRL drivers) or :meth:`Scenario.move`
+        (``drivers`` (4, 0): the HDVs ask for ``u2``) by the compiled kernel."""
+        if self._kernel is None:
+            from merge_env import step_kernel  # imports numba: only for a compiled vector env
+
+            self._kernel = step_kernel, step_kernel.packed(self.scenario.params, self.scenario.hdv)
+        kernel, packed = self._kernel
+        n = self.num_envs
+        state, stats, distance, requested = np.empty((6, n)), np.empty((9, n)), np.empty(n), np.empty(n)
+        kernel.step(self._state, np.stack(self._stats), u, u2, drivers, packed, state, stats, distance, requested)
+        return self.scenario.outcome(tuple(state), EpisodeStats(*stats), distance, u, requested)
 
     @property
     def state(self) -> np.ndarray:

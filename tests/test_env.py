@@ -233,3 +233,21 @@ def test_human_render_works_headless():
         env.reset(seed=0)
     env.step(np.zeros(1, np.float32))
     env.close()
+
+
+def test_compiled_env_equals_its_python_reference():
+    envs = [gym.make("MergeRamp-v0", compiled=c) for c in (True, False)]
+    rng = np.random.default_rng(4)
+    for seed in range(6):
+        outs = [env.reset(seed=seed) for env in envs]
+        np.testing.assert_array_equal(outs[0][0], outs[1][0])
+        done = False
+        while not done:
+            action = rng.uniform(-3.5, 2.5, 1)  # some outside the box, clipped
+            (obs, reward, term, trunc, info), ref = (env.step(action) for env in envs)
+            np.testing.assert_array_equal(obs, ref[0])
+            assert (reward, term, trunc) == ref[1:4]
+            assert info.keys() == ref[4].keys()
+            for key, value in info.items():
+                np.testing.assert_equal(value, ref[4][key], err_msg=key)
+            done = term or trunc

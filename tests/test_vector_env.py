@@ -96,3 +96,22 @@ def test_vector_bad_actions_raise():
         venv.step(np.array([[0.0], [0.0], [np.nan], [0.0]]))
     with pytest.raises(ValueError, match="num_envs"):
         MergeRampVectorEnv(0)
+
+
+@pytest.mark.parametrize("driver", ["irl", "idm", "replay-reactive"])
+def test_compiled_vector_env_equals_its_numpy_reference(driver):
+    envs = [MergeRampVectorEnv(64, driver=driver, compiled=c) for c in (True, False)]
+    outs = [env.reset(seed=11) for env in envs]
+    rng = np.random.default_rng(0)
+    for _ in range(120):  # past the episodes' ends: autoresets included
+        action = rng.uniform(-3.5, 2.5, (64, 1))  # some outside the box, clipped
+        outs = [env.step(action) for env in envs]
+        (obs, reward, term, trunc, info), (obs_ref, reward_ref, term_ref, trunc_ref, info_ref) = outs
+        for mine, ref in ((obs, obs_ref), (reward, reward_ref), (term, term_ref), (trunc, trunc_ref)):
+            np.testing.assert_array_equal(mine, ref)
+        assert info.keys() == info_ref.keys()
+        for key in info:
+            if isinstance(info[key], np.ndarray):
+                np.testing.assert_array_equal(info[key], info_ref[key], err_msg=key)
+    stats = [np.stack(env._stats) for env in envs]
+    np.testing.assert_array_equal(stats[0], stats[1])

@@ -1,0 +1,68 @@
+"""The vector env's step compiled with numba: a loop over the episodes, each stepped by the
+scenario's own functions on scalars (:func:`~merge_env.scenario.move_hdv`,
+:func:`~merge_env.scenario.advance_pair`, the IRL driver's :func:`~merge_env.driver.action`),
+so that every episode is the one the numpy path steps, bit for bit.
+
+Arrays hold one row per quantity and one column per episode: the state ``(6, N)`` as ``y_t``,
+the statistics ``(9, N)`` in the fields' order of :class:`~merge_env.metrics.EpisodeStats`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from merge_env import backend, compiled, cubic, driver, dynamics, metrics, responsibility, scenario
+from merge_env.compiled import DriverParams, driver_params, numba_backend
+from merge_env.driver import DriverModel
+from merge_env.metrics import EpisodeStats
+from merge_env.responsibility import RuleArgs
+from merge_env.scenario import StepParams
+
+compiled.drop_stale_cache(
+    __file__, compiled.sources_of(backend, compiled, cubic, driver, dynamics, metrics, responsibility, scenario)
+)
+
+_JIT = dict(cache=True, error_model="numpy")
+
+
+def packed(params: StepParams, model: DriverModel) -> np.ndarray:
+    """The scenario's step parameters and the HDV's driver model as one float64 array, the form
+    the kernels take (numba reads an array's type at a call far faster than a namedtuple's)."""
+    return np.array([*params[:-1], *params.right_of_way, *driver_params(model)], float)
+
+
+@njit(**_JIT)
+def _unpack(q):
+    rule = RuleArgs(q[10], q[11], q[12], q[13], q[14], q[15], q[16])
+    p = StepParams(q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8], q[9], rule)
+    return p, DriverParams(q[17], q[18], q[19], q[20], q[21], q[22], q[23])
+
+
+@njit(**_JIT)
+def step(state, stats, u, u2, drivers, q, out_state, out_stats, distance, requested):
+    """One step of every episode, written into the ``out_`` arrays: the CAVs apply ``u`` (N,,
+    box-clipped, m/s^2) and the HDVs' drivers ask for ``u2`` (N,), or, where ``drivers`` (4, N)
+    has columns, the IRL drivers ``(w1, w2, w3, v_ref)`` choose it; ``requested`` gets the HDVs'
+    accelerations before their bounds and ``distance`` the conflict distances (m).  ``q`` is
+    :func:`packed`."""
+    xp = numba_backend()
+    p, m = _unpack(q)
+    irl = drivers.shape[1] > 0
+    for i in range(u.shape[0]):
+        s = (state[0, i], state[1, i], state[2, i], state[3, i], state[4, i], state[5, i])
+        st = EpisodeStats(
+            stats[0, i], stats[1, i], stats[2, i], stats[3, i], stats[4, i], stats[5, i], stats[6, i], stats[7, i],
+            stats[8, i],
+        )  # fmt: skip
+        if irl:
+            w = drivers[:, i]
+            requested[i] = driver.action(m, s[3], s[4], s[0], s[1], w[0], w[1], w[2], w[3], xp)
+        else:
+            requested[i] = u2[i]
+        hdv_next = scenario.move_hdv(s[3], s[4], requested[i], p, xp)
+        nxt, st, distance[i] = scenario.advance_pair(s, st, u[i], hdv_next, p, xp)
+        for row in range(6):
+            out_state[row, i] = nxt[row]
+        for row in range(9):
+            out_stats[row, i] = st[row]
