@@ -71,6 +71,9 @@ def scalar_action(action) -> float:
     return u
 
 
+_NO_DRIVERS = np.empty((4, 0))  # the compiled step's drivers when the HDV's acceleration is given
+
+
 class MergeRampEnv(gym.Env):
     """The on-ramp merging scenario of docs/specification.md, section 1.
 
@@ -94,10 +97,10 @@ class MergeRampEnv(gym.Env):
     Args:
         render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
         config: a :class:`~merge_env.config.MergeRampConfig` or a dict of its fields.
-        compiled: step the IRL driver's episodes with the numba kernel of
+        compiled: step the vehicles and the metrics with the numba kernel of
             :mod:`merge_env.step_kernel` (compiled, or loaded from numba's disk cache, on the
-            first step of a process); ``False`` steps in Python floats, the reference it equals
-            bit for bit.
+            first step of a process), the IRL driver's action too; ``False`` steps in Python
+            floats, the reference it equals bit for bit.
         **overrides: fields of the config, applied on top of ``config``.
     """
 
@@ -197,10 +200,13 @@ class MergeRampEnv(gym.Env):
             u2 = human.acceleration(self._state)
         else:
             u2 = float(checked_accelerations(human.act(np.array([self._state]), self.np_random), 1, human)[0])
+        if self.compiled:
+            return self._compiled_step(u, u2)
         return self.scenario.move(self._state, self._stats, u, u2, SCALAR)
 
-    def _compiled_step(self, u: float) -> StepOutcome:
-        """:meth:`Scenario.step` by the compiled kernel, in and out of Python floats."""
+    def _compiled_step(self, u: float, u2: float | None = None) -> StepOutcome:
+        """:meth:`Scenario.step` (the IRL driver; ``u2`` None) or :meth:`Scenario.move` (the HDV
+        asks for ``u2``, m/s^2) by the compiled kernel, in and out of Python floats."""
         if self._kernel is None:
             from merge_env import step_kernel  # imports numba: only for a compiled env
 
@@ -209,8 +215,9 @@ class MergeRampEnv(gym.Env):
             self._kernel = step_kernel.step, packed, buffers
         step, packed, (state, stats, distance, requested) = self._kernel
         action = np.array([u])
+        hdv, drivers = (action, self._driver_column) if u2 is None else (np.array([u2]), _NO_DRIVERS)
         before, stats_before = np.array(self._state).reshape(6, 1), np.array(self._stats).reshape(9, 1)
-        step(before, stats_before, action, action, self._driver_column, packed, state, stats, distance, requested)
+        step(before, stats_before, action, hdv, drivers, packed, state, stats, distance, requested)
         nxt, after = tuple(state[:, 0].tolist()), EpisodeStats(*stats[:, 0].tolist())
         return self.scenario.outcome(nxt, after, float(distance[0]), u, float(requested[0]))
 

@@ -235,8 +235,9 @@ def test_human_render_works_headless():
     env.close()
 
 
-def test_compiled_env_equals_its_python_reference():
-    envs = [gym.make("MergeRamp-v0", compiled=c) for c in (True, False)]
+@pytest.mark.parametrize("driver", ["irl", "idm", "replay-reactive"])
+def test_compiled_env_equals_its_python_reference(driver):
+    envs = [gym.make("MergeRamp-v0", driver=driver, compiled=c) for c in (True, False)]
     rng = np.random.default_rng(4)
     for seed in range(6):
         outs = [env.reset(seed=seed) for env in envs]
