@@ -75,6 +75,8 @@ class PosteriorConfig:
             raise ValueError(f"ess_fraction must be in (0, 1), got {self.ess_fraction!r}")
         if not self.mismatch_accel > 0:
             raise ValueError(f"mismatch_accel must be > 0 m/s^2, got {self.mismatch_accel!r}")
+        if not isinstance(self.compiled, (bool, np.bool_)):
+            raise ValueError(f"compiled must be True or False, got {self.compiled!r}")
         if not (isinstance(self.mismatch_steps, int) and self.mismatch_steps >= 0):
             raise ValueError(f"mismatch_steps must be an integer >= 0 (0: off), got {self.mismatch_steps!r}")
 

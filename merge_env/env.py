@@ -71,6 +71,13 @@ def scalar_action(action) -> float:
     return u
 
 
+def checked_compiled(value) -> bool:
+    """``compiled=`` of an env: ``True`` or ``False``, nothing that merely converts to one."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"compiled must be True or False, got {value!r}")
+    return bool(value)
+
+
 _NO_DRIVERS = np.empty((4, 0))  # the compiled step's drivers when the HDV's acceleration is given
 
 
@@ -125,7 +132,7 @@ class MergeRampEnv(gym.Env):
         self._state: tuple | None = None
         self._done = False
         self._renderer = None
-        self.compiled = bool(compiled)
+        self.compiled = checked_compiled(compiled)
         self._kernel = None  # merge_env.step_kernel, its packed parameters and buffers, on the first step
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

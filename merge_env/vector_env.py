@@ -12,7 +12,14 @@ from gymnasium.vector.utils import batch_space
 
 from merge_env.backend import NUMPY
 from merge_env.config import MergeRampConfig, make_config
-from merge_env.env import action_space, checked_placement, checked_seed, observation_space, start_driver
+from merge_env.env import (
+    action_space,
+    checked_compiled,
+    checked_placement,
+    checked_seed,
+    observation_space,
+    start_driver,
+)
 from merge_env.human import DriverFamily, checked_accelerations, driver_name, make_human
 from merge_env.metrics import EpisodeStats, episode_metrics
 from merge_env.reward import total_reward
@@ -89,7 +96,7 @@ class MergeRampVectorEnv(VectorEnv):
         self._needs_reset = np.ones(n, dtype=bool)
         self._started = False
         self._driver_view = self._driver_snapshot()
-        self.compiled = bool(compiled)
+        self.compiled = checked_compiled(compiled)
         self._kernel = None  # merge_env.step_kernel and its packed parameters, on the first step
 
     # ----------------------------------------------------------------------------------- reset

@@ -252,3 +252,15 @@ def test_compiled_env_equals_its_python_reference(driver):
             for key, value in info.items():
                 np.testing.assert_equal(value, ref[4][key], err_msg=key)
             done = term or trunc
+
+
+@pytest.mark.parametrize("value", ["no", 0, None])
+def test_compiled_must_be_a_bool(value):
+    from agents.bayes import PosteriorConfig
+    from merge_env import MergeRampVectorEnv
+
+    for make in (lambda: MergeRampEnv(compiled=value), lambda: MergeRampVectorEnv(2, compiled=value)):
+        with pytest.raises(ValueError, match="compiled must be True or False"):
+            make()
+    with pytest.raises(ValueError, match="compiled must be True or False"):
+        PosteriorConfig(compiled=value)
