@@ -1,5 +1,5 @@
-"""The vector env's step compiled with numba: a loop over the episodes, each stepped by the
-scenario's own functions on scalars (:func:`~merge_env.scenario.move_hdv`,
+"""The envs' step compiled with numba: a loop over the episodes (one in a single env), each
+stepped by the scenario's own functions on scalars (:func:`~merge_env.scenario.move_hdv`,
 :func:`~merge_env.scenario.advance_pair`, the IRL driver's :func:`~merge_env.driver.action`),
 so that every episode is the one the numpy path steps, bit for bit.
 
@@ -34,6 +34,7 @@ def packed(params: StepParams, model: DriverModel) -> np.ndarray:
 
 @njit(**_JIT)
 def _unpack(q):
+    # packed's layout: StepParams' ten numbers, then the rule's seven, then the driver model's seven
     rule = RuleArgs(q[10], q[11], q[12], q[13], q[14], q[15], q[16])
     p = StepParams(q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8], q[9], rule)
     return p, DriverParams(q[17], q[18], q[19], q[20], q[21], q[22], q[23])
