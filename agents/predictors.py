@@ -195,11 +195,15 @@ class AISPredictor:
 
         cfg = self.model.config
         action = plans if cfg.condition_on_plan else plans[:, :1]
-        y = torch.tensor(observations, dtype=torch.float32)
+        y = torch.from_numpy(np.ascontiguousarray(observations, dtype=np.float32))
+        a = torch.from_numpy(np.ascontiguousarray(action, dtype=np.float32))
         with torch.no_grad():
-            z = self.model.positions(self.state, y, torch.tensor(action, dtype=torch.float32)).double().numpy()
+            z = self.model.positions(self.state, y, a).double().numpy()
         path = np.concatenate([np.asarray(observations, float)[:, 3:4], z], axis=1)
-        v = np.gradient(path, cfg.dt, axis=1)[:, 1:]
+        # np.gradient's central differences and last one-sided one, without its per-call overhead
+        v = np.empty_like(z)
+        v[:, :-1] = (path[:, 2:] - path[:, :-2]) / (2.0 * cfg.dt)
+        v[:, -1] = (path[:, -1] - path[:, -2]) / cfg.dt
         return z, np.maximum(v, 0.0)
 
 
