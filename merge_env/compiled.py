@@ -8,7 +8,8 @@ a copy of it.  :func:`numba_backend` is the counterpart, on float64 scalars, of 
 back-end's Python floats; a model ``m`` is passed as a namedtuple of its attributes
 (:data:`DriverParams`).
 
-Only kernels import this module: the environments and ``import merge_env`` do not need numba.
+Only the kernels import this module (the envs import theirs on their first compiled step):
+``import merge_env`` does not import numba.
 """
 
 from __future__ import annotations

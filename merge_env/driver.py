@@ -140,9 +140,9 @@ class DriverDistribution:
 
 
 # The driver's equations, as functions of the model ``m`` (anything with DriverModel's attributes)
-# rather than methods: DriverModel takes them as its methods, and a compiled kernel takes the same
-# functions with a tuple of those attributes (agents/posterior_kernel.py), so that each equation
-# has one implementation.
+# rather than methods: DriverModel takes them as its methods, and the compiled kernels
+# (merge_env/step_kernel.py, agents/posterior_kernel.py) take the same functions with a tuple of
+# those attributes, so that each equation has one implementation.
 
 
 @compilable
