@@ -26,6 +26,7 @@ from numba.extending import register_jitable
 import merge_env.cubic
 import merge_env.driver
 import merge_env.dynamics
+import merge_env.human.idm
 import merge_env.metrics
 import merge_env.responsibility
 import merge_env.scenario  # each of these imports marks its compilable functions
@@ -95,6 +96,10 @@ def _abs(x):
     return abs(x)
 
 
+def _logical_not(a):
+    return not a
+
+
 Backend = namedtuple(
     "Backend",
     [
@@ -106,6 +111,7 @@ Backend = namedtuple(
         "floor",
         "isnan",
         "abs",
+        "logical_not",
         "where",
         "minimum",
         "maximum",
@@ -124,6 +130,7 @@ _OPS = (
     _floor,
     _isnan,
     _abs,
+    _logical_not,
     _where,
     _minimum,
     _maximum,
@@ -140,8 +147,8 @@ def numba_backend():
     """The back-end for one vehicle pair in a compiled kernel (float64 scalars); a kernel builds
     it inside itself (a global one would keep numba from caching the kernel)."""
     return Backend(
-        _sqrt, _cbrt, _cos, _arccos, _log, _floor, _isnan, _abs, _where, _minimum, _maximum, _clip, _update_where,
-        _on_pair,
+        _sqrt, _cbrt, _cos, _arccos, _log, _floor, _isnan, _abs, _logical_not, _where, _minimum, _maximum, _clip,
+        _update_where, _on_pair,
     )  # fmt: skip
 
 

@@ -204,6 +204,7 @@ class MergeRampEnv(gym.Env):
                 return self._compiled_step(u)
             return self.scenario.step(self._state, self._stats, u, self._driver_args, SCALAR)
         if isinstance(human, DriverFamily):
+            # Python floats: a second kernel call a step would cost what it saves
             u2 = human.acceleration(self._state)
         else:
             u2 = float(checked_accelerations(human.act(np.array([self._state]), self.np_random), 1, human)[0])

@@ -15,12 +15,13 @@ from numba import njit
 from merge_env import backend, compiled, cubic, driver, dynamics, metrics, responsibility, scenario
 from merge_env.compiled import DriverParams, driver_params, numba_backend
 from merge_env.driver import DriverModel
+from merge_env.human import idm
 from merge_env.metrics import EpisodeStats
 from merge_env.responsibility import RuleArgs
 from merge_env.scenario import StepParams
 
 compiled.drop_stale_cache(
-    __file__, compiled.sources_of(backend, compiled, cubic, driver, dynamics, metrics, responsibility, scenario)
+    __file__, compiled.sources_of(backend, compiled, cubic, driver, dynamics, idm, metrics, responsibility, scenario)
 )
 
 _JIT = dict(cache=True, error_model="numpy")
@@ -67,3 +68,16 @@ def step(state, stats, u, u2, drivers, q, out_state, out_stats, distance, reques
             out_state[row, i] = nxt[row]
         for row in range(9):
             out_stats[row, i] = st[row]
+
+
+@njit(**_JIT)
+def idm_accelerations(state, params, geometry):
+    """The ``idm`` family's accelerations (N,) in ``state`` (6, N): its parameters ``params``
+    (6, N), ``geometry`` (5,) (:func:`~merge_env.human.idm.ramp_idm_accel`)."""
+    xp = numba_backend()
+    g = (geometry[0], geometry[1], geometry[2], geometry[3], geometry[4])
+    out = np.empty(state.shape[1])
+    for i in range(state.shape[1]):
+        p = (params[0, i], params[1, i], params[2, i], params[3, i], params[4, i], params[5, i])
+        out[i] = idm.ramp_idm_accel(state[0, i], state[1, i], state[3, i], state[4, i], p, g, xp)
+    return out

@@ -259,7 +259,10 @@ class MergeRampVectorEnv(VectorEnv):
             if self.compiled:
                 return self._compiled_step(u, u, self._driver)
             return self.scenario.step(state, self._stats, u, tuple(self._driver), NUMPY)
-        if isinstance(human, DriverFamily):
+        fast = human.compiled_accelerations(self._state) if isinstance(human, DriverFamily) and self.compiled else None
+        if fast is not None:
+            u2 = fast
+        elif isinstance(human, DriverFamily):
             u2 = human.accelerations(state, NUMPY)
         else:
             u2 = checked_accelerations(human.act(self._state.T.copy(), self._act_rng), self.num_envs, human)

@@ -38,7 +38,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from merge_env.backend import NUMPY, SCALAR
+from merge_env.backend import NUMPY, SCALAR, compilable
 from merge_env.human.protocol import DriverFamily
 
 INF = math.inf
@@ -71,6 +71,7 @@ class IDMRanges:
                 raise ValueError(f"IDMRanges.{name} must be a finite (low, high) with 0 < low <= high, got {(lo, hi)}")
 
 
+@compilable
 def idm_accel(v, gap, dv, v0, T, s0, a, b, xp=NUMPY):
     """The IDM's acceleration, m/s^2, at speed ``v`` with ``gap`` (m, ``inf``: a free road) to a
     leader approached at ``dv = v - v_leader`` (m/s)."""
@@ -81,6 +82,7 @@ def idm_accel(v, gap, dv, v0, T, s0, a, b, xp=NUMPY):
     return a * (1.0 - ratio2 * ratio2 - inter * inter)
 
 
+@compilable
 def ramp_idm_accel(z1, v1, z2, v2, params, geometry, xp=NUMPY):
     """The ramp driver's IDM acceleration with gap acceptance (the module's docstring).
 
@@ -145,6 +147,7 @@ class IDMDriver(DriverFamily):
         super().bind(config, num_envs)
         c = config
         self.geometry = idm_geometry(c, self.vehicle_length)
+        self._geometry_array = np.array(self.geometry)
 
     def checked(self, fixed, n=1):
         out = super().checked(fixed, n)
@@ -160,6 +163,11 @@ class IDMDriver(DriverFamily):
     def accelerations(self, state: tuple, xp=NUMPY) -> np.ndarray:
         z1, v1, _, z2, v2, _ = state
         return ramp_idm_accel(z1, v1, z2, v2, tuple(self.params), self.geometry, xp)
+
+    def compiled_accelerations(self, state: np.ndarray) -> np.ndarray:
+        from merge_env import step_kernel  # imports numba: only for a compiled env
+
+        return step_kernel.idm_accelerations(state, self.params, self._geometry_array)
 
     def __eq__(self, other) -> bool:
         return type(other) is type(self) and (other.range_set, other.vehicle_length) == (

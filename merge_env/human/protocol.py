@@ -96,6 +96,12 @@ class DriverFamily:
     def act(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return self.accelerations(tuple(np.asarray(obs, np.float64).T), NUMPY)
 
+    def compiled_accelerations(self, state: np.ndarray) -> np.ndarray | None:
+        """The accelerations (N,) in ``state`` (6, N) by a compiled kernel, equal bit for bit to
+        :meth:`accelerations`; ``None`` for a family without one (a compiled vector env then
+        calls :meth:`accelerations`; a single env always calls :meth:`acceleration`)."""
+        return None
+
     # -- what the envs call -----------------------------------------------------------------
     @property
     def n_draws(self) -> int:
