@@ -51,9 +51,8 @@ class PosteriorConfig:
             speed past the conflict point, it flags 6.
         compiled: temper, resample and move with the numba kernels of
             :mod:`agents.posterior_kernel`; the numpy methods (``False``) are their reference.
-            Both draw the same random numbers; their particles agree up to floating-point
-            rounding, which the sampler's accept and resample decisions can amplify over an
-            episode (the same posterior, another sample of it).
+            Both draw the same random numbers and round alike (sums in the same order), so their
+            particles are the same bit for bit (tests/test_posterior_kernel.py).
     """
 
     particles: int = 256
