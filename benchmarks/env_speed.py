@@ -87,6 +87,27 @@ def sumo_step_per_pair(num_envs: int, steps: int = 20) -> float:
     return (time.perf_counter() - start) / steps / num_envs
 
 
+def kernel_first_call() -> dict[str, float]:
+    """Seconds of a compiled vector env's first step in a fresh process: with an empty disk cache
+    (numba compiles the step kernel) and then with that cache (it loads it)."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    probe = (
+        "import time, numpy as np; from merge_env import MergeRampVectorEnv; v = MergeRampVectorEnv(4);"
+        "v.reset(seed=0); t = time.perf_counter(); v.step(np.zeros(4)); print(time.perf_counter() - t)"
+    )
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        run = [sys.executable, "-c", probe]
+        compile_s, load_s = (
+            float(subprocess.run(run, env=env, capture_output=True, text=True, check=True).stdout) for _ in range(2)
+        )
+    return {"compile_s": compile_s, "load_s": load_s}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=50_000, help="single-env steps per round")
@@ -161,10 +182,16 @@ def main() -> None:
             f"{single_step / sumo_floor:.1f}x"
         )
 
+    first_call = kernel_first_call()
+    print(
+        f"step kernel, first call in a fresh process: {first_call['compile_s']:.1f} s compiling (empty cache), "
+        f"{first_call['load_s']:.2f} s loading"
+    )
     if args.json:
         from train.jobs.files import write_json
 
-        write_json(args.json, {"steps_per_second": best, "family_vs_irl": ratios, "arguments": vars(args)})
+        results = {"steps_per_second": best, "family_vs_irl": ratios, "kernel_first_call_s": first_call}
+        write_json(args.json, {**results, "arguments": vars(args)})
 
 
 if __name__ == "__main__":
