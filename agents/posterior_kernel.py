@@ -4,9 +4,10 @@ the reference, ``DriverPosterior(..., compiled=False)``).
 
 Each episode's particles ``x`` (K, 3) are updated in place from its history ``h`` (5, T: z, v,
 z_other, v_other, u of each observation) with its own generator, drawing what the numpy method
-draws in the same order, so that both give the same particles up to floating-point rounding
-(sums are taken in another order).  The driver's action is the project's own
-:func:`merge_env.driver.action`, compiled through :mod:`merge_env.compiled`.
+draws in the same order and summing in the same order (numpy's pairwise order where the
+reference sums with ``sum``), so that both give the same particles bit for bit.  The driver's
+action is the project's own :func:`merge_env.driver.action`, compiled through
+:mod:`merge_env.compiled`.
 """
 
 from __future__ import annotations
