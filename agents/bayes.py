@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from merge_env.driver import DriverDistribution, DriverModel
+from merge_env.env import checked_compiled
 
 SURFACE_NOISE = 1e-3
 """Largest ``action_noise`` (m/s^2) for which a first interior action's slab is drawn as its surface."""
@@ -74,8 +75,7 @@ class PosteriorConfig:
             raise ValueError(f"ess_fraction must be in (0, 1), got {self.ess_fraction!r}")
         if not self.mismatch_accel > 0:
             raise ValueError(f"mismatch_accel must be > 0 m/s^2, got {self.mismatch_accel!r}")
-        if not isinstance(self.compiled, (bool, np.bool_)):
-            raise ValueError(f"compiled must be True or False, got {self.compiled!r}")
+        checked_compiled(self.compiled)
         if not (isinstance(self.mismatch_steps, int) and self.mismatch_steps >= 0):
             raise ValueError(f"mismatch_steps must be an integer >= 0 (0: off), got {self.mismatch_steps!r}")
 

@@ -72,13 +72,10 @@ def scalar_action(action) -> float:
 
 
 def checked_compiled(value) -> bool:
-    """``compiled=`` of an env: ``True`` or ``False``, nothing that merely converts to one."""
+    """A ``compiled=`` option: ``True`` or ``False``, nothing that merely converts to one."""
     if not isinstance(value, (bool, np.bool_)):
         raise ValueError(f"compiled must be True or False, got {value!r}")
     return bool(value)
-
-
-_NO_DRIVERS = np.empty((4, 0))  # the compiled step's drivers when the HDV's acceleration is given
 
 
 class MergeRampEnv(gym.Env):
@@ -220,12 +217,12 @@ class MergeRampEnv(gym.Env):
 
             packed = step_kernel.packed(self.scenario.params, self.scenario.hdv)
             buffers = np.empty((6, 1)), np.empty((9, 1)), np.empty(1), np.empty(1)
-            self._kernel = step_kernel.step, packed, buffers
-        step, packed, (state, stats, distance, requested) = self._kernel
+            self._kernel = step_kernel, packed, buffers
+        step_kernel, packed, (state, stats, distance, requested) = self._kernel
         action = np.array([u])
-        hdv, drivers = (action, self._driver_column) if u2 is None else (np.array([u2]), _NO_DRIVERS)
+        hdv, drivers = (action, self._driver_column) if u2 is None else (np.array([u2]), step_kernel.NO_DRIVERS)
         before, stats_before = np.array(self._state).reshape(6, 1), np.array(self._stats).reshape(9, 1)
-        step(before, stats_before, action, hdv, drivers, packed, state, stats, distance, requested)
+        step_kernel.step(before, stats_before, action, hdv, drivers, packed, state, stats, distance, requested)
         nxt, after = tuple(state[:, 0].tolist()), EpisodeStats(*stats[:, 0].tolist())
         return self.scenario.outcome(nxt, after, float(distance[0]), u, float(requested[0]))
 

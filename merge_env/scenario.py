@@ -69,12 +69,18 @@ def move_hdv(z2, v2, u2, p: StepParams, xp=NUMPY):
 
 
 @compilable
+def move_cav(z1, v1, u1, p: StepParams, xp=NUMPY):
+    """``(z1', v1', u1_applied)``: the CAV's step with its acceleration ``u1``, limited to its bounds."""
+    return bounded_step(z1, v1, u1, p.cav_accel_lo, p.cav_accel_hi, p.cav_speed_lo, p.cav_speed_hi, p.dt, xp)
+
+
+@compilable
 def advance_pair(state: tuple, stats: EpisodeStats, u1, hdv_next: tuple, p: StepParams, xp=NUMPY):
     """``(state', stats', distance)``: the CAV's step with its box-clipped ``u1`` and the HDV's
     move to ``hdv_next = (z2', v2', u2_applied)``, then the metrics (see :meth:`Scenario.advance`)."""
     z1, v1, u1_prev, z2, v2, _ = state
     z2n, v2n, u2a = hdv_next
-    z1n, v1n, u1a = bounded_step(z1, v1, u1, p.cav_accel_lo, p.cav_accel_hi, p.cav_speed_lo, p.cav_speed_hi, p.dt, xp)
+    z1n, v1n, u1a = move_cav(z1, v1, u1, p, xp)
     distance = conflict_distance(z1n, z2n, p.conflict_point, xp)
     prev, nxt = (z1, v1, u1a, z2, v2, u2a), (z1n, v1n, z2n)
     stats = update_stats(stats, prev, nxt, distance, u1_prev, p.conflict_point, p.z_end, p.dt, p.right_of_way, xp)
@@ -89,7 +95,6 @@ class Scenario:
         self.hdv = DriverModel.for_hdv(config)
         self.params = StepParams.of(config)
         c = config
-        self._right_of_way = c.right_of_way_args
         d = c.driver_distribution
         self._lows = np.array([c.init_z1[0], c.init_v1[0], c.init_z2[0], c.init_v2[0], *d.lows])
         highs = np.array([c.init_z1[1], c.init_v1[1], c.init_z2[1], c.init_v2[1], *d.highs])
@@ -159,7 +164,7 @@ class Scenario:
 
     def initial_stats(self, start: tuple, xp=NUMPY) -> EpisodeStats:
         """Statistics of an episode starting in ``start = (z1, v1, z2, v2)``."""
-        return initial_stats(start, self.config.conflict_point, self._right_of_way, xp)
+        return initial_stats(start, self.config.conflict_point, self.params.right_of_way, xp)
 
     def step(self, state: tuple, stats: EpisodeStats, u1, driver: tuple, xp=NUMPY) -> StepOutcome:
         """Advance one step with the CAV's (already box-clipped) acceleration ``u1``, m/s^2.
@@ -204,11 +209,10 @@ class Scenario:
         at ``(cav_z[..., k], cav_v[..., k])`` at the start of step ``k`` (m, m/s) and the HDV,
         starting at ``(z2, v2)``, drives as ``driver`` ``(w1, w2, w3, v_ref)``: the HDV's part of
         :meth:`step`, against a CAV trajectory given in advance."""
-        c = self.config
         zs, vs = [], []
         for k in range(np.shape(cav_z)[-1]):
             u2 = self.hdv.action(z2, v2, cav_z[..., k], cav_v[..., k], *driver, xp=xp)
-            z2, v2, _ = bounded_step(z2, v2, u2, *c.hdv_accel, c.hdv_min_speed, math.inf, c.dt, xp)
+            z2, v2, _ = move_hdv(z2, v2, u2, self.params, xp)
             zs.append(z2)
             vs.append(v2)
         return np.stack(zs, axis=-1), np.stack(vs, axis=-1)
@@ -216,11 +220,10 @@ class Scenario:
     def cav_rollout(self, z1, v1, plan, xp=NUMPY):
         """The CAV's positions and speeds at the start of each step of ``plan`` (..., H), m/s^2,
         from ``(z1, v1)``, each acceleration limited as :meth:`step` limits it."""
-        c = self.config
         zs, vs = np.empty(np.shape(plan)), np.empty(np.shape(plan))
         for k in range(np.shape(plan)[-1]):
             zs[..., k], vs[..., k] = z1, v1
-            z1, v1, _ = bounded_step(z1, v1, plan[..., k], *c.cav_accel, *c.cav_speed, c.dt, xp)
+            z1, v1, _ = move_cav(z1, v1, plan[..., k], self.params, xp)
         return zs, vs
 
 

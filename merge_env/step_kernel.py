@@ -26,6 +26,9 @@ compiled.drop_stale_cache(
 
 _JIT = dict(cache=True, error_model="numpy")
 
+NO_DRIVERS = np.empty((4, 0))
+"""The ``drivers`` of :func:`step` when the HDVs' accelerations are given (no IRL driver)."""
+
 
 def packed(params: StepParams, model: DriverModel) -> np.ndarray:
     """The scenario's step parameters and the HDV's driver model as one float64 array, the form

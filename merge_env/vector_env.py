@@ -259,20 +259,18 @@ class MergeRampVectorEnv(VectorEnv):
             if self.compiled:
                 return self._compiled_step(u, u, self._driver)
             return self.scenario.step(state, self._stats, u, tuple(self._driver), NUMPY)
-        fast = human.compiled_accelerations(self._state) if isinstance(human, DriverFamily) and self.compiled else None
-        if fast is not None:
-            u2 = fast
-        elif isinstance(human, DriverFamily):
-            u2 = human.accelerations(state, NUMPY)
+        if isinstance(human, DriverFamily):
+            fast = human.compiled_accelerations(self._state) if self.compiled else None
+            u2 = human.accelerations(state, NUMPY) if fast is None else fast
         else:
             u2 = checked_accelerations(human.act(self._state.T.copy(), self._act_rng), self.num_envs, human)
         if self.compiled:
-            return self._compiled_step(u, np.asarray(u2, float), np.empty((4, 0)))
+            return self._compiled_step(u, np.asarray(u2, float), None)
         return self.scenario.move(state, self._stats, u, u2, NUMPY)
 
-    def _compiled_step(self, u: np.ndarray, u2: np.ndarray, drivers: np.ndarray) -> StepOutcome:
+    def _compiled_step(self, u: np.ndarray, u2: np.ndarray, drivers: np.ndarray | None) -> StepOutcome:
         """:meth:`Scenario.step` (``drivers`` (4, N): the IRL drivers) or :meth:`Scenario.move`
-        (``drivers`` (4, 0): the HDVs ask for ``u2``) by the compiled kernel."""
+        (``drivers`` None: the HDVs ask for ``u2``) by the compiled kernel."""
         if self._kernel is None:
             from merge_env import step_kernel  # imports numba: only for a compiled vector env
 
@@ -280,6 +278,7 @@ class MergeRampVectorEnv(VectorEnv):
         kernel, packed = self._kernel
         n = self.num_envs
         state, stats, distance, requested = np.empty((6, n)), np.empty((9, n)), np.empty(n), np.empty(n)
+        drivers = kernel.NO_DRIVERS if drivers is None else drivers
         kernel.step(self._state, np.stack(self._stats), u, u2, drivers, packed, state, stats, distance, requested)
         return self.scenario.outcome(tuple(state), EpisodeStats(*stats), distance, u, requested)
 
