@@ -52,14 +52,20 @@ class IDMAgent(Agent):
         self.params = params or IDMParams()
 
     def act(self, observations: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+        z1, v1, _, z2, v2, _ = observations.T
+        return self.accel(v1, np.where(z2 > z1, z2 - z1 - self.params.vehicle_length, np.inf), v2)
+
+    def accel(self, v1: np.ndarray, gap: np.ndarray, v_leader: np.ndarray, min_gap=None) -> np.ndarray:
+        """The IDM's acceleration, m/s^2, at speed ``v1`` (m/s) with ``gap`` (m, ``inf``: a free
+        road) to a leader at ``v_leader`` (m/s); ``min_gap`` (m) replaces the jam distance."""
         p = self.params
         v0 = self.config.cav_speed[1] if p.desired_speed is None else p.desired_speed
         a = self.config.cav_accel[1] if p.max_accel is None else p.max_accel
-        z1, v1, _, z2, v2, _ = observations.T
-        leader = z2 > z1
-        gap = np.maximum(np.where(leader, z2 - z1 - p.vehicle_length, np.inf), 0.1)
-        s_star = p.min_gap + np.maximum(
-            v1 * p.time_headway + v1 * (v1 - v2) / (2.0 * np.sqrt(a * p.comfortable_decel)), 0.0
+        s0 = p.min_gap if min_gap is None else min_gap
+        leader = np.isfinite(gap)
+        gap = np.maximum(np.where(leader, gap, np.inf), 0.1)
+        s_star = s0 + np.maximum(
+            v1 * p.time_headway + v1 * (v1 - v_leader) / (2.0 * np.sqrt(a * p.comfortable_decel)), 0.0
         )
         interaction = np.where(leader, (s_star / gap) ** 2, 0.0)
         return a * (1.0 - (v1 / v0) ** p.delta - interaction)

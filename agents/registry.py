@@ -25,6 +25,7 @@ from agents.sb3_policy import load_sb3_agent
 from agents.shield import PosteriorDrivers, SafetyShield, ShieldConfig, TrueDriver
 from agents.shipped import load_ais, sb3_policy_dir
 from agents.solvers import make_solver
+from agents.yielding import YieldConfig, YieldingIDMAgent
 from merge_env.scenario import Scenario
 
 ROBUST_MODEL = "families"  # the AIS model trained on IRL, IDM and SUMO drivers together
@@ -123,6 +124,11 @@ def _idm(env=None, config=None, **params) -> Agent:
     return IDMAgent(config_of(env, config), IDMParams(**params))
 
 
+def _idm_yielding(env=None, config=None, yield_gap: float = 30.0, patience: float = 2.0) -> Agent:
+    agent = YieldingIDMAgent(config_of(env, config), yielding=YieldConfig(yield_gap, patience))
+    return GuardedAgent(agent, RightOfWayGuard(agent.config))
+
+
 def _irl_driver(env=None, config=None, seed: int | None = None) -> Agent:
     return IRLDriverAgent(config_of(env, config), seed=seed)
 
@@ -179,7 +185,7 @@ def _robust(
     posterior = dataclasses.replace(ShieldConfig().posterior, mismatch_steps=mismatch_steps)
     shield = ShieldConfig(posterior=posterior)
     agent = _mpc("ais", 3, model, shield)(env=env, config=config, rho=rho, **mpc)
-    return RobustAgent(agent, IDMAgent(agent.config), RightOfWayGuard(agent.config))
+    return RobustAgent(agent, YieldingIDMAgent(agent.config), RightOfWayGuard(agent.config))
 
 
 def _sb3(name: str):
@@ -251,6 +257,12 @@ register_agent(
     in_benchmark=False,
 )
 register_agent(
+    "idm-yielding",
+    _idm_yielding,
+    "the robust agent's fallback: guarded IDM that goes first or yields unmistakably",
+    in_benchmark=False,
+)
+register_agent(
     "impc-ais-guarded",
     lambda **kw: load_agent("impc-ais-safe-shielded", guard=True, **kw),
     "impc-ais-safe-shielded with the right-of-way guard: never takes the right of way from any bounded HDV",
@@ -263,7 +275,7 @@ register_agent(
     "impc-ais-robust",
     _robust,
     "the recommended agent: impc-ais-safe-shielded while the driver fits the IRL posterior, "
-    "guarded IDM once its mismatch test says it does not",
+    "idm-yielding once its mismatch test says it does not",
     takes_rho=True,
     takes_model=True,
     default_model=ROBUST_MODEL,

@@ -6,9 +6,9 @@ model's predictions, every action verified against particles of the IRL posterio
 :class:`~agents.bayes.PosteriorConfig`): once the driver's actions have stayed outside what every
 particle explains for ``mismatch_steps`` informative steps in a row, the driver is taken to be no
 IRL driver, the shield's hypotheses no longer describe it, and the episode switches for good to
-IDM car-following (the HDV its virtual leader once ahead) under the right-of-way guard
-(:mod:`agents.right_of_way`), which assumes nothing of the driver but the responsibility rule:
-the CAV goes first whenever the ramp vehicle can still stop, and otherwise waits for it.
+IDM car-following that goes first or yields unmistakably (:mod:`agents.yielding`) under the
+right-of-way guard (:mod:`agents.right_of_way`), which assumes nothing of the driver but the
+responsibility rule: the CAV goes first only while the ramp vehicle can still stop.
 """
 
 from __future__ import annotations
@@ -44,8 +44,8 @@ class RobustAgent(Agent):
     def act(self, observations: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
         actions = self.mpc.act(observations, episode_start)
         outside = self.mpc.shield.hypotheses.mismatch.copy()
+        proposed = self.fallback.act(observations, episode_start)  # every env: it may keep state
         if outside.any():
-            proposed = self.fallback.act(observations[outside], episode_start[outside])
-            actions[outside] = self.guard.filter(observations[outside], proposed)
+            actions[outside] = self.guard.filter(observations[outside], proposed[outside])
         self.last_info = {**self.mpc.last_info, "driver_outside_posterior": outside}
         return actions

@@ -19,7 +19,7 @@ def outcomes(driver, episodes: int = 60) -> list[dict]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("driver", ["irl", "idm", "replay-reactive"])
+@pytest.mark.parametrize("driver", ["irl", "idm", "replay", "replay-reactive"])
 def test_seeded_episodes_are_safe_against_each_family(driver):
     records = outcomes(driver)
     assert not any(r["collision"] or r["cav_responsible"] for r in records)
