@@ -8,7 +8,8 @@ A figure quoted in a page (``README.md``, ``docs/**/*.md``) is written as::
     <!-- fig FILE KEY FORMAT -->VALUE<!-- /fig -->
 
 with ``FILE`` a JSON file under ``docs/results/``, ``KEY`` the dotted path of a number in it (list
-items by their index, or ``name=value`` for the first item whose ``name`` is ``value``; ``_``
+items by their index, or ``name=value`` for the first item whose ``name`` is ``value``, with
+``&`` between several such; ``_``
 for a space in a name), or ``KEY/KEY`` for the ratio of two, and ``FORMAT`` one of
 :data:`FORMATS`. A table is written as ``<!-- table NAME -->`` ... ``<!-- /table
 -->`` around the output of ``TABLES[NAME]``. Markdown shows neither marker. Each benchmark's
@@ -27,7 +28,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from evaluate.driver_table import driver_table
+from evaluate.driver_table import driver_table, family_rows_table
 from evaluate.report import format_rho, markdown_table
 from merge_env.registration import ENV_ID
 from train.jobs.files import write_text
@@ -63,8 +64,8 @@ def lookup(data: Any, key: str) -> Any:
     """The item of ``data`` at the dotted ``key`` (see the module's docstring)."""
     for part in key.split("."):
         if isinstance(data, list) and "=" in part:
-            name, value = part.split("=", 1)
-            data = next(item for item in data if str(item.get(name)) == value)
+            pairs = [term.split("=", 1) for term in part.split("&")]
+            data = next(item for item in data if all(str(item.get(n)) == v for n, v in pairs))
         elif isinstance(data, list):
             data = data[int(part)]
         elif part in data:
@@ -133,6 +134,7 @@ def _count(safe: int, episodes: int) -> str:
 TABLES: dict[str, Callable[[], str]] = {
     "drivers": lambda: driver_table(RESULTS / "drivers" / "matrix_1000" / "table.csv"),
     "table-i": _table_i,
+    "robust-families": lambda: family_rows_table(RESULTS / "robust" / "families_200" / "summary.json"),
 }
 
 

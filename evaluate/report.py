@@ -34,6 +34,7 @@ COLUMNS = (
     "decision_ms_p95",
 )
 EPISODE_COLUMNS = ("agent", "rho", *METRIC_NAMES, "seed")
+REFERENCE_CAV = "idm"  # a driver matrix's rows carry their travel time against this agent's
 PAPER_TABLE_I = {  # the paper's safe episodes of 5000 (docs/specification.md)
     ("impc-ais-safe", 0.6): 4984,
     ("impc-ais-safe", 0.8): 4996,
@@ -69,6 +70,20 @@ def summarise_row(agent: str, rho, parts: list[dict]) -> dict[str, Any]:
         "decision_ms_median": float(np.median(dec)),
         "decision_ms_p95": float(np.percentile(dec, 95)),
     }
+
+
+def paired_travel(parts: list[dict], reference: list[dict]) -> tuple[float, int]:
+    """A row's mean travel time over the seeds in which both it and the ``reference`` row's CAV
+    finished, divided by the reference's over the same seeds, and how many seeds those are."""
+
+    def times(chunks):
+        return {r["seed"]: r["travel_time"] for p in chunks for r in p["records"] if r["travel_time"] is not None}
+
+    mine, theirs = times(parts), times(reference)
+    both = [s for s in mine if s in theirs and np.isfinite(mine[s]) and np.isfinite(theirs[s])]
+    if not both:
+        return float("nan"), 0
+    return float(np.mean([mine[s] for s in both]) / np.mean([theirs[s] for s in both])), len(both)
 
 
 def _nanmean(x: np.ndarray) -> float:
@@ -209,6 +224,10 @@ def write_matrix(out: Path, results: dict[tuple, list[dict]], drivers: list[str]
     ``safety_heatmap.png`` (agents x families, safe %) from ``{(driver, agent, rho): [chunk,
     ...]}``; returns each (driver, agent, rho) row of :func:`summarise_row` with its ``driver``."""
     rows = [{"driver": d, **summarise_row(a, r, parts)} for (d, a, r), parts in results.items()]
+    for row, parts in zip(rows, results.values()):
+        reference = results.get((row["driver"], REFERENCE_CAV, None))
+        if reference is not None:
+            row["travel_vs_idm"], row["paired_episodes"] = paired_travel(parts, reference)
     cells = {(r["agent"], r["rho"], r["driver"]): r for r in rows}
     lines = list(dict.fromkeys((r["agent"], r["rho"]) for r in rows))
     write_text(out / "table.md", matrix_markdown(cells, lines, drivers, rows[0]["episodes"]))

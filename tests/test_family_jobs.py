@@ -43,6 +43,15 @@ def test_benchmark_matrix(tmp_path):
     assert "| mpc-oracle ρ=1.0 | " in (out / "table.md").read_text()
     # the same seeds against different humans give different episodes
     assert cells["irl", "mpc-cv"]["mean_travel_time"] != cells["replay", "mpc-cv"]["mean_travel_time"]
+    # travel time against the idm CAV's, over the seeds both finished
+    with (out / "episodes.csv").open() as f:
+        records = [r for r in csv.DictReader(f) if r["driver"] == "idm" and r["travel_time"]]
+    times = {a: {r["seed"]: float(r["travel_time"]) for r in records if r["agent"] == a} for a in ("mpc-cv", "idm")}
+    both = sorted(set(times["mpc-cv"]) & set(times["idm"]))
+    ratio = np.mean([times["mpc-cv"][k] for k in both]) / np.mean([times["idm"][k] for k in both])
+    assert cells["idm", "mpc-cv"]["paired_episodes"] == len(both) > 0
+    assert cells["idm", "mpc-cv"]["travel_vs_idm"] == pytest.approx(ratio, rel=1e-12)
+    assert cells["idm", "idm"]["travel_vs_idm"] == 1.0
 
 
 def test_benchmark_refuses_env_with_drivers(tmp_path):
@@ -103,3 +112,18 @@ def test_driver_table(tmp_path):
     )
     table = driver_table(path)
     assert "| `mpc-cv` ρ = 1.0 | 100.0 | 99.5 (0.5) |" in table and "| `mpc-oracle` ρ = 1.0 | 100.0 | - |" in table
+
+
+def test_family_rows_table(tmp_path):
+    from evaluate.driver_table import family_rows_table
+
+    row = dict(episodes=200, safe=199, collision_pct=0.5, cav_responsible_pct=0.0, mean_travel_time=9.123)
+    row |= dict(arrived_pct=100.0, decision_ms_median=1.234)
+    rows = [
+        {"driver": "sumo", "agent": "impc-ais-robust", "rho": 1.0, **row, "travel_vs_idm": 1.5, "paired_episodes": 43},
+        {"driver": "irl", "agent": "idm", "rho": None, **row, "decision_ms_median": 0.0012},
+    ]
+    (tmp_path / "summary.json").write_text(json.dumps({"rows": rows}))
+    table = family_rows_table(tmp_path / "summary.json")
+    assert "| sumo | `impc-ais-robust` ρ = 1.0 | 199 of 200 | 0.5 | 0.0 | 9.12 | 100.0 | 1.50 (43) | 1.23 |" in table
+    assert "| irl | `idm` | 199 of 200 | 0.5 | 0.0 | 9.12 | 100.0 | - | 0.001 |" in table

@@ -37,3 +37,9 @@ def test_figure_keys(key, expected):
             pages.lookup(data, key)
     else:
         assert pages.lookup(data, key) == expected
+
+
+def test_a_figure_key_can_match_several_names():
+    data = {"rows": [{"agent": "a", "driver": "irl", "v": 1}, {"agent": "a", "driver": "sumo", "v": 2}]}
+    assert pages.lookup(data, "rows.agent=a.v") == 1
+    assert pages.lookup(data, "rows.agent=a&driver=sumo.v") == 2
