@@ -192,6 +192,16 @@ def local_minima(m, z, v, z_other, v_other, w1, w2, w3, v_ref, xp=NUMPY):
     They are the smallest and largest real roots of the cubic ``dJ/du = 0`` (times the log's
     argument), clipped to the interval; they coincide where the cost has one minimum.
     """
+    alpha = w1 + w2 * (m.dt * m.dt)
+    beta = w2 * m.dt * (v - v_ref)
+    lo, hi = feasible_interval_of(m, v, xp)
+    return quadratic_log_minima(m, alpha, beta, z, v, z_other, v_other, w3, lo, hi, xp)
+
+
+@compilable
+def quadratic_log_minima(m, alpha, beta, z, v, z_other, v_other, w3, lo, hi, xp=NUMPY):
+    """The two candidate minimisers within ``[lo, hi]`` of ``alpha u^2 + 2 beta u + w3 phi3(u)``
+    (up to a constant): the cost of :func:`local_minima` for any quadratic part."""
     dt = m.dt
     c = 0.5 * dt * dt
     gap_other = z_other + dt * v_other - m.z_c
@@ -199,8 +209,6 @@ def local_minima(m, z, v, z_other, v_other, w1, w2, w3, v_ref, xp=NUMPY):
     b = z + dt * v - m.z_c
     # dJ/du = 2 (alpha u + beta) - 2 w3 c (b + c u) / (a + (b + c u)^2); times the denominator
     # this is a cubic with leading coefficient alpha c^2 > 0.
-    alpha = w1 + w2 * (dt * dt)
-    beta = w2 * dt * (v - v_ref)
     ab = a + b * b
     w3c = w3 * c
     r_small, r_large = extreme_real_roots(
@@ -211,8 +219,7 @@ def local_minima(m, z, v, z_other, v_other, w1, w2, w3, v_ref, xp=NUMPY):
         xp,
     )
     # dJ/du has the sign of the cubic, so the cost's local minima are its smallest and largest
-    # real roots; clipped to the feasible interval, they also cover both ends of it.
-    lo, hi = feasible_interval_of(m, v, xp)
+    # real roots; clipped to the interval, they also cover both ends of it.
     return xp.clip(r_small, lo, hi), xp.clip(r_large, lo, hi)
 
 
@@ -233,6 +240,39 @@ def _cheaper(m, u_small, u_large, z, v, z_other, v_other, w1, w2, w3, v_ref, xp)
     """``(u,)``: whichever of the two candidates costs less (the smaller on a tie)."""
     j_small, j_large = xp.on_pair(cost, m, u_small, u_large, z, v, z_other, v_other, w1, w2, w3, v_ref, xp)
     return (xp.where(j_large < j_small, u_large, u_small),)
+
+
+def following_action(m, z, v, z_other, v_other, w1, w2, w3, v_ref, slack, w4):
+    """The IRL driver's action with a leader: the minimiser over the feasible interval of the
+    paper's cost plus the car-following feature ``w4 max(0, dt^2 u / 2 - slack)^2``
+    (docs/specification.md, "Traffic"), numpy arrays over drivers.
+
+    ``slack`` (m) is how far the driver's next position, coasting (``u = 0``), stays short of the
+    one that would leave its desired gap to the leader: ``z_l + dt v_l - L - s_des - (z + dt v)``
+    (``inf``: no leader, where this is :func:`action` bit for bit). The feature is quadratic in
+    ``u`` beyond ``u_k = slack / c`` (``c = dt^2 / 2``) and zero short of it, so on each side the
+    minimiser is a root of the paper's cubic with its quadratic part changed: four candidates.
+    """
+    plain = action(m, z, v, z_other, v_other, w1, w2, w3, v_ref)
+    led = np.isfinite(slack)
+    if not led.any():
+        return plain
+    dt = m.dt
+    c = 0.5 * dt * dt
+    u_k = np.where(led, slack / c, np.inf)
+    lo, hi = feasible_interval_of(m, v)
+    alpha = w1 + w2 * (dt * dt)
+    beta = w2 * dt * (v - v_ref)
+    free = quadratic_log_minima(m, alpha, beta, z, v, z_other, v_other, w3, lo, np.maximum(np.minimum(hi, u_k), lo))
+    d = np.where(led, slack, 0.0)
+    close = quadratic_log_minima(
+        m, alpha + w4 * c * c, beta - w4 * c * d, z, v, z_other, v_other, w3, np.minimum(np.maximum(lo, u_k), hi), hi
+    )
+    candidates = np.stack([*free, *close])
+    excess = np.maximum(c * candidates - d, 0.0)
+    costs = cost(m, candidates, z, v, z_other, v_other, w1, w2, w3, v_ref) + w4 * excess * excess
+    best = np.take_along_axis(candidates, np.argmin(costs, axis=0)[None], axis=0)[0]
+    return np.where(led, best, plain)
 
 
 @dataclass(frozen=True)

@@ -47,7 +47,24 @@ class Renderer:
         """The frame for ``state = (z1, v1, u1, z2, v2, u2)`` at ``time_s`` as an (H, W, 3) uint8 array."""
         c = self.config
         z1, v1, _, z2, v2, _ = (float(x) for x in state)
-        ax = self.ax
+        self._roads()
+        self._vehicle(z1, 0.0, 0.0, CAV_COLOR, f"CAV {v1:4.1f} m/s")
+        self._vehicle(*self._place(z2, ramp=True), HDV_COLOR, f"HDV {v2:4.1f} m/s")
+        d = conflict_distance(z1, z2, c.conflict_point, np)
+        return self._frame(f"t = {time_s:5.1f} s    conflict distance d = {float(d):5.1f} m")
+
+    def draw_traffic(self, z, ramp, cav, ego: int | None, time_s: float) -> np.ndarray:
+        """The frame of vehicles at positions ``z`` (m), on the ramp where ``ramp``, CAVs where
+        ``cav`` (the ``ego``-th, if any, labelled), at ``time_s``, as an (H, W, 3) uint8 array."""
+        self._roads()
+        for i, (zi, on_ramp, is_cav) in enumerate(zip(z, ramp, cav)):
+            if -VEHICLE_LENGTH <= zi <= self.config.z_end + 10.0:
+                label = "ego" if i == ego else ""
+                self._vehicle(*self._place(float(zi), bool(on_ramp)), CAV_COLOR if is_cav else HDV_COLOR, label)
+        return self._frame(f"t = {time_s:5.1f} s    {len(z)} vehicles")
+
+    def _roads(self) -> None:
+        c, ax = self.config, self.ax
         ax.clear()
         ax.set_xlim(-5.0, c.z_end + 10.0)
         ax.set_ylim(-c.conflict_point * math.sin(RAMP_ANGLE) - 5.0, 10.0)
@@ -58,11 +75,16 @@ class Renderer:
         ax.plot([ramp_start[0], c.conflict_point], [ramp_start[1], 0.0], color="0.6", lw=8, zorder=0)
         ax.add_patch(Circle((c.conflict_point, 0.0), 1.2, color="red", zorder=1))
         ax.axvline(c.z_end, color="0.3", ls="--", lw=1)
-        self._vehicle(z1, 0.0, 0.0, CAV_COLOR, f"CAV {v1:4.1f} m/s")
-        x2, y2 = ramp_xy(z2, c)
-        self._vehicle(x2, y2, RAMP_ANGLE if z2 < c.conflict_point else 0.0, HDV_COLOR, f"HDV {v2:4.1f} m/s")
-        d = conflict_distance(z1, z2, c.conflict_point, np)
-        ax.set_title(f"t = {time_s:5.1f} s    conflict distance d = {float(d):5.1f} m", fontsize=10)
+
+    def _place(self, z: float, ramp: bool) -> tuple[float, float, float]:
+        """Drawing ``(x, y, angle)`` of position ``z`` on the main road or the ramp."""
+        if not ramp:
+            return z, 0.0, 0.0
+        x, y = ramp_xy(z, self.config)
+        return x, y, RAMP_ANGLE if z < self.config.conflict_point else 0.0
+
+    def _frame(self, title: str) -> np.ndarray:
+        self.ax.set_title(title, fontsize=10)
         self.canvas.draw()
         frame = np.asarray(self.canvas.buffer_rgba())[..., :3].copy()
         if self.human:
@@ -75,6 +97,8 @@ class Renderer:
         self.ax.add_patch(
             Rectangle(corner, VEHICLE_LENGTH, VEHICLE_WIDTH, angle=math.degrees(angle), color=color, zorder=2)
         )
+        if not label:
+            return
         self.ax.annotate(
             label,
             (x, y),

@@ -1,0 +1,6 @@
+"""Traffic at the merge: streams of vehicles on both roads (``MergeRampTraffic-v0``)."""
+
+from merge_env.traffic.config import FollowConfig, TrafficConfig, make_traffic_config
+from merge_env.traffic.env import MergeRampTrafficEnv
+
+__all__ = ["FollowConfig", "MergeRampTrafficEnv", "TrafficConfig", "make_traffic_config"]
