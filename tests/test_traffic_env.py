@@ -80,7 +80,7 @@ def test_vehicles_never_pass_through_one_another_on_a_lane():
         env.reset(seed=seed)
         for _ in range(200):
             _, _, term, trunc, _ = env.step(np.array([-3.0], np.float32))  # the ego blocks its road
-            veh = env._vehicles
+            veh = env.sim.vehicles
             for road in (MAIN, RAMP):
                 on = veh.alive & (veh.road == road) & (veh.z < env.config.scenario.conflict_point)
                 zs = np.sort(veh.z[on])
@@ -107,8 +107,8 @@ def test_arrivals_in_a_long_episode_carry_the_flow():
         _, _, term, trunc, _ = env.step(np.array([0.0], np.float32))
         if term or trunc:
             break
-    arrived = env._vehicles.count - 2  # the ego and the first HDV were there at the start
-    expected = 2 * 600.0 * env._time / 3600.0
+    arrived = env.sim.vehicles.count - 2  # the ego and the first HDV were there at the start
+    expected = 2 * 600.0 * env.sim.time / 3600.0
     assert abs(arrived - expected) < 4.0 * math.sqrt(expected), (arrived, expected)
 
 

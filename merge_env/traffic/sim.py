@@ -1,0 +1,329 @@
+"""The traffic's step, shared by MergeRampTraffic-v0 (one controlled CAV) and the PettingZoo env
+(every CAV controlled): vehicles, arrivals, the drivers, and each controlled CAV's MergeRamp-v0
+statistics against its conflict partner.
+
+A *controlled* CAV takes its acceleration from outside; every other vehicle drives itself (HDVs
+by the IRL driver with a leader, other CAVs by IDM). Each controlled CAV's step with its conflict
+partner is MergeRamp-v0's (:meth:`Scenario.advance`), so that with one vehicle a road the episode
+is MergeRamp-v0's bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from merge_env.backend import NUMPY, SCALAR
+from merge_env.driver import following_action
+from merge_env.human.idm import idm_accel
+from merge_env.metrics import EpisodeStats, conflict_distance, episode_metrics
+from merge_env.scenario import Scenario, StepOutcome, move_cav, move_hdv
+from merge_env.traffic.arrivals import Arrivals
+from merge_env.traffic.config import SECONDS_PER_HOUR, TrafficConfig
+from merge_env.traffic.neighbours import NONE, leaders, nearest, partners
+from merge_env.traffic.vehicles import MAIN, RAMP, Vehicles
+
+EGO, FIRST_HDV = 0, 1  # slots
+FEATURES = ("presence", "road", "z", "v", "u_prev", "cav")
+"""Columns of an observation: the CAV's own row absolute, the others' ``z`` and ``v`` relative."""
+FAR = -1e4  # m: where a CAV's pair statistics put a ramp partner when there is none
+
+
+class CavStep(NamedTuple):
+    """What one step did to a controlled CAV."""
+
+    outcome: StepOutcome  # MergeRamp-v0's step with its conflict partner
+    rear_end: bool  # it ended the step touching its leader
+    left: bool  # it passed the end of the road
+    metrics: dict | None = None  # its MergeRamp-v0 metrics, once it has collided or left
+
+    @property
+    def collided(self) -> bool:
+        return bool(self.outcome.collision) or self.rear_end
+
+
+class TrafficSim:
+    """The vehicles of one episode and their step (see the module's docstring).
+
+    Args:
+        config: the traffic's settings.
+        control_all_cavs: every CAV is controlled (the PettingZoo env); else only the ego.
+    """
+
+    def __init__(self, config: TrafficConfig, control_all_cavs: bool = False):
+        self.config = config
+        self.scenario = Scenario(config.scenario)
+        self.control_all_cavs = control_all_cavs
+        self._arrivals = [Arrivals(q, config.min_headway) for q in (config.q_main, config.q_ramp)]
+        self._speeds = (config.scenario.init_v1, config.scenario.init_v2)
+        self.vehicles: Vehicles | None = None
+
+    def reset(self, rng: np.random.Generator, options: dict | None = None) -> None:
+        """Start an episode: the ego and the first HDV as MergeRamp-v0 draws them with ``rng``."""
+        state, driver = self.scenario.initial_conditions(self.scenario.draw([rng]), options)
+        z1, v1, z2, v2 = (float(x) for x in state[:, 0])
+        self.rng = rng
+        self.vehicles = Vehicles(self.config.max_vehicles)
+        self.vehicles.add(MAIN, True, z1, v1, np.zeros(4), 0.0)
+        self.vehicles.add(RAMP, False, z2, v2, driver[:, 0], 0.0)
+        for arrivals in self._arrivals:
+            arrivals.start(rng)
+        self.time, self.steps = 0.0, 0
+        self.stats: dict[int, EpisodeStats] = {EGO: self.scenario.initial_stats((z1, v1, z2, v2), SCALAR)}
+        self.partner: dict[int, int | None] = {EGO: FIRST_HDV}
+        self.traffic = TrafficStats()
+
+    @property
+    def controlled(self) -> list[int]:
+        """The slots of the controlled CAVs on the roads."""
+        return sorted(self.stats)
+
+    def step(self, actions: dict[int, float]) -> tuple[dict[int, CavStep], list[int]]:
+        """Move every vehicle one step, the controlled CAVs by ``actions`` (slot: box-clipped
+        acceleration, m/s^2); each controlled CAV's :class:`CavStep`, and the CAVs that arrived
+        and are now controlled."""
+        veh = self.vehicles
+        partner, leader = self._neighbours()
+        before = {i: self.pair_state(i, _slot(partner[i])) for i in self.controlled}
+        accel = self._accelerations(partner, leader)
+        for i, u in actions.items():
+            accel[i] = u
+        z_old = veh.z.copy()
+        self._move(accel)
+        outcomes = {i: self._pair_step(i, before[i], _slot(partner[i]), actions[i]) for i in self.controlled}
+        rear_end = self._keep_order(leader)
+        self.time += self.config.scenario.dt
+        self.steps += 1
+        self._account(z_old, partner, rear_end)
+        left = veh.alive & (veh.z >= self.config.scenario.z_end)
+        steps = {i: CavStep(outcomes[i], bool(rear_end[i]), bool(left[i])) for i in outcomes}
+        for i, s in steps.items():
+            if s.collided or s.left:
+                steps[i] = s._replace(metrics=self.metrics(i))
+                self._release(i)
+        return steps, self._leave_and_arrive()
+
+    def pair_state(self, slot: int, partner: int | None) -> tuple:
+        """``y_t`` of the CAV in ``slot`` and its conflict partner (``None``: there is none), in
+        Python floats: MergeRamp-v0's observation."""
+        veh = self.vehicles
+        hdv = (FAR, 0.0, 0.0) if partner is None else (veh.z[partner], veh.v[partner], veh.u[partner])
+        return tuple(float(x) for x in (veh.z[slot], veh.v[slot], veh.u[slot], *hdv))
+
+    def metrics(self, slot: int) -> dict:
+        """The CAV in ``slot``'s MergeRamp-v0 metrics against its conflict partners."""
+        c = self.config.scenario
+        return episode_metrics(self.stats[slot], c.r_safe, c.r_collision, SCALAR)
+
+    def observation(self, slot: int) -> np.ndarray:
+        """The CAV in ``slot``'s observation: its row of :data:`FEATURES`, then its ``k_nearest``
+        nearest vehicles' (``z``, ``v`` relative to it; absent ones zeros), flattened."""
+        veh, k = self.vehicles, self.config.k_nearest
+        obs = np.zeros((1 + k, len(FEATURES)), np.float32)
+        obs[0] = (1.0, veh.road[slot], veh.z[slot], veh.v[slot], veh.u[slot], 1.0)
+        near = nearest(veh.z, veh.alive, slot, k)
+        rows = near[near != NONE]
+        relative = (veh.road[rows], veh.z[rows] - veh.z[slot], veh.v[rows] - veh.v[slot], veh.u[rows], veh.cav[rows])
+        obs[1 : 1 + len(rows)] = np.stack([np.ones(len(rows)), *relative], axis=1)
+        return obs.reshape(-1)
+
+    def traffic_metrics(self) -> dict[str, float]:
+        """``throughput`` (vehicles an hour past the conflict point), ``mean_delay`` (s, over the
+        vehicles that left: their time beyond driving their way at their desired speed),
+        ``energy`` (the mean over vehicles of the sum of ``u^2 dt``), ``conflict_pairs``,
+        ``unsafe_pairs`` and ``collision_pairs`` (pairs of vehicles of the two roads that were
+        each other's partners; those within ``r_safe``, ``r_collision``, and collisions on a
+        lane), and ``min_conflict_distance`` over those pairs, m."""
+        t = self.traffic
+        hours = max(self.time, self.config.scenario.dt) / SECONDS_PER_HOUR
+        return {
+            "throughput": t.crossed / hours,
+            "mean_delay": float(np.mean(t.delays)) if t.delays else math.nan,
+            "energy": t.energy / max(self.vehicles.count, 1),
+            "conflict_pairs": len(t.pairs),
+            "unsafe_pairs": len(t.unsafe),
+            "collision_pairs": len(t.collisions),
+            "min_conflict_distance": t.closest,
+        }
+
+    # -- one step ------------------------------------------------------------------------------
+    def _neighbours(self) -> tuple[np.ndarray, np.ndarray]:
+        veh, z_c = self.vehicles, self.config.scenario.conflict_point
+        partner = partners(veh.z, veh.road, veh.alive, z_c)
+        return partner, leaders(veh.z, veh.road, veh.alive, partner, z_c)
+
+    def _accelerations(self, partner: np.ndarray, leader: np.ndarray) -> np.ndarray:
+        """The accelerations the vehicles that drive themselves ask for (m/s^2, before their
+        bounds): the IRL driver with a leader for HDVs, IDM for uncontrolled CAVs, each capped
+        to keep clear of where its leader could end the step."""
+        veh, f, c = self.vehicles, self.config.follow, self.config.scenario
+        has_partner, has_leader = partner != NONE, leader != NONE
+        p, lead = np.where(has_partner, partner, EGO), np.where(has_leader, leader, EGO)
+        w1, w2, w3, v_ref = veh.driver
+        coasting = veh.z + c.dt * veh.v
+        wanted = veh.z[lead] + c.dt * veh.v[lead] - f.vehicle_length - (f.min_gap + f.time_headway * veh.v)
+        slack = np.where(has_leader, wanted - coasting, np.inf)
+        accel = np.zeros(veh.capacity)
+        hdv = veh.alive & ~veh.cav
+        if hdv.any():
+            z_o, v_o = np.where(has_partner, veh.z[p], FAR)[hdv], np.where(has_partner, veh.v[p], 0.0)[hdv]
+            w3_used = np.where(has_partner, w3, 0.0)[hdv]  # no partner: no conflict term
+            args = (veh.z[hdv], veh.v[hdv], z_o, v_o, w1[hdv], w2[hdv], w3_used, v_ref[hdv], slack[hdv], f.weight)
+            accel[hdv] = following_action(self.scenario.hdv, *args)
+        cav = veh.alive & veh.cav
+        cav[self.controlled] = False
+        if cav.any():
+            accel[cav] = self._cav_idm(cav, has_leader, lead, has_partner, p)
+        return np.minimum(accel, self._no_overlap_cap(has_leader, lead))
+
+    def _cav_idm(self, rows, has_leader, lead, has_partner, p) -> np.ndarray:
+        """IDM car-following for uncontrolled CAVs: the leader, or the conflict partner mapped
+        onto the CAV's road when it is ahead and nearer (the ``idm`` CAV's rule)."""
+        veh, f, c = self.vehicles, self.config.follow, self.config.scenario
+        z, v = veh.z[rows], veh.v[rows]
+        lead_gap = np.where(has_leader[rows], veh.z[lead[rows]] - z - f.vehicle_length, np.inf)
+        virtual = has_partner[rows] & (veh.z[p[rows]] > z)
+        partner_gap = np.where(virtual, veh.z[p[rows]] - z - f.vehicle_length, np.inf)
+        use_partner = partner_gap < lead_gap
+        gap = np.where(use_partner, partner_gap, lead_gap)
+        v_lead = np.where(use_partner, veh.v[p[rows]], veh.v[lead[rows]])
+        dv = np.where(np.isfinite(gap), v - v_lead, 0.0)
+        return idm_accel(v, gap, dv, c.cav_speed[1], 1.5, f.min_gap, c.cav_accel[1], 2.0)
+
+    def _no_overlap_cap(self, has_leader: np.ndarray, lead: np.ndarray) -> np.ndarray:
+        """The most a vehicle may accelerate and still end the step a length behind where its
+        leader ends braking as hard as it can (m/s^2, ``inf`` without a leader)."""
+        veh, c, length = self.vehicles, self.config.scenario, self.config.follow.vehicle_length
+        z, v, dt = veh.z[lead], veh.v[lead], c.dt
+        brake = np.where(veh.cav[lead], c.cav_accel[0], c.hdv_accel[0])
+        stops = v + brake * dt < 0.0
+        lead_z = np.where(stops, z + v * v / (-2.0 * brake), z + v * dt + 0.5 * brake * dt * dt)
+        room = lead_z - length - veh.z - dt * veh.v
+        return np.where(has_leader, room / (0.5 * dt * dt), np.inf)
+
+    def _move(self, accel: np.ndarray) -> None:
+        veh, p = self.vehicles, self.scenario.params
+        for rows, move in ((veh.alive & veh.cav, move_cav), (veh.alive & ~veh.cav, move_hdv)):
+            if rows.any():
+                veh.z[rows], veh.v[rows], veh.u[rows] = move(veh.z[rows], veh.v[rows], accel[rows], p, NUMPY)
+
+    def _pair_step(self, slot: int, before: tuple, partner: int | None, u: float) -> StepOutcome:
+        """MergeRamp-v0's step of a controlled CAV with its conflict partner (the CAV's move, its
+        statistics and reward), in Python floats."""
+        veh = self.vehicles
+        hdv_next = (FAR, 0.0, 0.0) if partner is None else (veh.z[partner], veh.v[partner], veh.u[partner])
+        out = self.scenario.advance(before, self.stats[slot], u, tuple(float(x) for x in hdv_next), SCALAR)
+        veh.z[slot], veh.v[slot], veh.u[slot] = out.state[0], out.state[1], out.state[2]
+        self.stats[slot], self.partner[slot] = out.stats, partner
+        return out
+
+    def _keep_order(self, leader: np.ndarray) -> np.ndarray:
+        """Put back a length behind its leader any vehicle that ended the step closer (a collision
+        on the lane: it takes its leader's speed), front to back; which did, (n,)."""
+        veh, length = self.vehicles, self.config.follow.vehicle_length
+        touched = np.zeros(veh.capacity, bool)
+        led = np.flatnonzero(leader != NONE)
+        for i in led[np.argsort(-veh.z[leader[led]], kind="stable")]:
+            j = leader[i]
+            if veh.z[i] > veh.z[j] - length:
+                veh.z[i], veh.v[i] = veh.z[j] - length, min(veh.v[i], veh.v[j])
+                touched[i] = True
+        return touched
+
+    def _account(self, z_old: np.ndarray, partner: np.ndarray, rear_end: np.ndarray) -> None:
+        """The traffic's statistics of the step that has just moved the vehicles."""
+        veh, c, t = self.vehicles, self.config.scenario, self.traffic
+        alive = veh.alive
+        newly = alive & ~veh.crossed & (veh.z >= c.conflict_point)
+        veh.crossed |= newly
+        t.crossed += int(newly.sum())
+        t.energy += float(np.sum(veh.u[alive] ** 2)) * c.dt
+        for i in np.flatnonzero(alive & (partner != NONE) & (veh.road == MAIN)):
+            j = partner[i]
+            pair = (int(veh.ident[i]), int(veh.ident[j]))
+            d = float(conflict_distance(veh.z[i], veh.z[j], c.conflict_point))
+            t.pairs.add(pair)
+            t.closest = min(t.closest, d)
+            if d < c.r_safe:
+                t.unsafe.add(pair)
+            if d < c.r_collision:
+                t.collisions.add(pair)
+        for i in np.flatnonzero(rear_end):
+            t.collisions.add((int(veh.ident[i]), -1))
+
+    def _release(self, slot: int) -> None:
+        """A controlled CAV that collided or left is no longer controlled (it drives on by IDM,
+        or leaves); with one controlled CAV, the ego, it stays: its episode is over."""
+        if self.control_all_cavs:
+            del self.stats[slot], self.partner[slot]
+
+    def _leave_and_arrive(self) -> list[int]:
+        """Vehicles past the end of the road leave (but the controlled CAVs, whose leaving the
+        step has reported, and their partners, whose distance their statistics still weigh); new
+        ones arrive. The slots of arriving CAVs that are controlled."""
+        veh, c, t = self.vehicles, self.config.scenario, self.traffic
+        gone = veh.alive & (veh.z >= c.z_end)
+        gone[self.controlled] = False
+        gone[[p for p in self.partner.values() if p is not None]] = False
+        for i in np.flatnonzero(gone):
+            free_speed = c.reward_v_max if veh.cav[i] else veh.driver[3, i]
+            t.delays.append(self.time - veh.t_enter[i] - (c.z_end - veh.z_enter[i]) / max(free_speed, 1e-6))
+        veh.alive &= ~gone
+        f, new = self.config.follow, []
+        for road, arrivals in enumerate(self._arrivals):
+            while arrivals.due(self.time) and veh.last_on(road) >= f.vehicle_length + f.min_gap:
+                slot = self._arrive(road)
+                arrivals.arrived(self.rng)
+                if slot is not None and veh.cav[slot] and self.control_all_cavs:
+                    self._control(slot)
+                    new.append(slot)
+        return new
+
+    def _arrive(self, road: int) -> int | None:
+        """A vehicle enters ``road`` at its start: a CAV with the penetration's probability, its
+        speed drawn from the road's initial range, an HDV's driver from the distribution."""
+        rng, c = self.rng, self.config.scenario
+        cav = bool(rng.random() < self.config.penetration)
+        speed = min(float(rng.uniform(*self._speeds[road])), self._entry_speed(road))
+        d = c.driver_distribution
+        draws = rng.uniform(d.lows, d.highs)
+        driver = np.zeros(4) if cav else np.array([10.0 ** draws[0], 10.0 ** draws[1], d.w3, draws[2]])
+        return self.vehicles.add(road, cav, 0.0, speed, driver, self.time)
+
+    def _entry_speed(self, road: int) -> float:
+        """The fastest an arrival may enter ``road`` and still stop its desired gap short of the
+        vehicle ahead, braking at half the HDV's bound (m/s)."""
+        veh, f, c = self.vehicles, self.config.follow, self.config.scenario
+        on = veh.alive & (veh.road == road)
+        if not on.any():
+            return math.inf
+        last = np.flatnonzero(on)[np.argmin(veh.z[on])]
+        room = max(veh.z[last] - f.vehicle_length - f.min_gap, 0.0)
+        return math.sqrt(veh.v[last] ** 2 - c.hdv_accel[0] * room)
+
+    def _control(self, slot: int) -> None:
+        """Start the statistics of an arriving controlled CAV against its partner."""
+        veh = self.vehicles
+        partner = _slot(partners(veh.z, veh.road, veh.alive, self.config.scenario.conflict_point)[slot])
+        z1, v1, _, z2, v2, _ = self.pair_state(slot, partner)
+        self.stats[slot] = self.scenario.initial_stats((z1, v1, z2, v2), SCALAR)
+        self.partner[slot] = partner
+
+
+class TrafficStats:
+    """Running figures of the traffic over an episode."""
+
+    def __init__(self):
+        self.crossed = 0
+        self.energy = 0.0
+        self.delays: list[float] = []
+        self.pairs: set = set()
+        self.unsafe: set = set()
+        self.collisions: set = set()
+        self.closest = math.inf
+
+
+def _slot(index) -> int | None:
+    return None if index == NONE else int(index)
