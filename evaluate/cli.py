@@ -28,8 +28,10 @@ from evaluate.closed_loop import closed_loop
 from evaluate.falsify import falsify
 from evaluate.plots import episode_figure
 from evaluate.report import markdown_table
+from evaluate.traffic_benchmark import traffic_benchmark
 from merge_env import __version__
 from merge_env.driver import PRESETS, W3, preset
+from merge_env.registration import TRAFFIC_ENV_ID
 from train.families import driver_setting as family_setting
 from train.generate import DEFAULT_SEED, STRATEGIES, GenerationSpec, generate
 from train.jobs import allocator
@@ -99,6 +101,15 @@ def finite_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"must be finite, got {text}")
+    return value
+
+
+def flow(text: str) -> float:
+    """A flow, vehicles an hour, in [0, 36000] (the traffic config refuses one too dense for its
+    least headway)."""
+    value = finite_float(text)
+    if not 0.0 <= value <= 36000.0:
+        raise argparse.ArgumentTypeError(f"must be a flow in [0, 36000] vehicles an hour, got {text}")
     return value
 
 
@@ -573,6 +584,8 @@ def _add_sb3(sub) -> None:
 # -- benchmark and closed loop -------------------------------------------------------------------
 def _benchmark(args: argparse.Namespace) -> int:
     _check_backend(args)
+    if args.env == TRAFFIC_ENV_ID:
+        return _traffic_benchmark(args)
     summary = benchmark(
         args.agents,
         args.rho,
@@ -603,6 +616,20 @@ def _benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
+def _traffic_benchmark(args: argparse.Namespace) -> int:
+    if args.drivers or args.check_ipopt or args.backend != "process":
+        raise ValueError("MergeRampTraffic-v0's benchmark takes neither --drivers, --check-ipopt nor --backend ray")
+    agents = args.agents or ["idm", "idm-yielding", "impc-ais-safe", "impc-ais-robust"]
+    summary = traffic_benchmark(
+        agents, args.rho, args.q_ramp, args.episodes, args.seed, args.workers, args.out, q_main=args.q_main
+    )
+    print((Path(args.out) / "table.md").read_text())
+    print(f"{args.episodes} episodes a row in {summary['seconds']:.0f} s; table and figure in {args.out}/")
+    if args.json:
+        write_json(args.json, summary)
+    return 0
+
+
 def _add_benchmark(sub) -> None:
     b = sub.add_parser("benchmark", help="every agent on common episodes: the paper's Table I and more")
     b.add_argument(
@@ -614,9 +641,23 @@ def _add_benchmark(sub) -> None:
     )
     b.add_argument(
         "--env",
-        choices=BENCHMARK_ENVS,
+        choices=(*BENCHMARK_ENVS, TRAFFIC_ENV_ID),
         default=BENCHMARK_ENVS[0],
-        help="the env: MergeRamp-v0, or MergeRampSumo-v0 with SUMO's human drivers (the sumo extra)",
+        help="the env: MergeRamp-v0, MergeRampSumo-v0 with SUMO's human drivers (the sumo extra), or "
+        "MergeRampTraffic-v0 with streams of vehicles (a row per agent and --q-ramp)",
+    )
+    b.add_argument(
+        "--q-ramp",
+        nargs="+",
+        type=flow,
+        default=[300.0, 600.0, 900.0],
+        help="MergeRampTraffic-v0: the ramp flows swept, vehicles an hour (default: 300 600 900)",
+    )
+    b.add_argument(
+        "--q-main",
+        type=flow,
+        default=1200.0,
+        help="MergeRampTraffic-v0: the main road's flow, vehicles an hour (default: 1200)",
     )
     b.add_argument(
         "--drivers",

@@ -69,9 +69,12 @@ def test_leaders_and_partners():
     road = np.array([MAIN, MAIN, MAIN, RAMP, RAMP])
     alive = np.ones(5, bool)
     partner = partners(z, road, alive, 70.0)
-    assert partner.tolist() == [4, 4, 4, 2, 2]  # nearest the conflict point on the other road
-    # the ramp vehicle at 65 has the one at 75 as partner, not as leader; the one at 30 follows it
-    assert leaders(z, road, alive, partner, 70.0).tolist() == [1, 2, NONE, 4, NONE]
+    assert partner.tolist() == [4, 4, 4, 1, 1]  # the other road's next vehicle to the conflict point
+    # the ramp vehicle at 65 follows the main one past the point; the one at 30 follows it
+    assert leaders(z, road, alive, partner, 70.0).tolist() == [1, 2, NONE, 4, 2]
+    # with nothing to come on the other road, the partner is the nearest past the point
+    assert partners(z[[0, 4]], road[[0, 4]], alive[:2], 70.0).tolist() == [1, 0]
+    assert partners(np.array([75.0, 80.0, 90.0]), np.array([MAIN, RAMP, RAMP]), np.ones(3, bool), 70.0)[0] == 1
 
 
 def test_vehicles_never_pass_through_one_another_on_a_lane():

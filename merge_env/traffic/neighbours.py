@@ -4,8 +4,9 @@ the ego's nearest vehicles. Numpy over all pairs of the vehicles on the roads (t
 Both roads measure position from the start of the control zone and meet at the conflict point
 ``z_c``, past which they are one lane:
 
-- a vehicle's *conflict partner* is the vehicle of the other road nearest to the conflict point
-  (the one whose conflict term the paper's driver weighs, whether it comes or has just gone);
+- a vehicle's *conflict partner* is the vehicle of the other road that comes next to the conflict
+  point (the nearest short of it), or, when none is short of it, the one nearest past it: the
+  vehicle whose conflict term the paper's driver weighs;
 - its *leader* is the nearest vehicle ahead on its own road, or past the conflict point on the
   other, other than its partner. With one vehicle a road there is no leader, and each vehicle's
   partner is the other: the pair of MergeRamp-v0.
@@ -19,10 +20,16 @@ NONE = -1
 """The index of no vehicle."""
 
 
+def partner_rank(z: np.ndarray, z_c: float) -> np.ndarray:
+    """How soon each vehicle is a partner, smallest first: short of the point, its distance to
+    come; past it, behind every vehicle short of it, its distance gone."""
+    return np.where(z < z_c, z_c - z, 1e9 + (z - z_c))
+
+
 def partners(z: np.ndarray, road: np.ndarray, alive: np.ndarray, z_c: float) -> np.ndarray:
     """Each vehicle's conflict partner (index, or :data:`NONE`), (n,)."""
     other = alive[None, :] & (road[None, :] != road[:, None])
-    distance = np.where(other, np.abs(z - z_c)[None, :], np.inf)
+    distance = np.where(other, partner_rank(z, z_c)[None, :], np.inf)
     best = np.argmin(distance, axis=1)
     return np.where(np.isfinite(distance[np.arange(len(z)), best]) & alive, best, NONE)
 

@@ -29,6 +29,7 @@ EGO, FIRST_HDV = 0, 1  # slots
 FEATURES = ("presence", "road", "z", "v", "u_prev", "cav")
 """Columns of an observation: the CAV's own row absolute, the others' ``z`` and ``v`` relative."""
 FAR = -1e4  # m: where a CAV's pair statistics put a ramp partner when there is none
+LOOKED_AT = 30.0  # m: pairs of the two roads this close to meeting count as conflict pairs
 
 
 class CavStep(NamedTuple):
@@ -90,13 +91,12 @@ class TrafficSim:
         accel = self._accelerations(partner, leader)
         for i, u in actions.items():
             accel[i] = u
-        z_old = veh.z.copy()
         self._move(accel)
         outcomes = {i: self._pair_step(i, before[i], _slot(partner[i]), actions[i]) for i in self.controlled}
         rear_end = self._keep_order(leader)
         self.time += self.config.scenario.dt
         self.steps += 1
-        self._account(z_old, partner, rear_end)
+        self._account(rear_end)
         left = veh.alive & (veh.z >= self.config.scenario.z_end)
         steps = {i: CavStep(outcomes[i], bool(rear_end[i]), bool(left[i])) for i in outcomes}
         for i, s in steps.items():
@@ -132,10 +132,11 @@ class TrafficSim:
     def traffic_metrics(self) -> dict[str, float]:
         """``throughput`` (vehicles an hour past the conflict point), ``mean_delay`` (s, over the
         vehicles that left: their time beyond driving their way at their desired speed),
-        ``energy`` (the mean over vehicles of the sum of ``u^2 dt``), ``conflict_pairs``,
-        ``unsafe_pairs`` and ``collision_pairs`` (pairs of vehicles of the two roads that were
-        each other's partners; those within ``r_safe``, ``r_collision``, and collisions on a
-        lane), and ``min_conflict_distance`` over those pairs, m."""
+        ``energy`` (the mean over vehicles of the sum of ``u^2 dt``), ``conflict_pairs`` (pairs
+        of vehicles of the two roads, not both past the conflict point, that came within
+        :data:`LOOKED_AT` of meeting there), ``unsafe_pairs`` and ``collision_pairs`` (those
+        within ``r_safe`` and ``r_collision`` of it, and collisions on a lane), and
+        ``min_conflict_distance`` over the conflict pairs, m."""
         t = self.traffic
         hours = max(self.time, self.config.scenario.dt) / SECONDS_PER_HOUR
         return {
@@ -232,7 +233,7 @@ class TrafficSim:
                 touched[i] = True
         return touched
 
-    def _account(self, z_old: np.ndarray, partner: np.ndarray, rear_end: np.ndarray) -> None:
+    def _account(self, rear_end: np.ndarray) -> None:
         """The traffic's statistics of the step that has just moved the vehicles."""
         veh, c, t = self.vehicles, self.config.scenario, self.traffic
         alive = veh.alive
@@ -240,15 +241,16 @@ class TrafficSim:
         veh.crossed |= newly
         t.crossed += int(newly.sum())
         t.energy += float(np.sum(veh.u[alive] ** 2)) * c.dt
-        for i in np.flatnonzero(alive & (partner != NONE) & (veh.road == MAIN)):
-            j = partner[i]
-            pair = (int(veh.ident[i]), int(veh.ident[j]))
-            d = float(conflict_distance(veh.z[i], veh.z[j], c.conflict_point))
+        main, ramp = np.flatnonzero(alive & (veh.road == MAIN)), np.flatnonzero(alive & (veh.road == RAMP))
+        d = conflict_distance(veh.z[main][:, None], veh.z[ramp][None, :], c.conflict_point)
+        merging = ~(veh.crossed[main][:, None] & veh.crossed[ramp][None, :])  # else one lane: rear-ends
+        for a, b in zip(*np.nonzero(merging & (d < max(c.r_safe, LOOKED_AT)))):
+            pair = (int(veh.ident[main[a]]), int(veh.ident[ramp[b]]))
             t.pairs.add(pair)
-            t.closest = min(t.closest, d)
-            if d < c.r_safe:
+            t.closest = min(t.closest, float(d[a, b]))
+            if d[a, b] < c.r_safe:
                 t.unsafe.add(pair)
-            if d < c.r_collision:
+            if d[a, b] < c.r_collision:
                 t.collisions.add(pair)
         for i in np.flatnonzero(rear_end):
             t.collisions.add((int(veh.ident[i]), -1))

@@ -1,0 +1,94 @@
+"""Any registered agent driving MergeRampTraffic-v0's ego CAV.
+
+:class:`TrafficAgent` reads, off the traffic observation, the ego's conflict partner (the ramp
+vehicle next to reach the conflict point, as the traffic env defines it) and its leader (the nearest
+vehicle ahead on the main road, or past the conflict point, other than the partner). The pair
+agent acts on the ego and its partner as if they were MergeRamp-v0's pair, and the action is
+capped by IDM car-following behind the leader, so that the pair agent's merging and the lane's
+car-following both hold: the tighter of the two applies.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from agents.base import Agent, episode_starts
+from agents.baselines import IDMAgent
+from agents.registry import load_agent
+from merge_env.traffic import TrafficConfig, make_traffic_config
+from merge_env.traffic.neighbours import partner_rank
+from merge_env.traffic.sim import FEATURES
+
+NO_PARTNER = (-200.0, 0.0, 0.0)  # (z, v, u): a ramp vehicle too far back to matter, for an empty ramp
+PRESENCE, ROAD, Z, V, U, CAV = range(len(FEATURES))
+
+
+class TrafficAgent:
+    """A pair agent on the ego and its conflict partner, capped by car-following behind the leader.
+
+    Args:
+        pair: the agent that plans the merge (any :class:`~agents.base.Agent`).
+        traffic: the traffic env's settings.
+    """
+
+    def __init__(self, pair: Agent, traffic: TrafficConfig):
+        self.pair, self.traffic = pair, traffic
+        self.follow = IDMAgent(traffic.scenario)
+        self.rows = 1 + traffic.k_nearest
+
+    def predict(self, observation, state: Any = None, episode_start=None, deterministic: bool = True):
+        """The ego's acceleration (1,) or (N, 1), m/s^2, for traffic observations (see
+        :meth:`agents.base.Agent.predict`)."""
+        obs = np.asarray(observation, np.float64)
+        single = obs.ndim == 1
+        rows = obs.reshape(-1, self.rows, len(FEATURES))
+        pair_obs, leader_gap, leader_v = self.read(rows)
+        starts = episode_starts(episode_start, len(rows))
+        u_pair, state = self.pair.predict(pair_obs.astype(np.float32), state, starts, deterministic)
+        led = np.isfinite(leader_gap)  # without a leader nothing caps the pair agent
+        u_follow = np.where(led, self.follow.accel(rows[:, 0, V], leader_gap, np.where(led, leader_v, 0.0)), np.inf)
+        u = np.minimum(np.asarray(u_pair, np.float64).reshape(-1), u_follow)
+        lo, hi = self.traffic.scenario.cav_accel
+        actions = np.clip(u, lo, hi).astype(np.float32).reshape(-1, 1)
+        return (actions[0] if single else actions), state
+
+    def read(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """From traffic observations (N, 1 + k, 6): the pair observations (N, 6) of the ego and its
+        conflict partner, and the gap to its leader (m, ``inf`` without one) and its speed."""
+        z_c, length = self.traffic.scenario.conflict_point, self.traffic.follow.vehicle_length
+        ego = rows[:, 0]
+        others = rows[:, 1:]
+        present = others[..., PRESENCE] > 0.5
+        z = ego[:, None, Z] + others[..., Z]
+        v = ego[:, None, V] + others[..., V]
+        on_ramp = present & (others[..., ROAD] > 0.5)
+        distance = np.where(on_ramp, partner_rank(z, z_c), np.inf)
+        partner = np.argmin(distance, axis=1)
+        n = np.arange(len(rows))
+        has_partner = np.isfinite(distance[n, partner])
+        hdv = np.where(
+            has_partner[:, None],
+            np.stack([z[n, partner], v[n, partner], others[n, partner, U]], axis=1),
+            NO_PARTNER,
+        )
+        pair_obs = np.concatenate([ego[:, [Z, V, U]], hdv], axis=1)
+        is_partner = np.zeros_like(present)
+        is_partner[n, partner] = has_partner
+        ahead = present & ~is_partner & (others[..., Z] > 0.0) & ((others[..., ROAD] < 0.5) | (z >= z_c))
+        gaps = np.where(ahead, others[..., Z] - length, np.inf)
+        lead = np.argmin(gaps, axis=1)
+        return pair_obs, gaps[n, lead], v[n, lead]
+
+
+def load_traffic_agent(name: str, env=None, config: TrafficConfig | dict | None = None, **kwargs: Any) -> TrafficAgent:
+    """The registered agent ``name`` (with ``kwargs``, as :func:`~agents.registry.load_agent`
+    takes them) driving the ego of the traffic env ``env``, or of the traffic ``config``."""
+    if env is not None:
+        traffic = getattr(env, "unwrapped", env).config
+        if not isinstance(traffic, TrafficConfig):
+            raise ValueError(f"env must be a MergeRampTraffic-v0 env, got {type(env).__name__}")
+    else:
+        traffic = make_traffic_config(config)
+    return TrafficAgent(load_agent(name, config=traffic.scenario, **kwargs), traffic)

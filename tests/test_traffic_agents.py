@@ -1,0 +1,76 @@
+"""Agents in traffic: any registered agent drives MergeRampTraffic-v0's ego, and the flow-sweep
+benchmark gives the same table whatever the workers and after a resume."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from agents import load_agent
+from agents.traffic import TrafficAgent, load_traffic_agent
+from evaluate.traffic_benchmark import traffic_benchmark
+from merge_env.traffic import MergeRampTrafficEnv
+from train.rollouts import run_episode
+
+
+def traffic_episode(env, agent, seed: int) -> tuple[list, dict]:
+    """The ego's pair states along an episode, and its last info."""
+    obs, info = env.reset(seed=seed)
+    states, start = [info["state"]], True
+    while True:
+        action, _ = agent.predict(obs, None, np.array([start]))
+        start = False
+        obs, _, terminated, truncated, info = env.step(action)
+        states.append(info["state"])
+        if terminated or truncated:
+            return states, info
+
+
+@pytest.mark.parametrize("name", ["idm", "idm-yielding", "mpc-cv", "impc-ais-safe", "impc-ais-robust"])
+def test_every_kind_of_agent_runs_a_seeded_traffic_episode(name):
+    env = MergeRampTrafficEnv()
+    states, info = traffic_episode(env, load_traffic_agent(name, env=env), seed=3)
+    assert len(states) > 2 and np.isfinite(info["min_conflict_distance"]) and "traffic" in info
+
+
+def test_without_traffic_the_agent_is_the_pair_agent():
+    env = MergeRampTrafficEnv(q_main=0.0, q_ramp=0.0)
+    states, _ = traffic_episode(env, load_traffic_agent("impc-ais-safe", env=env), seed=5)
+    pair_env = gym.make("MergeRamp-v0")
+    pair = run_episode(pair_env, load_agent("impc-ais-safe", env=pair_env), seed=5)
+    assert np.allclose(np.array(states), np.array(pair.states), atol=1e-4)  # float32 observations
+
+
+def test_the_partner_and_leader_are_read_off_the_observation():
+    env = MergeRampTrafficEnv(q_main=2400.0, q_ramp=1800.0)
+    agent = load_traffic_agent("idm", env=env)
+    assert isinstance(agent, TrafficAgent)
+    obs, _ = env.reset(seed=2)
+    length = env.config.follow.vehicle_length
+    for _ in range(40):
+        pair, gap, _ = agent.read(obs.reshape(1, -1, 6))
+        partner, leader = env.sim._neighbours()  # what the env's own drivers see now
+        veh = env.sim.vehicles
+        if partner[0] >= 0:
+            assert np.allclose(pair[0, 3:5], [veh.z[partner[0]], veh.v[partner[0]]], atol=1e-3)
+        expected = veh.z[leader[0]] - veh.z[0] - length if leader[0] >= 0 else np.inf
+        assert gap[0] == expected if np.isinf(expected) else np.isclose(gap[0], expected, atol=1e-3)
+        obs, _, term, trunc, _ = env.step(np.array([0.0], np.float32))
+        if term or trunc:
+            break
+
+
+def test_the_flow_sweep_is_the_same_whatever_the_workers_and_resumes(tmp_path):
+    args = dict(agents=["idm", "mpc-cv"], rhos=[1.0], q_ramps=[300.0, 900.0], episodes=6, progress=False)
+    one = traffic_benchmark(out=tmp_path / "a", workers=1, **args)
+    two = traffic_benchmark(out=tmp_path / "b", workers=2, **args)
+    assert json.dumps(one["rows"]) == json.dumps(two["rows"])
+    again = traffic_benchmark(out=tmp_path / "a", workers=1, **args)  # every chunk read back
+    assert json.dumps(again["rows"]) == json.dumps(one["rows"])
+    assert (tmp_path / "a" / "throughput_vs_safety.png").stat().st_size > 0
+    assert "| idm | 900 |" in (tmp_path / "a" / "table.md").read_text()
+    with pytest.raises(ValueError, match="true driver"):
+        traffic_benchmark(out=tmp_path / "c", agents=["mpc-oracle"], episodes=2, progress=False)
