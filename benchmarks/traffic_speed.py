@@ -1,0 +1,98 @@
+"""Simulated seconds of traffic per second of wall time: MergeRampTraffic-v0 beside highway-env.
+
+    python benchmarks/traffic_speed.py [--seconds 2000] [--repeats 3] [--json PATH]
+
+MergeRampTraffic-v0 runs with flows that keep about ten vehicles on the roads (``--q-main``,
+``--q-ramp``; the mean count is printed), random actions, resetting when an episode ends; each
+step simulates ``dt`` = 0.2 s. highway-env's ``merge-v0`` (five vehicles; the optional
+``highway-env`` package, skipped without it) simulates one second a step (its policy frequency).
+Timings interleave the two over ``--repeats`` rounds and keep each one's best, so that load on a
+shared machine hits both alike. Target: at least 500 times highway-env's simulated seconds a
+second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import merge_env  # noqa: F401  (registers the envs)
+from train.jobs.files import write_json
+
+TARGET = 500.0
+
+
+def traffic_rate(seconds: float, q_main: float, q_ramp: float) -> tuple[float, float]:
+    """Simulated seconds per wall second, and the mean number of vehicles on the roads."""
+    env = gym.make("MergeRampTraffic-v0", q_main=q_main, q_ramp=q_ramp)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    dt = env.unwrapped.config.scenario.dt
+    steps = int(seconds / dt)
+    actions = [env.action_space.sample() for _ in range(1000)]
+    counts = []
+    start = time.perf_counter()
+    for k in range(steps):
+        _, _, terminated, truncated, info = env.step(actions[k % 1000])
+        counts.append(info["vehicles"])
+        if terminated or truncated:
+            env.reset()
+    return steps * dt / (time.perf_counter() - start), float(np.mean(counts))
+
+
+def highway_rate(seconds: float) -> float:
+    """highway-env merge-v0's simulated seconds per wall second (a step is 1 s of traffic)."""
+    import highway_env
+
+    gym.register_envs(highway_env)
+    env = gym.make("merge-v0")
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    period = 1.0 / env.unwrapped.config["policy_frequency"]
+    steps = max(int(seconds / period), 5)
+    start = time.perf_counter()
+    for _ in range(steps):
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            env.reset()
+    return steps * period / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--seconds", type=float, default=2000.0, help="simulated seconds of MergeRampTraffic-v0 a round"
+    )
+    parser.add_argument("--highway-seconds", type=float, default=60.0, help="simulated seconds of merge-v0 a round")
+    parser.add_argument("--q-main", type=float, default=1800.0, help="vehicles an hour on the main road")
+    parser.add_argument("--q-ramp", type=float, default=1200.0, help="vehicles an hour on the ramp")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--json", help="also write the figures as JSON")
+    args = parser.parse_args()
+    has_highway = importlib.util.find_spec("highway_env") is not None
+    best = {"MergeRampTraffic-v0": 0.0, **({"highway-env merge-v0": 0.0} if has_highway else {})}
+    vehicles = 0.0
+    for _ in range(args.repeats):
+        rate, vehicles = traffic_rate(args.seconds, args.q_main, args.q_ramp)
+        best["MergeRampTraffic-v0"] = max(best["MergeRampTraffic-v0"], rate)
+        if has_highway:
+            best["highway-env merge-v0"] = max(best["highway-env merge-v0"], highway_rate(args.highway_seconds))
+    print(f"MergeRampTraffic-v0: {best['MergeRampTraffic-v0']:,.0f} simulated s a second, {vehicles:.1f} vehicles")
+    out = {"simulated_seconds_per_second": best, "mean_vehicles": vehicles, "flows": [args.q_main, args.q_ramp]}
+    if has_highway:
+        ratio = best["MergeRampTraffic-v0"] / best["highway-env merge-v0"]
+        print(f"highway-env merge-v0: {best['highway-env merge-v0']:,.1f} simulated s a second")
+        print(f"ratio {ratio:.0f}x (target >= {TARGET:.0f}x): {'met' if ratio >= TARGET else 'NOT met'}")
+        out["ratio"] = ratio
+    else:
+        print("highway-env is not installed (pip install highway-env): no ratio")
+    if args.json:
+        write_json(args.json, out)
+
+
+if __name__ == "__main__":
+    main()
