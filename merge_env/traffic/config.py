@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from merge_env.config import ConfigError, MergeRampConfig, make_config
+from merge_env.config import ConfigError, MergeRampConfig, _construct, _number, make_config
 
 SECONDS_PER_HOUR = 3600.0
 
@@ -96,18 +95,3 @@ def make_traffic_config(config: TrafficConfig | Mapping[str, Any] | None = None,
     elif not isinstance(config, TrafficConfig):
         raise ConfigError(f"config must be a TrafficConfig or a dict, got {type(config).__name__}")
     return dataclasses.replace(config, **overrides) if overrides else config
-
-
-def _construct(cls, values: dict[str, Any]):
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(values) - names)
-    if unknown:
-        raise ConfigError(f"unknown {cls.__name__} field(s) {unknown}; valid fields are {sorted(names)}")
-    return cls(**values)
-
-
-def _number(name: str, value, lo: float, hi: float, lo_open: bool = False) -> float:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if not (ok and (value > lo if lo_open else value >= lo) and value <= hi):
-        raise ConfigError(f"{name} must be a finite number in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {value!r}")
-    return float(value)
