@@ -45,8 +45,8 @@ class YieldConfig:
     """How the fallback yields.
 
     Attributes:
-        yield_gap: extra gap to an HDV that yields, m, on top of the IDM's jam distance. With 30 m
-            every SUMO driver of 200 seeded episodes went first; with 2 m 39 of 100 never did.
+        yield_gap: extra gap to an HDV that yields, m, on top of the IDM's jam distance: far
+            enough back that a SUMO driver waiting for the CAV goes first (CHANGELOG.md).
         patience: how long an HDV may stand before the zone while the CAV stands before the CAV
             goes, s.
         race_margin: how much sooner than the HDV the CAV must be able to commit to go first
