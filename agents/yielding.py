@@ -11,8 +11,8 @@ for it for ever. This agent makes the order plain to the other driver:
   :func:`~merge_env.responsibility.ramp_committed`) or while it *yields* (it brakes, stands, or
   has crept into the zone); a yielding one is kept ``yield_gap`` further off than a leader on one
   road, so that a driver waiting for the CAV sees it stand well back and goes first;
-- a CAV waiting for the HDV stands still instead of creeping up to it at a walking pace: SUMO's
-  junction model counts a creeping vehicle as approaching and keeps its driver waiting;
+- a CAV waiting for the HDV stands still instead of creeping up to it at a walking pace (a SUMO
+  driver was seen to wait for a CAV creeping towards the junction, and to go once it stood);
 - once the HDV has stood before the zone for ``patience`` s while the CAV stands, the CAV goes
   (the HDV standing before the zone can stop, so the rule lets it);
 - past the conflict point the HDV ahead is followed as on one road; an HDV behind, or one that
