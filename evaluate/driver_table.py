@@ -13,11 +13,14 @@ from pathlib import Path
 ARRIVED_SHOWN = 95.0  # %: below this a cell says how many episodes the CAV finished
 
 
-def driver_table(csv_path: str | Path) -> str:
-    """The Markdown table of a matrix's ``table.csv``: a row per agent, a column per family with
-    its safe % (and CAV-responsible % where it is not 0), ``-`` where the agent did not run."""
-    with open(csv_path, newline="") as f:
-        rows = list(csv.DictReader(f))
+def driver_table(*csv_paths: str | Path) -> str:
+    """The Markdown table of matrices' ``table.csv`` files, their rows one after another: a row
+    per agent, a column per family with its safe % (and CAV-responsible % where it is not 0),
+    ``-`` where the agent did not run."""
+    rows = []
+    for path in csv_paths:
+        with open(path, newline="") as f:
+            rows += list(csv.DictReader(f))
     families = [k[: -len("_safe_pct")] for k in rows[0] if k.endswith("_safe_pct")]
     lines = ["| agent | " + " | ".join(families) + " |", "|---|" + "---|" * len(families)]
     for r in rows:
