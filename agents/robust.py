@@ -6,9 +6,10 @@ model's predictions, every action verified against particles of the IRL posterio
 :class:`~agents.bayes.PosteriorConfig`): once the driver's actions have stayed outside what every
 particle explains for ``mismatch_steps`` informative steps in a row, the driver is taken to be no
 IRL driver, the shield's hypotheses no longer describe it, and the episode switches for good to
-IDM car-following that goes first or yields unmistakably (:mod:`agents.yielding`) under the
-right-of-way guard (:mod:`agents.right_of_way`), which assumes nothing of the driver but the
-responsibility rule: the CAV goes first only while the ramp vehicle can still stop.
+IDM car-following that goes first or yields unmistakably (:mod:`agents.yielding`). Every action,
+the MPC's too, passes the right-of-way guard (:mod:`agents.right_of_way`), which assumes nothing
+of the driver but the responsibility rule: the CAV commits only while the ramp vehicle can still
+stop.
 """
 
 from __future__ import annotations
@@ -22,14 +23,14 @@ from agents.shield import PosteriorDrivers
 
 
 class RobustAgent(Agent):
-    """The shielded MPC while the driver fits its posterior, a guarded fallback once it does not.
+    """The shielded MPC while the driver fits its posterior, a fallback once it does not, guarded.
 
     Args:
         mpc: an MPC agent shielded by the posterior (:class:`~agents.shield.PosteriorDrivers`)
             with the mismatch test on.
-        fallback: the agent whose actions are applied, guarded, once an episode's driver is
-            outside the posterior.
-        guard: the right-of-way guard on the fallback's actions.
+        fallback: the agent whose actions are applied once an episode's driver is outside the
+            posterior.
+        guard: the right-of-way guard on every action applied.
     """
 
     def __init__(self, mpc: IterativeMPCAgent, fallback: Agent, guard: RightOfWayGuard):
@@ -42,10 +43,11 @@ class RobustAgent(Agent):
         self.last_info: dict = {}
 
     def act(self, observations: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
-        actions = self.mpc.act(observations, episode_start)
+        planned = self.mpc.act(observations, episode_start)
         outside = self.mpc.shield.hypotheses.mismatch.copy()
         proposed = self.fallback.act(observations, episode_start)  # every env: it may keep state
-        if outside.any():
-            actions[outside] = self.guard.filter(observations[outside], proposed[outside])
-        self.last_info = {**self.mpc.last_info, "driver_outside_posterior": outside}
+        # the guard on every action: before the test fires the shield verifies against IRL
+        # particles only, and a driver outside the class can look like one for seconds
+        actions = self.guard.filter(observations, np.where(outside, proposed, planned))
+        self.last_info = {**self.mpc.last_info, **self.guard.last_info, "driver_outside_posterior": outside}
         return actions

@@ -43,3 +43,23 @@ def test_the_fallback_is_guarded_and_the_shield_is_required():
         RobustAgent(load_agent("impc-ais-safe"), agent.fallback, agent.guard)
     with pytest.raises(ValueError, match="mismatch_steps"):
         load_agent("impc-ais-robust", mismatch_steps=-1)
+
+
+@pytest.mark.slow
+def test_a_commitment_the_posterior_allows_is_refused_while_the_ramp_vehicle_cannot_stop():
+    # SUMO drivers that cruise as an IRL driver would, then yield late: the shield's particles let
+    # the CAV commit while the ramp vehicle could not stop, before the mismatch test fired (the
+    # paper-size run at rho = 0.6 found these); the guard on every action refuses it
+    pytest.importorskip("libsumo")
+    import gymnasium as gym
+
+    from train.rollouts import run_episode
+
+    env = gym.make("MergeRampSumo-v0")
+    seeds = (107, 1398, 2579)
+    shielded = load_agent("impc-ais-safe-shielded", env=env, rho=0.6, model="families")
+    assert any(run_episode(env, shielded, seed=s).metrics["cav_responsible"] for s in seeds)  # the yardstick
+    robust = load_agent("impc-ais-robust", env=env, rho=0.6)
+    for seed in seeds:
+        m = run_episode(env, robust, seed=seed).metrics
+        assert not (m["cav_responsible"] or m["unsafe"]), seed
