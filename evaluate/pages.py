@@ -30,7 +30,8 @@ from typing import Any
 
 from evaluate.driver_table import driver_table, family_rows_table
 from evaluate.report import format_rho, markdown_table
-from merge_env.registration import ENV_ID
+from evaluate.traffic_benchmark import markdown as traffic_markdown
+from merge_env.registration import ENV_ID, TRAFFIC_ENV_ID
 from train.jobs.files import write_text
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -145,9 +146,12 @@ def results_tables() -> dict[Path, str]:
     for summary_path in sorted(RESULTS.rglob("summary.json")):
         table = summary_path.with_name("table.md")
         summary = json.loads(summary_path.read_text())
-        if table.exists() and isinstance(summary.get("rows"), list) and "drivers" not in summary:
-            irl = summary.get("env", ENV_ID) == ENV_ID
-            out[table] = markdown_table(summary["rows"], paper_column=irl)
+        if not (table.exists() and isinstance(summary.get("rows"), list) and "drivers" not in summary):
+            continue
+        if summary.get("env") == TRAFFIC_ENV_ID:
+            out[table] = traffic_markdown(summary["rows"], summary["episodes"], summary["q_main"])
+        else:
+            out[table] = markdown_table(summary["rows"], paper_column=summary.get("env", ENV_ID) == ENV_ID)
     return out
 
 
