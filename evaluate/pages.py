@@ -127,15 +127,25 @@ def _table_i() -> str:
     return "\n".join(lines) + "\n"
 
 
+def _traffic_sweep(path: Path) -> str:
+    summary = json.loads(path.read_text())
+    return traffic_markdown(summary["rows"], summary["episodes"], summary["q_main"])
+
+
 def _count(safe: int, episodes: int) -> str:
     pct = 100.0 * safe / episodes
     return f"{safe} ({pct:.0f} %)" if safe == episodes else f"{safe} ({pct:.1f} %)"
 
 
 TABLES: dict[str, Callable[[], str]] = {
-    "drivers": lambda: driver_table(RESULTS / "drivers" / "matrix_1000" / "table.csv"),
+    "drivers": lambda: driver_table(
+        RESULTS / "drivers" / "matrix_1000" / "table.csv", RESULTS / "robust" / "families_1000" / "table.csv"
+    ),
     "table-i": _table_i,
     "robust-families": lambda: family_rows_table(RESULTS / "robust" / "families_200" / "summary.json"),
+    "robust-paper-irl": lambda: family_rows_table(RESULTS / "robust" / "paper_irl" / "summary.json"),
+    "robust-paper": lambda: family_rows_table(RESULTS / "robust" / "paper_families" / "summary.json"),
+    "traffic-sweep": lambda: _traffic_sweep(RESULTS / "traffic" / "flow_200" / "summary.json"),
 }
 
 
