@@ -6,17 +6,21 @@ off together. Following the ramp vehicle as a virtual leader (the ``idm`` CAV) d
 when the ramp driver waits for the CAV, and SUMO's drivers, which yield to the main road, wait
 for it for ever. This agent makes the order plain to the other driver:
 
-- an HDV ahead on the ramp that has not reached the conflict point is the CAV's leader while it
-  has the right of way (it can no longer stop before the zone under the responsibility rule,
-  :func:`~merge_env.responsibility.ramp_committed`) or while it *yields* (it brakes, stands, or
-  has crept into the zone); a yielding one is kept ``yield_gap`` further off than a leader on one
-  road, so that a driver waiting for the CAV sees it stand well back and goes first;
-- a CAV waiting for the HDV stands still instead of creeping up to it at a walking pace (a SUMO
-  driver was seen to wait for a CAV creeping towards the junction, and to go once it stood);
-- once the HDV has stood before the zone for ``patience`` s while the CAV stands, the CAV goes
-  (the HDV standing before the zone can stop, so the rule lets it);
-- past the conflict point the HDV ahead is followed as on one road; an HDV behind, or one that
-  can still stop and does not yield, is passed.
+- it goes first (full throttle) past a ramp vehicle that brakes or crawls only when, at full
+  throttle, it would commit at ``pass_speed`` or more at least ``race_margin`` s before that
+  vehicle, holding its speed, could no longer stop before the zone (:meth:`wins_race`);
+- otherwise, while the ramp vehicle short of the conflict point has the right of way (it can no
+  longer stop before the zone under the responsibility rule,
+  :func:`~merge_env.responsibility.ramp_committed`) or yields (it brakes, or moves at under
+  :data:`CREEP`), it is the CAV's leader, one behind the CAV too (the CAV then drops back), with
+  ``yield_gap`` added to the jam distance when it yields, so that a driver waiting for the CAV
+  sees it stand well back and goes first;
+- a CAV waiting for it stands still instead of creeping up at a walking pace (a SUMO driver was
+  seen to wait for a CAV creeping towards the junction, and to go once it stood);
+- once the ramp vehicle has stood before the zone for ``patience`` s while the CAV stood, the CAV
+  passes it (a standing vehicle can stop, so the rule allows it);
+- a ramp vehicle ahead that neither yields nor is passed, or one past the conflict point, is
+  followed as on one road (a driver that ignores the CAV is followed, as by ``idm``).
 
 Nothing here assumes the driver's model; whether the CAV may commit is still the right-of-way
 guard's to decide (:class:`~agents.right_of_way.RightOfWayGuard`), which the robust agent puts
@@ -76,7 +80,7 @@ class YieldingIDMAgent(IDMAgent):
     Args:
         config: the scenario (its conflict zone and its right-of-way rule).
         params: the IDM's parameters.
-        yielding: the yield gap and the patience.
+        yielding: how it yields (:class:`YieldConfig`).
     """
 
     def __init__(self, config: MergeRampConfig, params: IDMParams | None = None, yielding: YieldConfig | None = None):
@@ -111,8 +115,9 @@ class YieldingIDMAgent(IDMAgent):
         return np.where(wait & (v1 < CREEP) & (u < CREEP_ACCEL), self.config.cav_accel[0], u)
 
     def wins_race(self, z1, v1, z2, v2, a2) -> np.ndarray:
-        """Whether the CAV, at full throttle, commits ``race_margin`` s before the HDV, at its
-        present acceleration, would have the right of way: the CAV may then go first, legally."""
+        """Whether the CAV, at full throttle, commits at ``pass_speed`` or more ``race_margin`` s
+        before the HDV, accelerating as it does now or holding its speed if it brakes, would have
+        the right of way: the CAV may then go first, legally and fast."""
         c, rule = self.config, self._rule
         margin = round(self.yielding.race_margin / c.dt)
         cav_at = np.full(len(z1), np.inf)
