@@ -5,7 +5,8 @@
 MergeRampTraffic-v0 runs at ``--q-main`` and ``--q-ramp`` vehicles an hour (the mean number of
 vehicles on the roads is printed and recorded), random actions, resetting when an episode ends;
 each step simulates ``dt`` = 0.2 s. highway-env's ``merge-v0`` (five vehicles; the optional
-``highway-env`` package, ``pip install -e ".[bench]"``, skipped without it) simulates one second a step (its policy frequency).
+``highway-env`` package, ``pip install -e ".[bench]"``, skipped without it) simulates one second
+a step (its policy frequency).
 Timings interleave the two over ``--repeats`` rounds and keep each one's best, so that load on a
 shared machine hits both alike. Target: at least 500 times highway-env's simulated seconds a
 second.
