@@ -26,7 +26,7 @@ from evaluate.benchmark import model_fingerprint, rows_of
 from merge_env import __version__
 from merge_env.traffic import MergeRampTrafficEnv, TrafficConfig
 from train.jobs.executor import run_tasks
-from train.jobs.files import save_figure, write_json, write_text
+from train.jobs.files import save_figure, to_jsonable, write_json, write_text
 from train.jobs.outputs import OutputDir
 
 CHUNK = 50
@@ -106,9 +106,8 @@ def run_chunk(task: tuple) -> list[dict]:
             obs, _, terminated, truncated, info = env.step(action)
             if terminated or truncated:
                 break
-        record = {k: _plain(info[k]) for k in EGO_METRICS}
-        record.update({k: _plain(info["traffic"][k]) for k in TRAFFIC_METRICS}, seed=seed)
-        records.append(record)
+        record = {k: info[k] for k in EGO_METRICS} | {k: info["traffic"][k] for k in TRAFFIC_METRICS}
+        records.append(to_jsonable({**record, "seed": seed}))
     return records
 
 
@@ -215,13 +214,3 @@ def figure(path: Path, table: list[dict]) -> None:
     ax.set_title("MergeRampTraffic-v0: the ramp flow swept (labels, veh/h)", fontsize=9)
     ax.legend(fontsize=7)
     save_figure(fig, path)
-
-
-def _plain(value):
-    if isinstance(value, (np.bool_, bool)):
-        return bool(value)
-    if isinstance(value, (np.integer, int)):
-        return int(value)
-    if isinstance(value, (np.floating, float)):
-        return None if np.isnan(value) else float(value)
-    return value

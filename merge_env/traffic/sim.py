@@ -222,16 +222,19 @@ class TrafficSim:
 
     def _keep_order(self, leader: np.ndarray) -> np.ndarray:
         """Put back a length behind its leader any vehicle that ended the step closer (a collision
-        on the lane: it takes its leader's speed), front to back; which did, (n,)."""
+        on the lane: it takes its leader's speed); which did, (n,). Each pass puts every such
+        vehicle back at once; a vehicle put back can only move back, so the passes end, at the
+        positions a front-to-back sweep would give, within as many passes as the longest chain."""
         veh, length = self.vehicles, self.config.follow.vehicle_length
+        led = leader != NONE
+        j = np.where(led, leader, 0)
         touched = np.zeros(veh.capacity, bool)
-        led = np.flatnonzero(leader != NONE)
-        for i in led[np.argsort(-veh.z[leader[led]], kind="stable")]:
-            j = leader[i]
-            if veh.z[i] > veh.z[j] - length:
-                veh.z[i], veh.v[i] = veh.z[j] - length, min(veh.v[i], veh.v[j])
-                touched[i] = True
-        return touched
+        while True:
+            close = led & (veh.z > veh.z[j] - length)
+            if not close.any():
+                return touched
+            veh.z[close], veh.v[close] = veh.z[j][close] - length, np.minimum(veh.v[close], veh.v[j][close])
+            touched |= close
 
     def _account(self, rear_end: np.ndarray) -> None:
         """The traffic's statistics of the step that has just moved the vehicles."""
