@@ -105,7 +105,8 @@ class YieldingIDMAgent(IDMAgent):
         short_of_point = z2 < 0.5 * (rule.zone_lo + rule.zone_hi)
         yields = (a2 < BRAKING) | (v2 < CREEP)
         has_way = ramp_committed(z2, v2, rule)
-        race = ~has_way & self.wins_race(z1, v1, z2, v2, a2)
+        race = short_of_point & yields & ~has_way  # only these may go first by racing: look at them alone
+        race[race] = self.wins_race(z1[race], v1[race], z2[race], v2[race], a2[race])
         passes = short_of_point & yields & (self._going | race)
         wait = short_of_point & ~passes & ~cav_committed(z1, v1, rule) & (has_way | yields)
         leader = wait | (ahead & ~passes)
