@@ -6,7 +6,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch
 
 from agents.ais_model import AISModel
 from agents.predictors import AISPredictor
@@ -29,21 +28,22 @@ class AISWorldModelWrapper(gym.Wrapper):
     def __init__(self, env: gym.Env, model: AISModel, record: bool = False):
         super().__init__(env)
         self.model = model.eval()
+        self._predictor = AISPredictor(self.model)  # the model's numpy forward pass
         self.record = record
         self.rollouts: list[dict[str, np.ndarray]] = []
-        self._state = model.initial_state(1)
+        self._state = self._predictor.inference.initial_state(1)
         self._obs: np.ndarray | None = None
         self._episode: dict[str, list] | None = None
 
     @property
     def information_state(self) -> np.ndarray:
         """``s_t`` (state_dim,)."""
-        return self._state[0].numpy().copy()
+        return self._state[0].copy()
 
     def reset(self, **kwargs) -> tuple[np.ndarray, dict[str, Any]]:
         self._finish_episode()
         obs, info = self.env.reset(**kwargs)
-        self._state = self._encode(self.model.initial_state(1), obs)
+        self._state = self._encode(self._predictor.inference.initial_state(1), obs)
         self._obs = obs
         if self.record:
             self._episode = {"obs": [obs], "u1": [], "u2": []}
@@ -74,14 +74,12 @@ class AISWorldModelWrapper(gym.Wrapper):
         )
         if plan.shape != (h,):
             raise ValueError(f"plan must be one action or {h} actions, got shape {np.shape(plan)}")
-        predictor = AISPredictor(self.model)
-        predictor.state = self._state
-        z, v = predictor.predict(np.asarray(self._obs, float)[None], plan[None])
+        self._predictor.state = self._state
+        z, v = self._predictor.predict(np.asarray(self._obs, float)[None], plan[None])
         return z[0], v[0]
 
-    def _encode(self, state: torch.Tensor, obs) -> torch.Tensor:
-        with torch.no_grad():
-            return self.model.encode(state, torch.as_tensor(np.asarray(obs, np.float32)[None]))
+    def _encode(self, state: np.ndarray, obs) -> np.ndarray:
+        return self._predictor.inference.encode(state, np.asarray(obs, np.float32)[None])
 
     def _finish_episode(self) -> None:
         if self._episode is not None and len(self._episode["obs"]) > 1:

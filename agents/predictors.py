@@ -167,38 +167,32 @@ def rollout_hdv(scenario: Any, states: np.ndarray, drivers: np.ndarray, plans: n
 
 class AISPredictor:
     """The learned AIS world model: ``s_t = psi(s_{t-1}, y_t)`` each step, then the decoder's HDV
-    positions for the plan; speeds are the positions' central differences.
+    positions for the plan; speeds are the positions' central differences. Runs the model's
+    numpy forward pass (:class:`~agents.ais_inference.AISInference`), not torch's.
 
     Args:
         model: a trained :class:`~agents.ais_model.AISModel`.
     """
 
     def __init__(self, model: Any):
+        from agents.ais_inference import AISInference  # imports torch: only for an AIS agent
+
         self.model = model.eval()
-        self.state = None
+        self.inference = AISInference(self.model)
+        self.state: np.ndarray | None = None  # (n, state_dim) float32
 
     def reset(self, observations: np.ndarray, mask: np.ndarray) -> None:
-        import torch
-
         if self.state is None or len(self.state) != len(observations):
-            self.state = self.model.initial_state(len(observations))
-        self.state[torch.as_tensor(np.asarray(mask, bool))] = 0.0
+            self.state = self.inference.initial_state(len(observations))
+        self.state[np.asarray(mask, bool)] = 0.0
 
     def update(self, observations: np.ndarray) -> None:
-        import torch
-
-        with torch.no_grad():
-            self.state = self.model.encode(self.state, torch.as_tensor(observations, dtype=torch.float32))
+        self.state = self.inference.encode(self.state, observations)
 
     def predict(self, observations: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        import torch
-
         cfg = self.model.config
         action = plans if cfg.condition_on_plan else plans[:, :1]
-        y = torch.from_numpy(np.ascontiguousarray(observations, dtype=np.float32))
-        a = torch.from_numpy(np.ascontiguousarray(action, dtype=np.float32))
-        with torch.no_grad():
-            z = self.model.positions(self.state, y, a).double().numpy()
+        z = self.inference.positions(self.state, observations, action).astype(np.float64)
         path = np.concatenate([np.asarray(observations, float)[:, 3:4], z], axis=1)
         # np.gradient's central differences and last one-sided one, without its per-call overhead
         v = np.empty_like(z)

@@ -128,7 +128,7 @@ def test_wrapper_state_equals_the_model_over_the_same_history():
         if terminated or truncated:
             break
     states = model.encode_sequence(torch.as_tensor(np.array(history))[None])
-    np.testing.assert_allclose(info["ais_state"], states[0, -1].detach().numpy(), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(info["ais_state"], states[0, -1].detach().numpy(), rtol=1e-5, atol=1e-6)
     z, v = env.predict(0.0)
     assert z.shape == (10,) and v.shape == (10,) and np.all(np.isfinite(z))
     with pytest.raises(ValueError, match="plan"):

@@ -109,7 +109,7 @@ def test_a_nan_does_not_poison_the_ais_agents_memory():
         agent.predict(np.full((2, 6), np.nan), episode_start=np.zeros(2, bool))
     actions, _ = agent.predict(OBS, episode_start=np.zeros(2, bool))
     assert np.all(np.isfinite(actions)) and agent.fallbacks == 0
-    assert np.all(np.isfinite(agent.predictor.state.numpy()))
+    assert np.all(np.isfinite(agent.predictor.state))
 
 
 @pytest.mark.slow
