@@ -1,24 +1,33 @@
-"""The AIS model's forward pass in numpy, for the agents' decisions.
+"""The AIS model's forward pass compiled with numba, for the agents' decisions.
 
 At one or a few episodes a decision's AIS calls cost torch's per-call overhead (module dispatch,
 tensor wrapping) many times over their arithmetic: three calls took most of a 1.3 ms decision.
-The same layers as numpy matrix products in float32 take a few microseconds each. The torch
-model (:class:`~agents.ais_model.AISModel`) stays the one that is trained and saved, and the
-reference these products are tested against (``tests/test_ais_inference.py``): they agree to
-float32 rounding, not bit for bit (the two libraries sum in different orders).
+Here the encoder with its GRU cell is one compiled call, the decoder another. The products are
+loops rather than BLAS: a multi-threaded BLAS splits a product differently for each thread
+count, which changes its last bits (numpy's OpenBLAS does at 100 rows and more), and an
+episode must not depend on the machine or on the number of workers. The innermost loop runs
+over a layer's outputs, which the compiler vectorises without changing any sum's order.
+
+The torch model (:class:`~agents.ais_model.AISModel`) stays the one that is trained and saved,
+and the reference this pass is tested against (``tests/test_ais_inference.py``): they agree to
+float32 rounding, not bit for bit (the two sum in different orders).
 """
 
 from __future__ import annotations
 
-from typing import Any
+import math
 
 import numpy as np
+from numba import njit
 
 from agents.ais_model import AISModel
 
+_JIT = dict(cache=True, error_model="numpy")
+
 
 class AISInference:
-    """``encode`` and ``positions`` of an :class:`~agents.ais_model.AISModel`, on numpy arrays.
+    """``encode`` and ``positions`` of an :class:`~agents.ais_model.AISModel`, on numpy arrays
+    (float32 in and out).
 
     Args:
         model: a trained model; its weights are copied (later training does not reach them).
@@ -29,14 +38,12 @@ class AISInference:
         weights = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in model.state_dict().items()}
         self._embed = _layers(model.embed, "embed", weights)
         self._decoder = _layers(model.decoder, "decoder", weights)
-        w_ih, w_hh = weights["gru.weight_ih_l0"], weights["gru.weight_hh_l0"]  # rows: reset, update, new
-        self._w_ih, self._w_hh = w_ih.T.copy(), w_hh.T.copy()
-        self._b_ih, self._b_hh = weights["gru.bias_ih_l0"], weights["gru.bias_hh_l0"]
-        self._d = self.config.state_dim
+        w_ih, w_hh = (np.ascontiguousarray(weights[f"gru.weight_{x}_l0"].T) for x in ("ih", "hh"))
+        self._gru = (w_ih, weights["gru.bias_ih_l0"], w_hh, weights["gru.bias_hh_l0"])  # columns: reset, update, new
         self._obs_mean, self._obs_std = weights["obs_mean"], weights["obs_std"]
-        self._action_scale = weights["action_scale"]
+        self._action_scale = np.float32(weights["action_scale"][0])
         h = self.config.horizon
-        self._target_std = weights["target_std"][:h]
+        self._target_std = np.ascontiguousarray(weights["target_std"][:h])
         self._k_dt = (self.config.dt * np.arange(1, h + 1)).astype(np.float32)
 
     def initial_state(self, n: int) -> np.ndarray:
@@ -45,40 +52,76 @@ class AISInference:
 
     def encode(self, state: np.ndarray, y: np.ndarray) -> np.ndarray:
         """``s_t = psi(s_{t-1}, y_t)``: (n, state_dim) from (n, state_dim) and (n, obs_dim)."""
-        x = _forward(self._embed, (np.asarray(y, np.float32) - self._obs_mean) / self._obs_std, last_relu=True)
-        gi, gh = x @ self._w_ih + self._b_ih, state @ self._w_hh + self._b_hh
-        d = self._d
-        reset = _sigmoid(gi[:, :d] + gh[:, :d])
-        update = _sigmoid(gi[:, d : 2 * d] + gh[:, d : 2 * d])
-        new = np.tanh(gi[:, 2 * d :] + reset * gh[:, 2 * d :])
-        return (1.0 - update) * new + update * state
+        x = (_f32(y) - self._obs_mean) / self._obs_std
+        return _encode(x, _f32(state), *self._embed, *self._gru)
 
     def positions(self, state: np.ndarray, y: np.ndarray, action: np.ndarray) -> np.ndarray:
         """Predicted HDV positions (n, H) in metres at steps t+1..t+H, float32, for ``action``
         (n, action_dim), m/s^2."""
-        y = np.asarray(y, np.float32)
-        inputs = np.concatenate([state, np.asarray(action, np.float32) / self._action_scale], axis=-1)
-        decoded = _forward(self._decoder, inputs, last_relu=False)[:, : self.config.horizon]
+        y = _f32(y)
+        inputs = np.concatenate([_f32(state), _f32(action) / self._action_scale], axis=1)
+        decoded = _decode(inputs, *self._decoder)[:, : self.config.horizon]
         return y[:, 3:4] + self._k_dt * y[:, 4:5] + decoded * self._target_std
 
 
-def _layers(sequential: Any, prefix: str, weights: dict) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The (W^T, b) of each linear layer of an ``nn.Sequential`` of linear layers and ReLUs."""
-    return [
-        (weights[f"{prefix}.{i}.weight"].T.copy(), weights[f"{prefix}.{i}.bias"])
-        for i, layer in enumerate(sequential)
-        if hasattr(layer, "weight")
-    ]
+def _f32(a) -> np.ndarray:
+    return np.ascontiguousarray(a, np.float32)
 
 
-def _forward(layers: list, x: np.ndarray, last_relu: bool) -> np.ndarray:
-    for k, (w, b) in enumerate(layers):
-        x = x @ w + b
-        if last_relu or k < len(layers) - 1:
-            x = np.maximum(x, 0.0)
+def _layers(sequential, prefix: str, weights: dict) -> tuple[tuple, tuple]:
+    """The ``(W^T, ...)`` and ``(b, ...)`` of an ``nn.Sequential`` of linear layers and ReLUs."""
+    indices = [i for i, layer in enumerate(sequential) if hasattr(layer, "weight")]
+    ws = tuple(np.ascontiguousarray(weights[f"{prefix}.{i}.weight"].T) for i in indices)
+    return ws, tuple(weights[f"{prefix}.{i}.bias"] for i in indices)
+
+
+@njit(**_JIT)
+def _dense(x, w, b, relu):
+    """``x @ w + b`` (n, out), then a ReLU if ``relu``, each sum over the inputs in order."""
+    n, m = x.shape[0], w.shape[1]
+    out = np.empty((n, m), np.float32)
+    for r in range(n):
+        row = out[r]
+        row[:] = 0.0
+        for k in range(w.shape[0]):
+            xk = x[r, k]
+            for j in range(m):
+                row[j] += xk * w[k, j]
+        for j in range(m):
+            value = row[j] + b[j]
+            row[j] = max(value, np.float32(0.0)) if relu else value
+    return out
+
+
+@njit(**_JIT)
+def _mlp(x, ws, bs, last_relu):
+    for i in range(len(ws)):
+        x = _dense(x, ws[i], bs[i], last_relu or i < len(ws) - 1)
     return x
 
 
-def _sigmoid(x: np.ndarray) -> np.ndarray:
+@njit(**_JIT)
+def _sigmoid(x):
     # the logistic function through tanh, which cannot overflow as exp(-x) does for x << 0
-    return 0.5 + 0.5 * np.tanh(0.5 * x)
+    return np.float32(0.5) + np.float32(0.5) * np.float32(math.tanh(np.float32(0.5) * x))
+
+
+@njit(**_JIT)
+def _encode(x, state, ws, bs, w_ih, b_ih, w_hh, b_hh):
+    """The embedding layers (ReLU after each), then PyTorch's GRU cell on ``state``."""
+    gi = _dense(_mlp(x, ws, bs, True), w_ih, b_ih, False)
+    gh = _dense(state, w_hh, b_hh, False)
+    d = state.shape[1]
+    out = np.empty_like(state)
+    for r in range(state.shape[0]):
+        for j in range(d):
+            reset = _sigmoid(gi[r, j] + gh[r, j])
+            update = _sigmoid(gi[r, d + j] + gh[r, d + j])
+            new = np.float32(math.tanh(gi[r, 2 * d + j] + reset * gh[r, 2 * d + j]))
+            out[r, j] = (np.float32(1.0) - update) * new + update * state[r, j]
+    return out
+
+
+@njit(**_JIT)
+def _decode(inputs, ws, bs):
+    return _mlp(inputs, ws, bs, False)

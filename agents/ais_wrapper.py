@@ -28,7 +28,7 @@ class AISWorldModelWrapper(gym.Wrapper):
     def __init__(self, env: gym.Env, model: AISModel, record: bool = False):
         super().__init__(env)
         self.model = model.eval()
-        self._predictor = AISPredictor(self.model)  # the model's numpy forward pass
+        self._predictor = AISPredictor(self.model)  # the model's compiled forward pass
         self.record = record
         self.rollouts: list[dict[str, np.ndarray]] = []
         self._state = self._predictor.inference.initial_state(1)

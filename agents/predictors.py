@@ -168,7 +168,7 @@ def rollout_hdv(scenario: Any, states: np.ndarray, drivers: np.ndarray, plans: n
 class AISPredictor:
     """The learned AIS world model: ``s_t = psi(s_{t-1}, y_t)`` each step, then the decoder's HDV
     positions for the plan; speeds are the positions' central differences. Runs the model's
-    numpy forward pass (:class:`~agents.ais_inference.AISInference`), not torch's.
+    compiled forward pass (:class:`~agents.ais_inference.AISInference`), not torch's.
 
     Args:
         model: a trained :class:`~agents.ais_model.AISModel`.

@@ -1,4 +1,4 @@
-"""The AIS model's numpy forward pass against the torch model it is copied from."""
+"""The AIS model's compiled forward pass against the torch model it is copied from."""
 
 import numpy as np
 import pytest
@@ -35,7 +35,7 @@ def _observations(rng, steps: int, n: int) -> np.ndarray:
     ],
     ids=["paper", "default", "plan", "shipped-safe"],
 )
-def test_numpy_forward_pass_agrees_with_torch_to_float32_rounding(model):
+def test_compiled_forward_pass_agrees_with_torch_to_float32_rounding(model):
     inference, rng = AISInference(model), np.random.default_rng(0)
     y = _observations(rng, 30, 64)
     s_torch, s_numpy = model.initial_state(64), inference.initial_state(64)
@@ -52,19 +52,21 @@ def test_numpy_forward_pass_agrees_with_torch_to_float32_rounding(model):
     np.testing.assert_allclose(z_numpy, z_torch, rtol=0, atol=1e-4)  # m; a float32 step at 100 m is 8e-6
 
 
-def test_numpy_forward_pass_of_a_row_does_not_depend_on_the_batch():
-    inference, rng = AISInference(_random_model("default", 3)), np.random.default_rng(1)
-    y = _observations(rng, 5, 16)
-    s = inference.initial_state(16)
+def test_forward_pass_of_a_row_does_not_depend_on_its_batch():
+    """No BLAS: an episode's predictions are the same bits alone or among 300 (a threaded BLAS
+    would split the products by the thread count)."""
+    inference, rng = AISInference(_random_model("default", 3, condition_on_plan=True)), np.random.default_rng(1)
+    y = _observations(rng, 5, 300)
+    action = rng.uniform(-3.0, 2.0, (300, 10)).astype(np.float32)
+    s, alone = inference.initial_state(300), inference.initial_state(1)
     for t in range(len(y)):
-        s = inference.encode(s, y[t])
-    alone = inference.initial_state(1)
-    for t in range(len(y)):
-        alone = inference.encode(alone, y[t, 3:4])
-    np.testing.assert_allclose(alone[0], s[3], rtol=0, atol=1e-6)
+        s, alone = inference.encode(s, y[t]), inference.encode(alone, y[t, 3:4])
+    np.testing.assert_array_equal(alone[0], s[3])
+    z = inference.positions(s, y[-1], action)
+    np.testing.assert_array_equal(inference.positions(alone, y[-1, 3:4], action[3:4])[0], z[3])
 
 
-def test_numpy_forward_pass_copies_the_weights():
+def test_forward_pass_copies_the_weights():
     model = _random_model("paper", 4)
     inference = AISInference(model)
     y = _observations(np.random.default_rng(2), 1, 4)[0]
