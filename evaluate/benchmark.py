@@ -33,6 +33,7 @@ from agents import agent_spec, benchmark_agents, load_agent
 from agents.mpc_problem import RHO_RANGE
 from agents.shipped import ais_path, sb3_policy_dir
 from evaluate.report import PAPER_TABLE_I, write_matrix, write_outputs
+from evaluate.warmup import KERNEL_GROUPS, warm
 from merge_env import __version__
 from merge_env.config import MergeRampConfig, default_config, make_config
 from merge_env.files import MiB, read_regular_file
@@ -284,7 +285,9 @@ def _run_plan(out: Path, plan: dict, episodes: int, workers, backend, ray_addres
             disable=not progress,
             desc="benchmark episodes",
         ) as bar,
-        contextlib.closing(run_tasks(run_chunk, todo, workers, backend, ray_address)) as finished,
+        contextlib.closing(
+            run_tasks(run_chunk, todo, workers, backend, ray_address, (warm, KERNEL_GROUPS))
+        ) as finished,
     ):
         for i, result in finished:
             write_json(chunk_path(out, todo[i]), result)

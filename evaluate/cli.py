@@ -35,7 +35,7 @@ from merge_env.registration import TRAFFIC_ENV_ID
 from train.families import driver_setting as family_setting
 from train.generate import DEFAULT_SEED, STRATEGIES, GenerationSpec, generate
 from train.jobs import allocator
-from train.jobs.executor import BACKENDS, stop_on_signals
+from train.jobs.executor import BACKENDS, available_cpus, stop_on_signals
 from train.jobs.files import save_animation, save_figure, write_json
 from train.jobs.outputs import OutputDir, check_output_file
 from train.jobs.threads import DEFAULT_THREADS, use_threads
@@ -63,6 +63,7 @@ MAX_EPISODES = 100_000
 MAX_CHUNK = 10_000
 MAX_POPULATION = 1_000
 MAX_WORKERS = 1_024
+MAX_BENCHMARK_WORKERS = 8  # the default's cap: each worker holds its own torch and kernels (about 0.6 GB)
 MAX_ENVS = 10_000
 MAX_EPOCHS = 100_000
 MAX_TIMESTEPS = 10**9
@@ -278,13 +279,13 @@ def _generate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_parallel(parser) -> None:
+def _add_parallel(parser, default: int = 1, default_help: str = "1") -> None:
     parser.add_argument(
         "--workers",
         type=int_in(1, MAX_WORKERS),
-        default=1,
+        default=default,
         help=f"processes, or CPUs of a local Ray instance, at most {MAX_WORKERS}; the result does not depend on it "
-        "(default: 1)",
+        f"(default: {default_help})",
     )
     parser.add_argument(
         "--backend",
@@ -681,7 +682,8 @@ def _add_benchmark(sub) -> None:
         help=f"episodes a row, at most {MAX_EPISODES} (default: 100; the paper used 5000)",
     )
     b.add_argument("--seed", type=seed_value, default=0, help=SEED_HELP)
-    _add_parallel(b)
+    workers = min(available_cpus(), MAX_BENCHMARK_WORKERS)
+    _add_parallel(b, workers, f"the CPUs available, at most {MAX_BENCHMARK_WORKERS}: {workers} here")
     b.add_argument("--out", default="benchmark", help="output directory; a rerun resumes it (default: benchmark)")
     b.add_argument(
         "--check-ipopt",

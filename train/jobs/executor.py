@@ -35,12 +35,21 @@ BACKENDS = ("process", "ray")
 _PR_SET_PDEATHSIG = 1  # prctl's option number (linux/prctl.h)
 
 
+def available_cpus() -> int:
+    """The CPUs this process may run on (its affinity, where the system reports one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
 def run_tasks(
     fn: Callable[[Any], Any],
     items: Sequence[Any],
     workers: int = 1,
     backend: str = "process",
     ray_address: str | None = None,
+    warmup: tuple[Callable[[Any], Any], Sequence[Any]] | None = None,
 ) -> Iterator[tuple[int, Any]]:
     """``(i, fn(items[i]))`` for every item, in the order they finish.
 
@@ -51,6 +60,9 @@ def run_tasks(
             local Ray instance (``ray``).
         backend: ``process`` or ``ray`` (the ``ray`` extra).
         ray_address: with ``ray``, a running cluster (``None`` starts a local one).
+        warmup: ``(function, arguments)``: with a pool of processes, tasks run on its workers
+            before the items, one a worker as they start, and waited for (e.g. compiling
+            kernels into the disk cache, each worker a different one); ignored otherwise.
 
     Close the generator (``contextlib.closing``) or exhaust it: closing it early stops the pool.
     """
@@ -64,16 +76,20 @@ def run_tasks(
         for i, item in enumerate(items):
             yield i, fn(item)
     else:
-        yield from _run_pool(fn, items, workers)
+        yield from _run_pool(fn, items, workers, warmup)
 
 
-def _run_pool(fn, items, workers: int):
+def _run_pool(fn, items, workers: int, warmup=None):
     with _environment(WORKER_ENVIRONMENT):
         # spawn, not fork: a forked child of a process holding threads can deadlock.
         pool = multiprocessing.get_context("spawn").Pool(
             min(workers, len(items)), initializer=_worker_init, initargs=(os.getpid(),)
         )
     try:
+        if warmup is not None:
+            warm, args = warmup
+            for _ in pool.imap_unordered(_call, [(warm, i, a) for i, a in enumerate(args)]):
+                pass
         results = pool.imap_unordered(_call, [(fn, i, item) for i, item in enumerate(items)])
         for _ in items:
             yield _next(results)
