@@ -153,3 +153,32 @@ def test_bad_arguments_are_refused_before_any_work(tmp_path, kwargs, message):
     with pytest.raises(ValueError, match=message):
         benchmark(**args)
     assert not (tmp_path / "out").exists()
+
+
+def test_warm_up_tasks_run_on_the_pool_before_its_tasks(tmp_path):
+    from pathlib import Path
+
+    from train.jobs.executor import run_tasks
+
+    markers = [tmp_path / "a", tmp_path / "b"]
+    seen = dict(run_tasks(os.path.exists, markers * 3, workers=2, warmup=(Path.touch, markers)))
+    assert all(seen.values()) and len(seen) == 6
+
+
+def test_an_unknown_kernel_group_is_refused():
+    from evaluate.warmup import warm
+
+    with pytest.raises(ValueError, match="unknown kernel group 'gpu'"):
+        warm("gpu")
+
+
+@pytest.mark.slow
+def test_ais_rows_do_not_depend_on_the_workers(tmp_path):
+    """The AIS forward pass uses no BLAS, whose thread count (one in a worker, a core each here)
+    would change its products' last bits."""
+    tables = []
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        benchmark(["impc-ais-safe"], [0.6], episodes=130, seed=3, workers=workers, out=out, progress=False)
+        tables.append(_table(out / "table.csv"))
+    assert tables[0] == tables[1]
