@@ -23,6 +23,8 @@ AIS_MODELS = {
     # 2000 exploratory episodes against IDM drivers; and IRL, IDM and SUMO drivers' 2000 each (docs/ais.md)
     "idm": "ais-idm.pt",
     "families": "ais-families.pt",
+    # IRL, IDM and SUMO drivers' 6000 exploratory episodes each (docs/ais.md)
+    "families-6000": "ais-families-6000.pt",
     # H = 20 (4 s) instead of the paper's 10, for an MPC of that horizon (docs/ais.md)
     "safe-h20": "ais-safe-h20.pt",
     "exploratory-h20": "ais-exploratory-h20.pt",
