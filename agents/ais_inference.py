@@ -1,8 +1,8 @@
 """The AIS model's forward pass compiled with numba, for the agents' decisions.
 
-At one or a few episodes a decision's AIS calls cost torch's per-call overhead (module dispatch,
-tensor wrapping) many times over their arithmetic: three calls took most of a 1.3 ms decision.
-Here the encoder with its GRU cell is one compiled call, the decoder another. The products are
+At one or a few episodes torch's per-call overhead (module dispatch, tensor wrapping) costs many
+times the arithmetic of these small layers, and a decision calls the model several times. Here
+the encoder with its GRU cell is one compiled call, the decoder another. The products are
 loops rather than BLAS: a multi-threaded BLAS splits a product differently for each thread
 count, which changes its last bits (numpy's OpenBLAS does at 100 rows and more), and an
 episode must not depend on the machine or on the number of workers. The innermost loop runs

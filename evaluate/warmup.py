@@ -1,10 +1,10 @@
 """Compile a benchmark's numba kernels once, split over its workers, before its chunks run.
 
 Each kernel is compiled on a process's first call and cached on disk (``cache=True``), so only a
-first run (or one after a kernel's source changed) compiles. Then the compiled MPC solver takes
-about 19 s, the posterior's kernels about 15 s, the env's step and the AIS forward pass a few
-more; a pool whose workers all start with MPC chunks would compile the solver in each of them
-at once. Instead one worker compiles the solver while another compiles the rest, and every later
+first run (or one after a kernel's source changed) compiles, for tens of seconds (the figures:
+docs/performance.md). A pool whose workers all start with MPC chunks would compile the solver
+in each of them at once. Instead one worker compiles the solver while another compiles the
+posterior, the env's step and the AIS forward pass, which take about as long, and every later
 call loads them from the cache (a fraction of a second each).
 """
 
