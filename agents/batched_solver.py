@@ -53,7 +53,9 @@ _TINY = np.finfo(float).tiny
 PROBLEMS_A_THREAD = 64
 """The compiled solver splits a batch over numba's threads (``numba.set_num_threads``), at least
 this many problems a thread: below it, waking a thread costs more than it saves."""
-_PARALLEL = threading.Lock()
+PARALLEL_CALLS = threading.Lock()
+"""Held around every call of a parallel (``prange``) kernel: numba's default thread pool takes
+one parallel call at a time."""
 
 
 def batched_cholesky_solve(system: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -333,7 +335,7 @@ class BatchedSolver:
         args = (z0, v0, other, guesses, self._kernel_problem, self._kernel_options, self._maps, u, value, counts)
         blocks = min(numba.get_num_threads(), len(z0) // PROBLEMS_A_THREAD)
         if blocks > 1:
-            with _PARALLEL:  # numba's default thread pool takes one parallel call at a time
+            with PARALLEL_CALLS:
                 ipm_kernel.solve_problems_parallel(*args, blocks)
         else:
             ipm_kernel.solve_problems(*args)

@@ -27,6 +27,8 @@ import numpy as np
 from merge_env.driver import DriverDistribution, DriverModel
 from merge_env.env import checked_compiled
 
+EPISODES_A_THREAD = 8
+"""The compiled posterior splits its episodes over numba's threads, at least this many a thread."""
 SURFACE_NOISE = 1e-3
 """Largest ``action_noise`` (m/s^2) for which a first interior action's slab is drawn as its surface."""
 
@@ -118,6 +120,10 @@ class DriverPosterior:
         self._misses = np.zeros(n, int)  # informative steps in a row the particles did not explain
         self.mismatch = np.zeros(n, bool)  # the driver is outside the model class: not conditioned on
         self._rngs: list[np.random.Generator] = [np.random.default_rng(0) for _ in range(n)]
+        # each particle's log-likelihood of its episode's history, where _summed: kept by the
+        # compiled tempering from one observation to the next, dropped by any other change
+        self._sums = np.zeros((n, k))
+        self._summed = np.zeros(n, bool)
         self.levels = 0  # tempering levels taken, over the posterior's life
 
     # -- episodes ------------------------------------------------------------------------------
@@ -129,6 +135,7 @@ class DriverPosterior:
             self._rngs[i] = np.random.default_rng(key)
             self.x[i] = self.lows + (self.highs - self.lows) * self._rngs[i].random((self.config.particles, 3))
         self._count[idx] = 0
+        self._summed[idx] = False
         self._interior_seen[idx] = False
         self._misses[idx] = 0
         self.mismatch[idx] = False
@@ -236,16 +243,22 @@ class DriverPosterior:
         self._beta[idx] = 1.0
 
     def _temper_compiled(self, idx: np.ndarray) -> None:
-        """:meth:`_temper` by the kernel, one episode a call (each draws from its own generator)."""
+        """:meth:`_temper` by the kernel, one episode a call (each draws from its own generator
+        and writes only its own particles, so the episodes are split over numba's threads and
+        give the same particles on any number of them)."""
         cfg = self.config
         target = cfg.ess_fraction * cfg.particles
         fixed = (self.lows, self.highs, self.prior.w3, cfg.action_noise, target, cfg.max_levels, cfg.moves)
-        levels = [
-            self._kernel.temper(
-                self._params, self.x[i], self._episode_history(i), self._count[i], *fixed, self._rngs[i]
-            )
-            for i in idx
-        ]
+
+        def temper(rows: np.ndarray) -> list[int]:
+            levels = []
+            for i in rows:
+                args = (self.x[i], self._episode_history(i), self._count[i], self._sums[i], self._summed[i])
+                taken, self._summed[i] = self._kernel.temper(self._params, *args, *fixed, self._rngs[i])
+                levels.append(taken)
+            return levels
+
+        levels = [n for chunk in self._kernel.threaded(temper, idx, EPISODES_A_THREAD) for n in chunk]
         self._beta[idx] = 1.0
         self.levels += max(levels, default=0)  # as the numpy method counts: the block's longest
 
@@ -297,6 +310,7 @@ class DriverPosterior:
         candidates (m, M, 3; default its own particles) by their log-weights ``logw`` (m, M)."""
         k = self.config.particles
         pool = self.x[idx] if pool is None else pool
+        self._summed[idx] = False
         if self.compiled:
             for row, i in enumerate(idx):
                 self._kernel.resample(self.x[i], logw[row], np.ascontiguousarray(pool[row]), self._rngs[i])
@@ -316,6 +330,7 @@ class DriverPosterior:
         straight and the particles' covariance shapes the proposals well.  The Hastings ratio of
         a walk in ``lam`` carries the Jacobian of the map back to ``x``.
         """
+        self._summed[idx] = False
         if self.compiled:
             fixed = (self.lows, self.highs, self.prior.w3, self.config.action_noise, self.config.moves)
             for i in idx:

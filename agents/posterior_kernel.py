@@ -13,7 +13,9 @@ action is the project's own :func:`merge_env.driver.action`, compiled through
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 
+import numba
 import numpy as np
 from numba import njit
 from numba.extending import register_jitable
@@ -28,7 +30,23 @@ compiled.drop_stale_cache(
     __file__, compiled.sources_of(merge_env.backend, merge_env.cubic, merge_env.dynamics, driver, compiled)
 )
 
-_JIT = dict(cache=True, error_model="numpy")
+_JIT = dict(cache=True, error_model="numpy", nogil=True)
+_POOL: tuple[ThreadPoolExecutor, int] | None = None  # the threads, and how many
+
+
+def threaded(fn, items: np.ndarray, at_least: int) -> list:
+    """``[fn(chunk) for chunk in ...]`` over ``items`` cut into consecutive chunks of at least
+    ``at_least``, one per numba thread (``numba.set_num_threads``), run on threads at once: the
+    kernels release the GIL.  ``fn`` must touch only its own chunk's data."""
+    global _POOL
+    chunks = max(1, min(numba.get_num_threads(), len(items) // at_least))
+    if chunks == 1:
+        return [fn(items)]
+    if _POOL is None or _POOL[1] < chunks:
+        _POOL = ThreadPoolExecutor(max_workers=chunks, thread_name_prefix="posterior"), chunks
+    return list(_POOL[0].map(fn, np.array_split(items, chunks)))
+
+
 # Helpers that take the back-end are compiled into their callers (register_jitable), not cached
 # on their own: numba cannot pickle a signature that holds function types.
 _LOG10 = math.log(10.0)
@@ -40,30 +58,45 @@ def _model(p):
 
 
 @register_jitable
-def _particle_loglik(m, xp, x, h, count, beta, w3, sigma):
-    """One particle's log-likelihood of the ``count`` observations, the newest weighted by ``beta``."""
+def _terms(m, xp, x, h, count, beta, w3, sigma, log_u, current, jacobian):
+    """One particle's log-likelihood of the ``count`` observations, the newest weighted by
+    ``beta``, with the sum of all but the newest term and that term unweighted: ``(total,
+    prefix, last)``, ``total`` being ``prefix + beta * last`` as summed in order.  Or, as soon as
+    the Metropolis test ``log_u < total - current + jacobian`` has failed for good, ``-inf``.
+
+    Every term is at most 0 and rounding is monotonic, so the running sum only falls: once the
+    test fails on a partial sum it fails on the whole one, and the proposal is rejected without
+    the rest of its history.  The decisions, and so the particles, are those of the full sums.
+    """
     w1, w2, v_ref = 10.0 ** x[0], 10.0 ** x[1], x[2]
-    total = 0.0
+    total, prefix, term = 0.0, 0.0, 0.0
     for t in range(count):
         r = (h[4, t] - driver.action(m, h[0, t], h[1, t], h[2, t], h[3, t], w1, w2, w3, v_ref, xp)) / sigma
         term = -0.5 * r * r
-        total += beta * term if t == count - 1 else term
-    return total
+        if t == count - 1:
+            prefix = total
+            total += beta * term
+        else:
+            total += term
+        if not log_u < (total - current) + jacobian:
+            return -np.inf, -np.inf, -np.inf
+    return total, prefix, term
 
 
 @register_jitable
-def _loglik(m, xp, x, h, count, beta, w3, sigma, out):
-    """Each particle's log-likelihood (K,) of the ``count`` observations."""
+def _loglik(m, xp, x, h, count, beta, w3, sigma, out, prefix, last):
+    """Each particle's log-likelihood (K,) of the ``count`` observations into ``out``, and the
+    parts of :func:`_terms` into ``prefix`` and ``last``."""
     for k in range(x.shape[0]):
-        out[k] = _particle_loglik(m, xp, x[k], h, count, beta, w3, sigma)
+        out[k], prefix[k], last[k] = _terms(m, xp, x[k], h, count, beta, w3, sigma, -np.inf, 0.0, 0.0)
 
 
 @njit(**_JIT)
 def log_likelihoods(params, x, h, count, beta, w3, sigma):
     """Each particle's log-likelihood (K,) of one episode's ``count`` observations in ``h``, the
     newest weighted by ``beta``: what the moves target (for tests and benchmarks)."""
-    out = np.empty(x.shape[0])
-    _loglik(_model(params), numba_backend(), x, h, count, beta, w3, sigma, out)
+    out, prefix, last = np.empty(x.shape[0]), np.empty(x.shape[0]), np.empty(x.shape[0])
+    _loglik(_model(params), numba_backend(), x, h, count, beta, w3, sigma, out, prefix, last)
     return out
 
 
@@ -127,10 +160,12 @@ def _systematic(logw, k, rng):
 
 @njit(**_JIT)
 def resample(x, logw, pool, rng):
-    """``x`` (K, 3) drawn from ``pool`` (M, 3) by the log-weights ``logw`` (M,), in place."""
+    """``x`` (K, 3) drawn from ``pool`` (M, 3) by the log-weights ``logw`` (M,), in place; the
+    indices drawn."""
     picked = _systematic(logw, x.shape[0], rng)
     for j in range(x.shape[0]):
         x[j] = pool[picked[j]]
+    return picked
 
 
 @njit(**_JIT)
@@ -160,9 +195,9 @@ def _from_lam(y):
 
 
 @register_jitable
-def _walk(m, xp, x, current, h, count, beta, lows, highs, w3, sigma, in_lam, scale, rng):
-    """One random-walk Metropolis step of every particle, in ``x`` or in ``lam``; returns the
-    adapted ``scale``."""
+def _walk(m, xp, x, current, prefix, last, h, count, beta, lows, highs, w3, sigma, in_lam, scale, rng):
+    """One random-walk Metropolis step of every particle, in ``x`` or in ``lam`` (with their
+    :func:`_terms`, updated); returns the adapted ``scale``."""
     k = x.shape[0]
     y = np.empty((k, 3))
     for j in range(k):
@@ -204,25 +239,25 @@ def _walk(m, xp, x, current, h, count, beta, lows, highs, w3, sigma, in_lam, sca
             inside &= lows[a] <= x_new[a] <= highs[a]  # NaN (a weight <= 0) is outside
         if not inside:
             continue
-        proposed = _particle_loglik(m, xp, x_new, h, count, beta, w3, sigma)
-        log_ratio = proposed - current[j]
-        if in_lam:  # the Hastings ratio carries the Jacobian of the map back to x
-            log_ratio += _LOG10 * (x[j, 0] + 2.0 * x[j, 1]) - _LOG10 * (x_new[0] + 2.0 * x_new[1])
-        if math.log(u[j]) < log_ratio:
-            x[j], current[j] = x_new, proposed
+        # the Hastings ratio in lam carries the Jacobian of the map back to x
+        jacobian = _LOG10 * (x[j, 0] + 2.0 * x[j, 1]) - _LOG10 * (x_new[0] + 2.0 * x_new[1]) if in_lam else 0.0
+        log_u = math.log(u[j])
+        proposed, head, tail = _terms(m, xp, x_new, h, count, beta, w3, sigma, log_u, current[j], jacobian)
+        if log_u < (proposed - current[j]) + jacobian:
+            x[j], current[j], prefix[j], last[j] = x_new, proposed, head, tail
             accepted += 1
     rate = accepted / k
     return scale * (1.3 if rate > 0.35 else 0.6 if rate < 0.15 else 1.0)
 
 
 @register_jitable
-def _moves(m, xp, x, current, h, count, beta, lows, highs, w3, sigma, moves, rng):
+def _moves(m, xp, x, current, prefix, last, h, count, beta, lows, highs, w3, sigma, moves, rng):
     """``moves`` rounds of Metropolis moves of the particles ``x`` (K, 3) whose log-likelihoods
-    are ``current`` (K,), both updated in place."""
+    are ``current`` (K,) (and their parts ``prefix``, ``last``), all updated in place."""
     scale_x = scale_lam = 2.38 / math.sqrt(3.0)
     for _ in range(moves):
-        scale_x = _walk(m, xp, x, current, h, count, beta, lows, highs, w3, sigma, False, scale_x, rng)
-        scale_lam = _walk(m, xp, x, current, h, count, beta, lows, highs, w3, sigma, True, scale_lam, rng)
+        scale_x = _walk(m, xp, x, current, prefix, last, h, count, beta, lows, highs, w3, sigma, False, scale_x, rng)
+        scale_lam = _walk(m, xp, x, current, prefix, last, h, count, beta, lows, highs, w3, sigma, True, scale_lam, rng)
 
 
 @njit(**_JIT)
@@ -230,36 +265,58 @@ def metropolis(params, x, h, count, beta, lows, highs, w3, sigma, moves, rng):
     """``moves`` rounds of Metropolis moves of one episode's particles ``x`` (K, 3), in place,
     the target its ``count`` observations in ``h`` (the newest weighted by ``beta``)."""
     m, xp = _model(params), numba_backend()
-    current = np.empty(x.shape[0])
-    _loglik(m, xp, x, h, count, beta, w3, sigma, current)
-    _moves(m, xp, x, current, h, count, beta, lows, highs, w3, sigma, moves, rng)
+    k = x.shape[0]
+    current, prefix, last = np.empty(k), np.empty(k), np.empty(k)
+    _loglik(m, xp, x, h, count, beta, w3, sigma, current, prefix, last)
+    _moves(m, xp, x, current, prefix, last, h, count, beta, lows, highs, w3, sigma, moves, rng)
 
 
 @njit(**_JIT)
-def temper(params, x, h, count, lows, highs, w3, sigma, target, max_levels, moves, rng):
+def temper(params, x, h, count, sums, summed, lows, highs, w3, sigma, target, max_levels, moves, rng):
     """Bring one episode's newest observation in, its exponent from 0 to 1 (tempering levels
     that keep the ESS at ``target``, each resampled and, where informative, moved); returns the
-    levels taken."""
+    levels taken, and whether ``sums`` now holds each particle's log-likelihood of all
+    ``count`` observations.
+
+    ``sums`` (K,) is each particle's log-likelihood of the observations before the newest when
+    ``summed`` (the previous call's answer, the particles unchanged since).  It is carried
+    through resampling and moves, so that a level's log-likelihoods are that sum plus the newest
+    term at the level's exponent, as :func:`_terms` adds them, rather than the whole history
+    again; without it the first informative level sums the history."""
     m, xp = _model(params), numba_backend()
     k = x.shape[0]
     beta = 0.0
     logw = np.zeros(k)
     new = np.empty(k)
     last = h[:, count - 1 : count]
-    current = np.empty(k)
+    current, newest, unused = np.empty(k), np.empty(k), np.empty(k)
+    prefix = sums.copy()
+    known = summed  # whether ``prefix`` holds the particles' sums
+    levels = max_levels
     for level in range(max_levels):
-        _loglik(m, xp, x, last, 1, 1.0, w3, sigma, new)
+        _loglik(m, xp, x, last, 1, 1.0, w3, sigma, new, unused, unused)
         remaining = 1.0 - beta
         step = remaining if level == max_levels - 1 else _exponent_step(logw, new, remaining, target)
         beta = 1.0 if step >= remaining else beta + step
         logw += step * new
         # An observation that every particle fits equally tells nothing new: no moves needed.
         informative = _ess(logw) < 0.99 * k
-        resample(x, logw, x.copy(), rng)
+        picked = resample(x, logw, x.copy(), rng)
         logw[:] = 0.0
+        if known:
+            prefix = prefix[picked]
+            for j in range(k):
+                newest[j] = new[picked[j]]
+                current[j] = prefix[j] + beta * newest[j]
         if informative:
-            _loglik(m, xp, x, h, count, beta, w3, sigma, current)
-            _moves(m, xp, x, current, h, count, beta, lows, highs, w3, sigma, moves, rng)
+            if not known:
+                _loglik(m, xp, x, h, count, beta, w3, sigma, current, prefix, newest)
+                known = True
+            _moves(m, xp, x, current, prefix, newest, h, count, beta, lows, highs, w3, sigma, moves, rng)
         if beta >= 1.0:
-            return level + 1
-    return max_levels
+            levels = level + 1
+            break
+    if known:
+        for j in range(k):
+            sums[j] = prefix[j] + newest[j]  # as the next call's history sums it, the newest now older
+    return levels, known

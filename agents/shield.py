@@ -35,10 +35,12 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from agents.batched_solver import PARALLEL_CALLS
 from agents.bayes import PosteriorConfig
 from agents.env_view import EnvView
 from agents.predictors import BayesPredictor
 from merge_env.dynamics import stopping_distance
+from merge_env.env import checked_compiled
 from merge_env.scenario import Scenario
 
 LIVE_SPEED = 1.0  # m/s: an HDV in the band moving at least this fast is taken to be leaving it
@@ -56,17 +58,21 @@ class ShieldConfig:
         posterior: how the non-oracle agents' hypotheses, particles of the posterior over the
             driver's style, are sampled: fewer and coarser than the Bayes predictor's, since they
             are checked against every candidate at every step.
+        compiled: check the candidates with the numba kernel of :mod:`agents.shield_kernel`; the
+            numpy method (``False``) is its reference, and both give the same answers bit for bit.
     """
 
     window: int = 30
     margin: float = 0.5  # 0.1 m left seed 4497 unsafe for the AIS agents, whose hypotheses drift (docs/mpc.md)
     posterior: PosteriorConfig = field(default_factory=lambda: PosteriorConfig(particles=16, moves=1))
+    compiled: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.window, int) and self.window >= 1):
             raise ValueError(f"shield window must be an integer >= 1 step, got {self.window!r}")
         if not (np.isfinite(self.margin) and self.margin >= 0):
             raise ValueError(f"shield margin must be a finite number >= 0 m, got {self.margin!r}")
+        checked_compiled(self.compiled)
 
 
 class Hypotheses(Protocol):
@@ -150,6 +156,7 @@ class SafetyShield:
         c = scenario.config
         self._brake, self._full = float(c.cav_accel[0]), float(c.cav_accel[1])
         self._plan = np.zeros((0, self.config.window))  # each episode's last chosen plan
+        self._kernel = None  # agents.shield_kernel and its parameters, on the first compiled check
         self.overrides = 0
         self.last_info: dict = {}
 
@@ -220,6 +227,8 @@ class SafetyShield:
         """Per episode and candidate, each (n, C): the smallest conflict distance over the window
         and the hypotheses (m); whether the window ends in the terminal set for every hypothesis;
         and whether it ends in its safety part, liveness not asked."""
+        if self.config.compiled:
+            return self._compiled_check(states, drivers, candidates)
         c = self.scenario.config
         n, n_cand, w = candidates.shape
         k = drivers.shape[2]
@@ -243,6 +252,24 @@ class SafetyShield:
         live = past | (stoppable[:, :, None] & hdv_clear)
         safe = past | stoppable[:, :, None]
         return distance.min(axis=2), live.all(axis=2), safe.all(axis=2)
+
+    def _compiled_check(self, states, drivers, candidates):
+        """:meth:`check` by :func:`agents.shield_kernel.check`."""
+        if self._kernel is None:
+            from agents import shield_kernel  # imports numba: only for a compiled shield
+            from merge_env.step_kernel import packed
+
+            c = self.scenario.config
+            numbers = shield_kernel.constants(c.r_safe, self._brake, c.cav_speed[0] <= 0, LIVE_GAP, LIVE_SPEED)
+            self._kernel = shield_kernel.check, packed(self.scenario.params, self.scenario.hdv), numbers
+        kernel, q, numbers = self._kernel
+        # C-contiguous float64 only: another layout would compile (and cache) another signature.
+        states, drivers, candidates = (np.ascontiguousarray(a, float) for a in (states, drivers, candidates))
+        shape = candidates.shape[:2]
+        worst, live, safe = np.empty(shape), np.empty(shape, bool), np.empty(shape, bool)
+        with PARALLEL_CALLS:
+            kernel(states, drivers, candidates, q, numbers, worst, live, safe)
+        return worst, live, safe
 
     def _stopping(self, v: np.ndarray) -> np.ndarray:
         c = self.scenario.config

@@ -1,5 +1,5 @@
 """What the safety shield costs: an MPC agent's closed loop with and without it, side by side, and
-the shield's posterior compiled against its numpy reference.
+the shield compiled (its posterior and its check) against its numpy reference.
 
     python benchmarks/shield_cost.py [--agents mpc-oracle impc-ais-safe] [--episodes 500] [--rho 0.6]
                                      [--repeats 2] [--json FILE]
@@ -7,8 +7,8 @@ the shield's posterior compiled against its numpy reference.
 Each agent runs the same seeded episodes (a vector env of 250) plain and as ``NAME-shielded``,
 alternately, ``--repeats`` times; the ratio of the best wall times is printed with the unsafe
 counts and mean travel times, so that the cost is read beside what it buys.  The shielded agents
-other than the oracle also run with the posterior in numpy (``PosteriorConfig(compiled=False)``),
-which must give the same episodes.  Last, the posterior kernel's first calls in a fresh process
+also run with the shield in numpy (``ShieldConfig(compiled=False)`` and, but for the oracle, whose
+shield has no posterior, ``PosteriorConfig(compiled=False)``), which must give the same episodes.  Last, the posterior kernel's first calls in a fresh process
 are timed, with an empty disk cache (compiling) and with it (loading).
 
 Target (the compiled-paths issue): a shielded AIS agent's time at most 1.3 times the plain one's.
@@ -24,7 +24,7 @@ import numpy as np
 from agents.shield import ShieldConfig
 from evaluate.closed_loop import evaluate_agent
 
-_NUMPY_POSTERIOR = ShieldConfig(posterior=dataclasses.replace(ShieldConfig().posterior, compiled=False))
+_NUMPY_SHIELD = ShieldConfig(compiled=False, posterior=dataclasses.replace(ShieldConfig().posterior, compiled=False))
 
 
 def closed_loop(agent: str, episodes: int, rho: float, **kwargs) -> dict:
@@ -34,20 +34,21 @@ def closed_loop(agent: str, episodes: int, rho: float, **kwargs) -> dict:
 
 def compare(agent: str, episodes: int, rho: float, repeats: int) -> dict:
     """Best wall times (s), unsafe counts and mean travel times of ``agent`` plain, shielded, and
-    (except the oracle, whose shield has no posterior) shielded with the numpy posterior."""
-    variants = {"plain": (agent, {}), "shielded": (agent + "-shielded", {})}
-    if agent != "mpc-oracle":
-        variants["shielded_numpy_posterior"] = (agent + "-shielded", {"shield": _NUMPY_POSTERIOR})
+    shielded with the numpy shield."""
+    variants = {
+        "plain": (agent, {}),
+        "shielded": (agent + "-shielded", {}),
+        "shielded_numpy": (agent + "-shielded", {"shield": _NUMPY_SHIELD}),
+    }
     best, runs = dict.fromkeys(variants, np.inf), {}
     closed_loop(agent + "-shielded", 10, rho)  # untimed: loads models and kernels
     for _ in range(repeats):
         for key, (name, kwargs) in variants.items():
             runs[key] = closed_loop(name, episodes, rho, **kwargs)
             best[key] = min(best[key], runs[key]["seconds"])
-    if "shielded_numpy_posterior" in runs:
-        a, b = runs["shielded"], runs["shielded_numpy_posterior"]
-        same = all(a[k] == b[k] for k in ("mean_travel_time", "mean_energy", "unsafe_episodes"))
-        assert same, "the compiled and the numpy posterior gave different episodes"
+    a, b = runs["shielded"], runs["shielded_numpy"]
+    same = all(a[k] == b[k] for k in ("mean_travel_time", "mean_energy", "unsafe_episodes"))
+    assert same, "the compiled and the numpy shield gave different episodes"
     return {
         key: {
             "seconds": best[key],
@@ -104,11 +105,8 @@ def main() -> None:
             ratio = r["seconds"] / rows["plain"]["seconds"]
             label, travel = key.replace("_", " "), r["mean_travel_time"]
             print(f"{agent:<24} {label:<27} {r['seconds']:>7.1f} {ratio:>8.2f} {r['unsafe']:>7} {travel:>11.3f}")
-        if "shielded_numpy_posterior" in rows:
-            speedup = rows["shielded_numpy_posterior"]["seconds"] / rows["shielded"]["seconds"]
-            print(
-                f"{agent:<24} compiled posterior: {speedup:.2f} times the numpy one's shielded run, the same episodes"
-            )
+        speedup = rows["shielded_numpy"]["seconds"] / rows["shielded"]["seconds"]
+        print(f"{agent:<24} compiled shield: {speedup:.2f} times faster than the numpy one, the same episodes")
     print(
         f"posterior kernels, first call in a fresh process: {first_call['compile_s']:.1f} s compiling "
         f"(empty cache), {first_call['load_s']:.2f} s loading"

@@ -37,7 +37,8 @@ def packed(params: StepParams, model: DriverModel) -> np.ndarray:
 
 
 @njit(**_JIT)
-def _unpack(q):
+def unpack(q):
+    """The :class:`StepParams` and :class:`DriverParams` of :func:`packed`'s array (in kernels)."""
     # packed's layout: StepParams' ten numbers, then the rule's seven, then the driver model's seven
     rule = RuleArgs(q[10], q[11], q[12], q[13], q[14], q[15], q[16])
     p = StepParams(q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8], q[9], rule)
@@ -52,7 +53,7 @@ def step(state, stats, u, u2, drivers, q, out_state, out_stats, distance, reques
     accelerations before their bounds and ``distance`` the conflict distances (m).  ``q`` is
     :func:`packed`."""
     xp = numba_backend()
-    p, m = _unpack(q)
+    p, m = unpack(q)
     irl = drivers.shape[1] > 0
     for i in range(u.shape[0]):
         s = (state[0, i], state[1, i], state[2, i], state[3, i], state[4, i], state[5, i])
