@@ -24,7 +24,7 @@ import merge_env.backend
 import merge_env.cubic
 import merge_env.dynamics
 from merge_env import compiled, driver
-from merge_env.compiled import DriverParams, numba_backend
+from merge_env.compiled import DriverParams, numba_backend, numpy_sum
 
 compiled.drop_stale_cache(
     __file__, compiled.sources_of(merge_env.backend, merge_env.cubic, merge_env.dynamics, driver, compiled)
@@ -101,34 +101,9 @@ def log_likelihoods(params, x, h, count, beta, w3, sigma):
 
 
 @njit(**_JIT)
-def _numpy_sum(a):
-    """``a.sum()`` in numpy's own order (pairwise, eight accumulators in blocks of up to 128), so
-    that the kernel rounds as the reference does."""
-    n = len(a)
-    if n < 8:
-        total = 0.0
-        for v in a:
-            total += v
-        return total
-    if n > 128:
-        half = n // 2
-        half -= half % 8
-        return _numpy_sum(a[:half]) + _numpy_sum(a[half:])
-    r = a[:8].copy()
-    i = 8
-    while i < n - n % 8:
-        r += a[i : i + 8]
-        i += 8
-    total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
-    for v in a[i:]:
-        total += v
-    return total
-
-
-@njit(**_JIT)
 def _ess(logw):
     w = np.exp(logw - logw.max())
-    return _numpy_sum(w) ** 2 / _numpy_sum(w * w)
+    return numpy_sum(w) ** 2 / numpy_sum(w * w)
 
 
 @njit(**_JIT)
@@ -150,7 +125,7 @@ def _exponent_step(logw, loglik, remaining, target):
 def _systematic(logw, k, rng):
     """Systematic resampling: the indices of ``k`` draws by the log-weights ``logw`` (M,)."""
     w = np.exp(logw - logw.max())
-    cdf = np.cumsum(w / _numpy_sum(w))
+    cdf = np.cumsum(w / numpy_sum(w))
     u = rng.random()
     picked = np.empty(k, np.int64)
     for j in range(k):

@@ -8,8 +8,9 @@ Each agent runs the same seeded episodes (a vector env of 250) plain and as ``NA
 alternately, ``--repeats`` times; the ratio of the best wall times is printed with the unsafe
 counts and mean travel times, so that the cost is read beside what it buys.  The shielded agents
 also run with the shield in numpy (``ShieldConfig(compiled=False)`` and, but for the oracle, whose
-shield has no posterior, ``PosteriorConfig(compiled=False)``), which must give the same episodes.  Last, the posterior kernel's first calls in a fresh process
-are timed, with an empty disk cache (compiling) and with it (loading).
+shield has no posterior, ``PosteriorConfig(compiled=False)``), which must give the same episodes.
+Last, the posterior kernel's first calls in a fresh process are timed, with an empty disk cache
+(compiling) and with it (loading).
 
 Target (the compiled-paths issue): a shielded AIS agent's time at most 1.3 times the plain one's.
 """

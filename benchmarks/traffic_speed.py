@@ -4,7 +4,8 @@
 
 MergeRampTraffic-v0 runs at ``--q-main`` and ``--q-ramp`` vehicles an hour (the mean number of
 vehicles on the roads is printed and recorded), random actions, resetting when an episode ends;
-each step simulates ``dt`` = 0.2 s. highway-env's ``merge-v0`` (five vehicles; the optional
+each step simulates ``dt`` = 0.2 s. It runs compiled (its default) and in numpy (``compiled=False``,
+the reference, which steps the same episodes). highway-env's ``merge-v0`` (five vehicles; the optional
 ``highway-env`` package, ``pip install -e ".[bench]"``, skipped without it) simulates one second
 a step (its policy frequency).
 Timings interleave the two over ``--repeats`` rounds and keep each one's best, so that load on a
@@ -27,9 +28,9 @@ from train.jobs.files import write_json
 TARGET = 500.0
 
 
-def traffic_rate(seconds: float, q_main: float, q_ramp: float) -> tuple[float, float]:
+def traffic_rate(seconds: float, q_main: float, q_ramp: float, compiled: bool = True) -> tuple[float, float]:
     """Simulated seconds per wall second, and the mean number of vehicles on the roads."""
-    env = gym.make("MergeRampTraffic-v0", q_main=q_main, q_ramp=q_ramp)
+    env = gym.make("MergeRampTraffic-v0", q_main=q_main, q_ramp=q_ramp, compiled=compiled)
     env.reset(seed=0)
     env.action_space.seed(0)
     dt = env.unwrapped.config.scenario.dt
@@ -75,15 +76,21 @@ def main() -> None:
     parser.add_argument("--json", help="also write the figures as JSON")
     args = parser.parse_args()
     has_highway = importlib.util.find_spec("highway_env") is not None
-    best = {"MergeRampTraffic-v0": 0.0, **({"highway-env merge-v0": 0.0} if has_highway else {})}
+    best = {"MergeRampTraffic-v0": 0.0, "MergeRampTraffic-v0 numpy": 0.0}
+    best |= {"highway-env merge-v0": 0.0} if has_highway else {}
     vehicles = 0.0
     for _ in range(args.repeats):
         rate, vehicles = traffic_rate(args.seconds, args.q_main, args.q_ramp)
         best["MergeRampTraffic-v0"] = max(best["MergeRampTraffic-v0"], rate)
+        rate, _ = traffic_rate(args.seconds, args.q_main, args.q_ramp, compiled=False)
+        best["MergeRampTraffic-v0 numpy"] = max(best["MergeRampTraffic-v0 numpy"], rate)
         if has_highway:
             best["highway-env merge-v0"] = max(best["highway-env merge-v0"], highway_rate(args.highway_seconds))
+    compiled = best["MergeRampTraffic-v0"] / best["MergeRampTraffic-v0 numpy"]
     print(f"MergeRampTraffic-v0: {best['MergeRampTraffic-v0']:,.0f} simulated s a second, {vehicles:.1f} vehicles")
+    print(f"MergeRampTraffic-v0 in numpy: {best['MergeRampTraffic-v0 numpy']:,.0f} (compiled: {compiled:.1f}x)")
     out = {"simulated_seconds_per_second": best, "mean_vehicles": vehicles, "flows": [args.q_main, args.q_ramp]}
+    out["compiled_over_numpy"] = compiled
     if has_highway:
         ratio = best["MergeRampTraffic-v0"] / best["highway-env merge-v0"]
         print(f"highway-env merge-v0: {best['highway-env merge-v0']:,.1f} simulated s a second")

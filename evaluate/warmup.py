@@ -4,9 +4,8 @@ Each kernel is compiled on a process's first call and cached on disk (``cache=Tr
 first run (or one after a kernel's source changed) compiles, for tens of seconds (the figures:
 docs/performance.md). A pool whose workers all start with MPC chunks would compile the solver
 in each of them at once. Instead one worker compiles the solver while another compiles the
-posterior, the env's step and the AIS forward pass, which take about as long, and the first one
-free compiles the shield's check; every later call loads them from the cache (a fraction of a
-second each).
+posterior, the env's step and the AIS forward pass, which take about as long, and every later
+call loads them from the cache (a fraction of a second each).
 """
 
 from __future__ import annotations
@@ -15,9 +14,8 @@ import time
 
 import numpy as np
 
-KERNEL_GROUPS = ("solver", "posterior, env and AIS", "shield")
-"""The kernels in groups, each compiled by one worker: the first two take about as long, the
-third about half that."""
+KERNEL_GROUPS = ("solver", "posterior, env and AIS")
+"""Two groups of about equal compile time, one a worker."""
 
 
 def warm(group: str) -> float:
@@ -28,8 +26,6 @@ def warm(group: str) -> float:
     elif group == KERNEL_GROUPS[1]:
         _posterior()
         _env_and_ais()
-    elif group == KERNEL_GROUPS[2]:
-        _shield()
     else:
         raise ValueError(f"unknown kernel group {group!r}; choose one of {list(KERNEL_GROUPS)}")
     return time.perf_counter() - start
@@ -68,13 +64,3 @@ def _env_and_ais() -> None:
     inference = AISInference(load_ais("safe"))
     state = inference.encode(inference.initial_state(1), obs)
     inference.positions(state, obs, np.zeros((1, inference.config.action_dim), np.float32))
-
-
-def _shield() -> None:
-    from agents.shield import SafetyShield
-    from merge_env.config import default_config
-    from merge_env.scenario import Scenario
-
-    shield = SafetyShield(Scenario(default_config()), hypotheses=None)
-    state = np.array([[0.0, 10.0, 0.0, 0.0, 10.0, 0.0]])
-    shield.check(state, np.ones((4, 1, 2)), np.zeros((1, 1, shield.config.window)))

@@ -21,6 +21,7 @@ from collections import namedtuple
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 from numba.extending import register_jitable
 
 import merge_env.cubic
@@ -29,7 +30,8 @@ import merge_env.dynamics
 import merge_env.human.idm
 import merge_env.metrics
 import merge_env.responsibility
-import merge_env.scenario  # each of these imports marks its compilable functions
+import merge_env.scenario
+import merge_env.traffic.following  # each of these imports marks its compilable functions
 from merge_env.backend import COMPILABLE
 
 for _fn in COMPILABLE:
@@ -150,6 +152,31 @@ def numba_backend():
         _sqrt, _cbrt, _cos, _arccos, _log, _floor, _isnan, _abs, _logical_not, _where, _minimum, _maximum, _clip,
         _update_where, _on_pair,
     )  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def numpy_sum(a):
+    """``a.sum()`` of a 1-D float64 array in numpy's own order (pairwise, eight accumulators in
+    blocks of up to 128), so that a kernel rounds as a numpy reference does."""
+    n = len(a)
+    if n < 8:
+        total = 0.0
+        for v in a:
+            total += v
+        return total
+    if n > 128:
+        half = n // 2
+        half -= half % 8
+        return numpy_sum(a[:half]) + numpy_sum(a[half:])
+    r = a[:8].copy()
+    i = 8
+    while i < n - n % 8:
+        r += a[i : i + 8]
+        i += 8
+    total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    for v in a[i:]:
+        total += v
+    return total
 
 
 DriverParams = namedtuple("DriverParams", ["dt", "z_c", "eps", "u_min", "u_max", "v_min", "v_max"])

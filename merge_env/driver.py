@@ -242,10 +242,11 @@ def _cheaper(m, u_small, u_large, z, v, z_other, v_other, w1, w2, w3, v_ref, xp)
     return (xp.where(j_large < j_small, u_large, u_small),)
 
 
-def following_action(m, z, v, z_other, v_other, w1, w2, w3, v_ref, slack, w4):
+@compilable
+def following_action(m, z, v, z_other, v_other, w1, w2, w3, v_ref, slack, w4, xp=NUMPY):
     """The IRL driver's action with a leader: the minimiser over the feasible interval of the
     paper's cost plus the car-following feature ``w4 max(0, dt^2 u / 2 - slack)^2``
-    (docs/specification.md, "Traffic"), numpy arrays over drivers.
+    (docs/specification.md, "Traffic").
 
     ``slack`` (m) is how far the driver's next position, coasting (``u = 0``), stays short of the
     one that would leave its desired gap to the leader: ``z_l + dt v_l - L - s_des - (z + dt v)``
@@ -253,26 +254,40 @@ def following_action(m, z, v, z_other, v_other, w1, w2, w3, v_ref, slack, w4):
     ``u`` beyond ``u_k = slack / c`` (``c = dt^2 / 2``) and zero short of it, so on each side the
     minimiser is a root of the paper's cubic with its quadratic part changed: four candidates.
     """
-    plain = action(m, z, v, z_other, v_other, w1, w2, w3, v_ref)
-    led = np.isfinite(slack)
-    if not led.any():
-        return plain
+    plain = action(m, z, v, z_other, v_other, w1, w2, w3, v_ref, xp)
+    args = (m, z, v, z_other, v_other, w1, w2, w3, v_ref, slack, w4, xp)
+    return xp.update_where(slack < math.inf, (plain,), _followed, *args)[0]
+
+
+@compilable
+def _followed(m, z, v, z_other, v_other, w1, w2, w3, v_ref, slack, w4, xp):
+    """``(u,)``: :func:`following_action` where there is a leader (``slack`` finite)."""
     dt = m.dt
     c = 0.5 * dt * dt
-    u_k = np.where(led, slack / c, np.inf)
-    lo, hi = feasible_interval_of(m, v)
+    u_k = slack / c
+    lo, hi = feasible_interval_of(m, v, xp)
     alpha = w1 + w2 * (dt * dt)
     beta = w2 * dt * (v - v_ref)
-    free = quadratic_log_minima(m, alpha, beta, z, v, z_other, v_other, w3, lo, np.maximum(np.minimum(hi, u_k), lo))
-    d = np.where(led, slack, 0.0)
+    gaps = (z, v, z_other, v_other, w3)
+    free = quadratic_log_minima(m, alpha, beta, *gaps, lo, xp.maximum(xp.minimum(hi, u_k), lo), xp)
     close = quadratic_log_minima(
-        m, alpha + w4 * c * c, beta - w4 * c * d, z, v, z_other, v_other, w3, np.minimum(np.maximum(lo, u_k), hi), hi
+        m, alpha + w4 * c * c, beta - w4 * c * slack, *gaps, xp.minimum(xp.maximum(lo, u_k), hi), hi, xp
     )
-    candidates = np.stack([*free, *close])
-    excess = np.maximum(c * candidates - d, 0.0)
-    costs = cost(m, candidates, z, v, z_other, v_other, w1, w2, w3, v_ref) + w4 * excess * excess
-    best = np.take_along_axis(candidates, np.argmin(costs, axis=0)[None], axis=0)[0]
-    return np.where(led, best, plain)
+    # the cheapest of the four, the first of equals
+    best = free[0]
+    best_cost = _following_cost(m, best, z, v, z_other, v_other, w1, w2, w3, v_ref, slack, w4, xp)
+    for u in (free[1], close[0], close[1]):
+        j = _following_cost(m, u, z, v, z_other, v_other, w1, w2, w3, v_ref, slack, w4, xp)
+        cheaper = j < best_cost
+        best, best_cost = xp.where(cheaper, u, best), xp.where(cheaper, j, best_cost)
+    return (best,)
+
+
+@compilable
+def _following_cost(m, u, z, v, z_other, v_other, w1, w2, w3, v_ref, slack, w4, xp):
+    """The paper's cost of ``u`` plus the car-following feature."""
+    excess = xp.maximum(0.5 * m.dt * m.dt * u - slack, 0.0)
+    return cost(m, u, z, v, z_other, v_other, w1, w2, w3, v_ref, xp) + w4 * excess * excess
 
 
 @dataclass(frozen=True)

@@ -172,12 +172,6 @@ def test_an_unknown_kernel_group_is_refused():
         warm("gpu")
 
 
-def test_the_shield_kernel_group_warms():
-    from evaluate.warmup import warm
-
-    assert warm("shield") >= 0.0
-
-
 @pytest.mark.slow
 def test_ais_rows_do_not_depend_on_the_workers(tmp_path):
     """The AIS forward pass uses no BLAS, whose thread count (one in a worker, a core each here)

@@ -54,19 +54,28 @@ class MergeRampTrafficEnv(gym.Env):
     Args:
         render_mode: ``None`` or ``"rgb_array"``.
         config: a :class:`~merge_env.traffic.config.TrafficConfig` or a dict of its fields.
+        compiled: step the vehicles with the numba kernels of :mod:`merge_env.traffic.kernel`
+            (compiled, or loaded from numba's disk cache, on the first step); ``False`` steps
+            them in numpy, the reference, with the same episodes bit for bit.
         **overrides: fields of the config, applied on top of ``config``.
     """
 
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 5}
 
-    def __init__(self, render_mode: str | None = None, config: TrafficConfig | dict | None = None, **overrides: Any):
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        config: TrafficConfig | dict | None = None,
+        compiled: bool = True,
+        **overrides: Any,
+    ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.config = make_traffic_config(config, **overrides)
         self.render_mode = render_mode
         self.action_space = action_space(self.config.scenario)
         self.observation_space = observation_space(self.config)
-        self.sim = TrafficSim(self.config)
+        self.sim = TrafficSim(self.config, compiled=compiled)
         self._started = False
         self._done = False
         self._renderer = None

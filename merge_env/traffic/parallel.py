@@ -25,12 +25,12 @@ except ImportError:  # the extra is missing: parallel_env says so
     ParallelEnv = object
 
 
-def parallel_env(config=None, **overrides: Any) -> MergeRampTrafficParallelEnv:
+def parallel_env(config=None, compiled: bool = True, **overrides: Any) -> MergeRampTrafficParallelEnv:
     """The traffic with every CAV an agent (the module's docstring); the same arguments as
     MergeRampTraffic-v0."""
     if ParallelEnv is object:
         raise ImportError('the PettingZoo env needs the traffic extra: pip install -e ".[traffic]"')
-    return MergeRampTrafficParallelEnv(config, **overrides)
+    return MergeRampTrafficParallelEnv(config, compiled, **overrides)
 
 
 class MergeRampTrafficParallelEnv(ParallelEnv):
@@ -39,9 +39,9 @@ class MergeRampTrafficParallelEnv(ParallelEnv):
 
     metadata: ClassVar[dict] = {"name": "merge_ramp_traffic_v0", "render_modes": []}
 
-    def __init__(self, config=None, **overrides: Any):
+    def __init__(self, config=None, compiled: bool = True, **overrides: Any):
         self.config = make_traffic_config(config, **overrides)
-        self.sim = TrafficSim(self.config, control_all_cavs=True)
+        self.sim = TrafficSim(self.config, control_all_cavs=True, compiled=compiled)
         self.possible_agents = [f"cav_{n}" for n in range(self.config.max_vehicles)]
         self.agents: list[str] = []
         self._slots: dict[str, int] = {}

@@ -17,11 +17,12 @@ import numpy as np
 
 from merge_env.backend import NUMPY, SCALAR
 from merge_env.driver import following_action
-from merge_env.human.idm import idm_accel
+from merge_env.env import checked_compiled
 from merge_env.metrics import EpisodeStats, conflict_distance, episode_metrics
 from merge_env.scenario import Scenario, StepOutcome, move_cav, move_hdv
 from merge_env.traffic.arrivals import Arrivals
 from merge_env.traffic.config import SECONDS_PER_HOUR, TrafficConfig
+from merge_env.traffic.following import cav_following_accel, leader_slack, no_overlap_cap
 from merge_env.traffic.neighbours import NONE, leaders, nearest, partners
 from merge_env.traffic.vehicles import MAIN, RAMP, Vehicles
 
@@ -51,12 +52,19 @@ class TrafficSim:
     Args:
         config: the traffic's settings.
         control_all_cavs: every CAV is controlled (the PettingZoo env); else only the ego.
+        compiled: find the neighbours, drive and keep the lanes' order with the numba kernels of
+            :mod:`merge_env.traffic.kernel` (compiled, or loaded from numba's disk cache, on the
+            first step); the numpy methods (``False``) are their reference, and both give the
+            same episodes bit for bit.
     """
 
-    def __init__(self, config: TrafficConfig, control_all_cavs: bool = False):
+    def __init__(self, config: TrafficConfig, control_all_cavs: bool = False, compiled: bool = True):
         self.config = config
         self.scenario = Scenario(config.scenario)
         self.control_all_cavs = control_all_cavs
+        self.compiled = checked_compiled(compiled)
+        self._kernel = None  # merge_env.traffic.kernel and its packed numbers, on the first step
+        self._pairs = None  # the compiled accounting's buffers of close pairs
         self._arrivals = [Arrivals(q, config.min_headway) for q in (config.q_main, config.q_ramp)]
         self._speeds = (config.scenario.init_v1, config.scenario.init_v2)
         self.vehicles: Vehicles | None = None
@@ -88,10 +96,7 @@ class TrafficSim:
         veh = self.vehicles
         partner, leader = self._neighbours()
         before = {i: self.pair_state(i, _slot(partner[i])) for i in self.controlled}
-        accel = self._accelerations(partner, leader)
-        for i, u in actions.items():
-            accel[i] = u
-        self._move(accel)
+        self._drive(partner, leader, actions)
         outcomes = {i: self._pair_step(i, before[i], _slot(partner[i]), actions[i]) for i in self.controlled}
         rear_end = self._keep_order(leader)
         self.time += self.config.scenario.dt
@@ -122,6 +127,10 @@ class TrafficSim:
         nearest vehicles' (``z``, ``v`` relative to it; absent ones zeros), flattened."""
         veh, k = self.vehicles, self.config.k_nearest
         obs = np.zeros((1 + k, len(FEATURES)), np.float32)
+        if self.compiled:
+            kernel, _ = self._compiled()
+            kernel.observation(veh.z, veh.v, veh.u, veh.road, veh.cav, veh.alive, slot, obs)
+            return obs.reshape(-1)
         obs[0] = (1.0, veh.road[slot], veh.z[slot], veh.v[slot], veh.u[slot], 1.0)
         near = nearest(veh.z, veh.alive, slot, k)
         rows = near[near != NONE]
@@ -151,9 +160,42 @@ class TrafficSim:
 
     # -- one step ------------------------------------------------------------------------------
     def _neighbours(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each vehicle's conflict partner and leader (slots, or ``NONE``), (n,) each."""
         veh, z_c = self.vehicles, self.config.scenario.conflict_point
+        if self.compiled:
+            kernel, _ = self._compiled()
+            partner, leader = np.empty(veh.capacity, np.int64), np.empty(veh.capacity, np.int64)
+            kernel.neighbours(veh.z, veh.road, veh.alive, z_c, partner, leader)
+            return partner, leader
         partner = partners(veh.z, veh.road, veh.alive, z_c)
         return partner, leaders(veh.z, veh.road, veh.alive, partner, z_c)
+
+    def _drive(self, partner: np.ndarray, leader: np.ndarray, actions: dict[int, float]) -> None:
+        """Move every vehicle one step: the controlled CAVs by ``actions``, the others as
+        :meth:`_accelerations` asks."""
+        veh = self.vehicles
+        if self.compiled:
+            kernel, numbers = self._compiled()
+            controlled, u = np.zeros(veh.capacity, bool), np.zeros(veh.capacity)
+            for i, a in actions.items():
+                controlled[i], u[i] = True, a
+            vehicles = (veh.z, veh.v, veh.u, veh.cav, veh.alive, veh.driver)
+            kernel.drive(*vehicles, controlled, u, partner, leader, numbers, FAR)
+            return
+        accel = self._accelerations(partner, leader)
+        for i, a in actions.items():
+            accel[i] = a
+        self._move(accel)
+
+    def _compiled(self):
+        """:mod:`merge_env.traffic.kernel` and its packed numbers (imported on first use: numba)."""
+        if self._kernel is None:
+            from merge_env import step_kernel
+            from merge_env.traffic import kernel
+
+            step = step_kernel.packed(self.scenario.params, self.scenario.hdv)
+            self._kernel = kernel, kernel.packed(step, self.config.follow, self.config.scenario.cav_speed[1])
+        return self._kernel
 
     def _accelerations(self, partner: np.ndarray, leader: np.ndarray) -> np.ndarray:
         """The accelerations the vehicles that drive themselves ask for (m/s^2, before their
@@ -163,9 +205,8 @@ class TrafficSim:
         has_partner, has_leader = partner != NONE, leader != NONE
         p, lead = np.where(has_partner, partner, EGO), np.where(has_leader, leader, EGO)
         w1, w2, w3, v_ref = veh.driver
-        coasting = veh.z + c.dt * veh.v
-        wanted = veh.z[lead] + c.dt * veh.v[lead] - f.vehicle_length - (f.min_gap + f.time_headway * veh.v)
-        slack = np.where(has_leader, wanted - coasting, np.inf)
+        slack = leader_slack(veh.z, veh.v, veh.z[lead], veh.v[lead], f.vehicle_length, f.min_gap, f.time_headway, c.dt)
+        slack = np.where(has_leader, slack, np.inf)
         accel = np.zeros(veh.capacity)
         hdv = veh.alive & ~veh.cav
         if hdv.any():
@@ -176,33 +217,14 @@ class TrafficSim:
         cav = veh.alive & veh.cav
         cav[self.controlled] = False
         if cav.any():
-            accel[cav] = self._cav_idm(cav, has_leader, lead, has_partner, p)
-        return np.minimum(accel, self._no_overlap_cap(has_leader, lead))
-
-    def _cav_idm(self, rows, has_leader, lead, has_partner, p) -> np.ndarray:
-        """IDM car-following for uncontrolled CAVs: the leader, or the conflict partner mapped
-        onto the CAV's road when it is ahead and nearer (the ``idm`` CAV's rule)."""
-        veh, f, c = self.vehicles, self.config.follow, self.config.scenario
-        z, v = veh.z[rows], veh.v[rows]
-        lead_gap = np.where(has_leader[rows], veh.z[lead[rows]] - z - f.vehicle_length, np.inf)
-        virtual = has_partner[rows] & (veh.z[p[rows]] > z)
-        partner_gap = np.where(virtual, veh.z[p[rows]] - z - f.vehicle_length, np.inf)
-        use_partner = partner_gap < lead_gap
-        gap = np.where(use_partner, partner_gap, lead_gap)
-        v_lead = np.where(use_partner, veh.v[p[rows]], veh.v[lead[rows]])
-        dv = np.where(np.isfinite(gap), v - v_lead, 0.0)
-        return idm_accel(v, gap, dv, c.cav_speed[1], 1.5, f.min_gap, c.cav_accel[1], 2.0)
-
-    def _no_overlap_cap(self, has_leader: np.ndarray, lead: np.ndarray) -> np.ndarray:
-        """The most a vehicle may accelerate and still end the step a length behind where its
-        leader ends braking as hard as it can (m/s^2, ``inf`` without a leader)."""
-        veh, c, length = self.vehicles, self.config.scenario, self.config.follow.vehicle_length
-        z, v, dt = veh.z[lead], veh.v[lead], c.dt
+            lead_gap = np.where(has_leader, veh.z[lead] - veh.z - f.vehicle_length, np.inf)
+            virtual = has_partner & (veh.z[p] > veh.z)  # the partner, ahead, mapped onto the CAV's road
+            partner_gap = np.where(virtual, veh.z[p] - veh.z - f.vehicle_length, np.inf)
+            gaps = (lead_gap[cav], veh.v[lead][cav], partner_gap[cav], veh.v[p][cav])
+            accel[cav] = cav_following_accel(veh.v[cav], *gaps, c.cav_speed[1], f.min_gap, c.cav_accel[1])
         brake = np.where(veh.cav[lead], c.cav_accel[0], c.hdv_accel[0])
-        stops = v + brake * dt < 0.0
-        lead_z = np.where(stops, z + v * v / (-2.0 * brake), z + v * dt + 0.5 * brake * dt * dt)
-        room = lead_z - length - veh.z - dt * veh.v
-        return np.where(has_leader, room / (0.5 * dt * dt), np.inf)
+        cap = no_overlap_cap(veh.z, veh.v, veh.z[lead], veh.v[lead], brake, f.vehicle_length, c.dt)
+        return np.minimum(accel, np.where(has_leader, cap, np.inf))
 
     def _move(self, accel: np.ndarray) -> None:
         veh, p = self.vehicles, self.scenario.params
@@ -226,6 +248,11 @@ class TrafficSim:
         vehicle back at once; a vehicle put back can only move back, so the passes end, at the
         positions a front-to-back sweep would give, within as many passes as the longest chain."""
         veh, length = self.vehicles, self.config.follow.vehicle_length
+        if self.compiled:
+            kernel, _ = self._compiled()
+            touched = np.zeros(veh.capacity, bool)
+            kernel.keep_order(veh.z, veh.v, leader, length, touched)
+            return touched
         led = leader != NONE
         j = np.where(led, leader, 0)
         touched = np.zeros(veh.capacity, bool)
@@ -243,17 +270,28 @@ class TrafficSim:
         newly = alive & ~veh.crossed & (veh.z >= c.conflict_point)
         veh.crossed |= newly
         t.crossed += int(newly.sum())
-        t.energy += float(np.sum(veh.u[alive] ** 2)) * c.dt
-        main, ramp = np.flatnonzero(alive & (veh.road == MAIN)), np.flatnonzero(alive & (veh.road == RAMP))
-        d = conflict_distance(veh.z[main][:, None], veh.z[ramp][None, :], c.conflict_point)
-        merging = ~(veh.crossed[main][:, None] & veh.crossed[ramp][None, :])  # else one lane: rear-ends
-        for a, b in zip(*np.nonzero(merging & (d < max(c.r_safe, LOOKED_AT)))):
-            pair = (int(veh.ident[main[a]]), int(veh.ident[ramp[b]]))
+        limit = max(c.r_safe, LOOKED_AT)
+        if self.compiled:
+            kernel, _ = self._compiled()
+            t.energy += kernel.squared_accelerations(veh.u, alive) * c.dt
+            if self._pairs is None or len(self._pairs[1]) < veh.capacity**2:
+                self._pairs = np.empty((2, veh.capacity**2), np.int64), np.empty(veh.capacity**2)
+            (main, ramp), d = self._pairs
+            count = kernel.close_pairs(veh.z, veh.road, alive, veh.crossed, c.conflict_point, limit, main, ramp, d)
+            close = zip(main[:count], ramp[:count], d[:count])
+        else:
+            t.energy += float(np.sum(veh.u[alive] ** 2)) * c.dt
+            main, ramp = np.flatnonzero(alive & (veh.road == MAIN)), np.flatnonzero(alive & (veh.road == RAMP))
+            d = conflict_distance(veh.z[main][:, None], veh.z[ramp][None, :], c.conflict_point)
+            merging = ~(veh.crossed[main][:, None] & veh.crossed[ramp][None, :])  # else one lane: rear-ends
+            close = ((main[a], ramp[b], d[a, b]) for a, b in zip(*np.nonzero(merging & (d < limit))))
+        for i, j, distance in close:
+            pair = (int(veh.ident[i]), int(veh.ident[j]))
             t.pairs.add(pair)
-            t.closest = min(t.closest, float(d[a, b]))
-            if d[a, b] < c.r_safe:
+            t.closest = min(t.closest, float(distance))
+            if distance < c.r_safe:
                 t.unsafe.add(pair)
-            if d[a, b] < c.r_collision:
+            if distance < c.r_collision:
                 t.collisions.add(pair)
         for i in np.flatnonzero(rear_end):
             t.collisions.add((int(veh.ident[i]), -1))

@@ -1,0 +1,196 @@
+"""The traffic's step compiled with numba: who reacts to whom, every vehicle's acceleration and
+move, and the order on each lane, one vehicle at a time on the same equations as the numpy step
+of :mod:`merge_env.traffic.sim` (:mod:`merge_env.traffic.following`, the IRL driver's
+:func:`~merge_env.driver.following_action`, :func:`~merge_env.scenario.move_cav`,
+:func:`~merge_env.scenario.move_hdv`), so that both give the same episodes bit for bit
+(tests/test_traffic_kernel.py). The numpy step stays the reference (``compiled=False``).
+
+Arrays are the :class:`~merge_env.traffic.vehicles.Vehicles` fields, one entry per slot.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+import merge_env.human.idm
+import merge_env.traffic.following
+from merge_env import backend, compiled, cubic, driver, dynamics, metrics, scenario, step_kernel
+from merge_env.compiled import numba_backend, numpy_sum
+from merge_env.traffic.following import cav_following_accel, leader_slack, no_overlap_cap
+
+compiled.drop_stale_cache(
+    __file__,
+    compiled.sources_of(
+        backend,
+        compiled,
+        cubic,
+        driver,
+        dynamics,
+        metrics,
+        scenario,
+        step_kernel,
+        merge_env.human.idm,
+        merge_env.traffic.following,
+    ),
+)
+
+_JIT = dict(cache=True, error_model="numpy")
+NONE = -1  # as merge_env.traffic.neighbours.NONE
+
+
+def packed(step_params: np.ndarray, follow, cav_speed_max: float) -> np.ndarray:
+    """The numbers :func:`drive` takes: :func:`merge_env.step_kernel.packed` (the step and the HDV's
+    driver model), then the car-following's ``weight``, ``time_headway``, ``min_gap`` and
+    ``vehicle_length`` and the CAVs' top speed."""
+    extra = (follow.weight, follow.time_headway, follow.min_gap, follow.vehicle_length, cav_speed_max)
+    return np.concatenate([step_params, np.array(extra, float)])
+
+
+@njit(**_JIT)
+def neighbours(z, road, alive, z_c, partner, leader):
+    """Each vehicle's conflict partner and leader into ``partner`` and ``leader`` (slot, or
+    :data:`NONE`): :func:`~merge_env.traffic.neighbours.partners` and
+    :func:`~merge_env.traffic.neighbours.leaders`, the first of equals as ``argmin`` takes it."""
+    n = z.shape[0]
+    for i in range(n):
+        partner[i] = NONE
+        if not alive[i]:
+            continue
+        best = math.inf
+        for j in range(n):
+            if alive[j] and road[j] != road[i]:
+                rank = z_c - z[j] if z[j] < z_c else 1e9 + (z[j] - z_c)
+                if rank < best:
+                    best, partner[i] = rank, j
+    for i in range(n):
+        leader[i] = NONE
+        if not alive[i]:
+            continue
+        best = math.inf
+        for j in range(n):
+            same_lane = road[j] == road[i] or z[j] >= z_c
+            if j != partner[i] and alive[j] and same_lane and z[j] > z[i] and z[j] - z[i] < best:
+                best, leader[i] = z[j] - z[i], j
+
+
+@njit(**_JIT)
+def drive(z, v, u, cav, alive, drivers, controlled, actions, partner, leader, q, far):
+    """Every vehicle's acceleration (the controlled CAVs' ``actions``, m/s^2; the others' own, as
+    :meth:`TrafficSim._accelerations` asks) and its move, ``z``, ``v`` and ``u`` updated in
+    place. ``q`` is :func:`packed`; ``far`` where a driver without a partner puts it, m."""
+    xp = numba_backend()
+    p, m = step_kernel.unpack(q)
+    weight, headway, min_gap, length, v_max = q[24], q[25], q[26], q[27], q[28]
+    dt = p.dt
+    n = z.shape[0]
+    accel = np.zeros(n)
+    for i in range(n):
+        if not alive[i]:
+            continue
+        a, l, has_partner, has_leader = partner[i], leader[i], partner[i] != NONE, leader[i] != NONE
+        a, l = (a if has_partner else 0), (l if has_leader else 0)
+        if controlled[i]:
+            accel[i] = actions[i]
+            continue
+        if cav[i]:
+            lead_gap = z[l] - z[i] - length if has_leader else math.inf
+            partner_gap = z[a] - z[i] - length if has_partner and z[a] > z[i] else math.inf
+            wanted = cav_following_accel(v[i], lead_gap, v[l], partner_gap, v[a], v_max, min_gap, p.cav_accel_hi, xp)
+        else:
+            slack = leader_slack(z[i], v[i], z[l], v[l], length, min_gap, headway, dt) if has_leader else math.inf
+            z_o, v_o = (z[a], v[a]) if has_partner else (far, 0.0)
+            w1, w2, w3, v_ref = drivers[0, i], drivers[1, i], drivers[2, i], drivers[3, i]
+            w3 = w3 if has_partner else 0.0  # no partner: no conflict term
+            wanted = driver.following_action(m, z[i], v[i], z_o, v_o, w1, w2, w3, v_ref, slack, weight, xp)
+        if has_leader:
+            brake = p.cav_accel_lo if cav[l] else p.hdv_accel_lo
+            wanted = min(wanted, no_overlap_cap(z[i], v[i], z[l], v[l], brake, length, dt, xp))
+        accel[i] = wanted
+    for i in range(n):
+        if alive[i] and cav[i]:
+            z[i], v[i], u[i] = scenario.move_cav(z[i], v[i], accel[i], p, xp)
+        elif alive[i]:
+            z[i], v[i], u[i] = scenario.move_hdv(z[i], v[i], accel[i], p, xp)
+
+
+@njit(**_JIT)
+def keep_order(z, v, leader, length, touched):
+    """:meth:`TrafficSim._keep_order`: each pass puts every vehicle closer than ``length`` to its
+    leader back a length behind it at once (at most its leader's speed); ``touched`` marks them."""
+    n = z.shape[0]
+    close = np.zeros(n, np.bool_)
+    new_z, new_v = np.empty(n), np.empty(n)
+    while True:
+        found = False
+        for i in range(n):
+            j = leader[i]
+            close[i] = j != NONE and z[i] > z[j] - length
+            if close[i]:
+                found = True
+                new_z[i], new_v[i] = z[j] - length, min(v[i], v[j])
+        if not found:
+            return
+        for i in range(n):
+            if close[i]:
+                z[i], v[i] = new_z[i], new_v[i]
+                touched[i] = True
+
+
+@njit(**_JIT)
+def close_pairs(z, road, alive, crossed, z_c, limit, main, ramp, distance):
+    """The pairs of a main-road and a ramp vehicle, not both past the conflict point, whose
+    conflict distance is under ``limit`` (m), in the numpy step's order (main road slot, then
+    ramp slot): their slots into ``main`` and ``ramp``, their distances into ``distance``;
+    returns how many."""
+    xp = numba_backend()
+    count = 0
+    n = z.shape[0]
+    for i in range(n):
+        if not (alive[i] and road[i] == 0):
+            continue
+        for j in range(n):
+            if not (alive[j] and road[j] == 1) or (crossed[i] and crossed[j]):
+                continue
+            d = metrics.conflict_distance(z[i], z[j], z_c, xp)
+            if d < limit:
+                main[count], ramp[count], distance[count] = i, j, d
+                count += 1
+    return count
+
+
+@njit(**_JIT)
+def squared_accelerations(u, alive):
+    """The sum over the vehicles on the roads of ``u^2``, in numpy's order of ``np.sum``."""
+    squares = np.empty(int(alive.sum()))
+    k = 0
+    for i in range(u.shape[0]):
+        if alive[i]:
+            squares[k] = u[i] * u[i]
+            k += 1
+    return numpy_sum(squares)
+
+
+@njit(**_JIT)
+def observation(z, v, u, road, cav, alive, slot, out):
+    """The CAV in ``slot``'s observation into ``out`` ((1 + K, 6) float32, zeros where absent):
+    :meth:`TrafficSim.observation`, the K nearest taken as a stable sort takes them."""
+    out[:] = 0.0
+    out[0, 0], out[0, 1], out[0, 2], out[0, 3], out[0, 4], out[0, 5] = 1.0, road[slot], z[slot], v[slot], u[slot], 1.0
+    n = z.shape[0]
+    distance = np.empty(n)
+    for j in range(n):
+        distance[j] = abs(z[j] - z[slot]) if alive[j] and j != slot else math.inf
+    for row in range(1, out.shape[0]):
+        best, nearest = math.inf, NONE
+        for j in range(n):
+            if distance[j] < best:
+                best, nearest = distance[j], j
+        if nearest == NONE:
+            return
+        distance[nearest] = math.inf
+        j = nearest
+        out[row, 0], out[row, 1], out[row, 2] = 1.0, road[j], z[j] - z[slot]
+        out[row, 3], out[row, 4], out[row, 5] = v[j] - v[slot], u[j], cav[j]
