@@ -21,6 +21,10 @@ class Agent:
     agent and no agent sees a malformed or non-finite observation.
     """
 
+    obs_dim = 6
+    """Numbers in one observation: MergeRamp-v0's ``y_t`` (an agent of MergeRampTraffic-v0's own
+    observation takes its ``(1 + K) * 6``)."""
+
     def __init__(self, config: MergeRampConfig):
         self.config = config
 
@@ -49,7 +53,7 @@ class Agent:
                 with an entry beyond :data:`OBSERVATION_LIMIT`, or an ``episode_start`` of another
                 length.
         """
-        batch, single = observation_batch(observation)
+        batch, single = observation_batch(observation, self.obs_dim)
         starts = episode_starts(episode_start, len(batch))
         u = np.asarray(self.act(batch, starts), dtype=np.float64).reshape(-1)
         lo, hi = self.config.cav_accel
@@ -57,8 +61,8 @@ class Agent:
         return (actions[0] if single else actions), state
 
 
-def observation_batch(observation: Any) -> tuple[np.ndarray, bool]:
-    """``(batch (N, 6) float64, single)`` from one observation (6,) or a batch (N, 6).
+def observation_batch(observation: Any, size: int = 6) -> tuple[np.ndarray, bool]:
+    """``(batch (N, size) float64, single)`` from one observation (size,) or a batch (N, size).
 
     Raises:
         ValueError: naming what is wrong with ``observation``.
@@ -68,8 +72,8 @@ def observation_batch(observation: Any) -> tuple[np.ndarray, bool]:
         raise ValueError(f"observation must be real numbers, got dtype {obs.dtype}")
     single = obs.ndim == 1
     batch = obs.reshape(1, -1) if single else obs
-    if batch.ndim != 2 or batch.shape[1] != 6 or len(batch) == 0:
-        raise ValueError(f"observation must have shape (6,) or (N, 6) with N >= 1, got {obs.shape}")
+    if batch.ndim != 2 or batch.shape[1] != size or len(batch) == 0:
+        raise ValueError(f"observation must have shape ({size},) or (N, {size}) with N >= 1, got {obs.shape}")
     batch = batch.astype(np.float64)
     bad = ~np.isfinite(batch).all(axis=1)
     if bad.any():

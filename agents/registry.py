@@ -27,6 +27,8 @@ from agents.shipped import load_ais, sb3_policy_dir
 from agents.solvers import make_solver
 from agents.yielding import YieldConfig, YieldingIDMAgent
 from merge_env.scenario import Scenario
+from merge_env.traffic.config import TrafficConfig, make_traffic_config
+from merge_env.traffic.env import observation_space as traffic_observation_space
 
 ROBUST_MODEL = "families"  # the AIS model trained on IRL, IDM and SUMO drivers together
 ROBUST_MISMATCH_STEPS = 3  # informative steps in a row outside the posterior (docs/mpc.md)
@@ -47,6 +49,8 @@ class AgentSpec:
         privileged: it reads the env's true state and driver, so it needs ``env=``.
         in_benchmark: a row of ``merge-ramp benchmark`` by default.
         default_model: the shipped AIS model it loads without ``model=``.
+        traffic: it acts on MergeRampTraffic-v0's own observation, not MergeRamp-v0's
+            (:func:`agents.traffic.load_traffic_agent` loads it as it is).
     """
 
     name: str
@@ -58,6 +62,7 @@ class AgentSpec:
     privileged: bool = False
     in_benchmark: bool = True
     default_model: str | None = None
+    traffic: bool = False
 
 
 _REGISTRY: dict[str, AgentSpec] = {}
@@ -79,9 +84,10 @@ def unregister_agent(name: str) -> None:
     del _REGISTRY[name]
 
 
-def available_agents() -> list[str]:
-    """Names accepted by :func:`load_agent`, sorted."""
-    return sorted(_REGISTRY)
+def available_agents(include_traffic: bool = False) -> list[str]:
+    """Names accepted by :func:`load_agent` for MergeRamp-v0, sorted; with ``include_traffic``
+    also those of MergeRampTraffic-v0's own observation (:attr:`AgentSpec.traffic`)."""
+    return sorted(name for name, spec in _REGISTRY.items() if include_traffic or not spec.traffic)
 
 
 def agent_spec(name: str) -> AgentSpec:
@@ -89,7 +95,7 @@ def agent_spec(name: str) -> AgentSpec:
     try:
         return _REGISTRY[name]
     except KeyError:
-        raise ValueError(f"unknown agent {name!r}; available: {available_agents()}") from None
+        raise ValueError(f"unknown agent {name!r}; available: {available_agents(include_traffic=True)}") from None
 
 
 def benchmark_agents() -> list[str]:
@@ -196,6 +202,25 @@ def _sb3(name: str):
     return factory
 
 
+def _sb3_traffic(name: str):
+    def factory(env=None, config=None, path: str | None = None, trust_pickle: bool = False) -> Agent:
+        traffic = _traffic_config(name, env, config)
+        size = traffic_observation_space(traffic).shape[0]
+        directory = sb3_policy_dir(name) if path is None else path
+        return load_sb3_agent(directory, traffic.scenario, trust_pickle=trust_pickle, obs_dim=size)
+
+    return factory
+
+
+def _traffic_config(name: str, env, config) -> TrafficConfig:
+    """The traffic an agent of MergeRampTraffic-v0's observation drives: ``env``'s, or ``config``."""
+    if env is not None:
+        config = getattr(getattr(env, "unwrapped", env), "config", None)
+        if not isinstance(config, TrafficConfig):
+            raise ValueError(f"{name} drives MergeRampTraffic-v0's ego; env is {type(env).__name__}")
+    return make_traffic_config(config)
+
+
 def _register_mpc(
     name: str, predictor: str, j_max: int, description: str, model: str | None = None, **flags: Any
 ) -> None:
@@ -248,6 +273,14 @@ _register_mpc(
 )
 register_agent("ppo", _sb3("ppo"), "stable-baselines3 PPO (shipped; path= loads another)", takes_path=True)
 register_agent("sac", _sb3("sac"), "stable-baselines3 SAC (shipped; path= loads another)", takes_path=True)
+register_agent(
+    "ppo-traffic",
+    _sb3_traffic("ppo-traffic"),
+    "stable-baselines3 PPO trained on MergeRampTraffic-v0's ego, on its observation (shipped)",
+    takes_path=True,
+    in_benchmark=False,
+    traffic=True,
+)
 register_agent("idm", _idm, "IDM car-following with the HDV as virtual leader")
 register_agent("constant-speed", _constant_speed, "zero acceleration", in_benchmark=False)
 register_agent(

@@ -33,6 +33,8 @@ WEIGHTS = "policy.safetensors"
 METADATA = "policy.json"
 ALGOS = ("ppo", "sac")
 OBS_DIM = 6
+"""MergeRamp-v0's observation size; a policy trained in MergeRampTraffic-v0 takes its ``(1 + K) * 6``."""
+MAX_OBS_DIM = 6 * 1024
 # Bounds on what a policy file may declare, far above the shipped policies (two layers of 64 and
 # 256, 40 and 600 kB), so that a damaged or hostile file is refused before anything is built.
 MAX_METADATA_BYTES = MiB
@@ -54,7 +56,8 @@ class SB3Agent(Agent):
 
     Args:
         policy: an SB3 ``BasePolicy`` (``predict(obs, deterministic=True)``).
-        obs_mean, obs_var: the observation normalisation's running mean and variance (6,).
+        obs_mean, obs_var: the observation normalisation's running mean and variance (one per
+            observation entry).
         clip_obs: normalised observations are clipped to ``[-clip_obs, clip_obs]``.
         epsilon: added to the variance.
         config: the scenario.
@@ -64,6 +67,7 @@ class SB3Agent(Agent):
         super().__init__(config)
         self.policy = policy
         self.obs_mean = np.asarray(obs_mean, np.float64)
+        self.obs_dim = len(self.obs_mean)
         self.obs_scale = np.sqrt(np.asarray(obs_var, np.float64) + epsilon)
         self.clip_obs = float(clip_obs)
         space = policy.action_space
@@ -106,7 +110,9 @@ def policy_metadata(
     }
 
 
-def load_sb3_agent(path: str | Path, config: MergeRampConfig, trust_pickle: bool = False) -> SB3Agent:
+def load_sb3_agent(
+    path: str | Path, config: MergeRampConfig, trust_pickle: bool = False, obs_dim: int = OBS_DIM
+) -> SB3Agent:
     """The agent in ``path``: a policy directory, or with ``trust_pickle`` an SB3 ``model.zip``.
 
     Args:
@@ -115,6 +121,8 @@ def load_sb3_agent(path: str | Path, config: MergeRampConfig, trust_pickle: bool
         config: the scenario.
         trust_pickle: allow SB3's pickle-based files, which can run arbitrary code when loaded:
             only for files from a source you trust.
+        obs_dim: the size of the observations it will be given (MergeRamp-v0's 6, or
+            MergeRampTraffic-v0's); a policy directory for another size is refused.
 
     Raises:
         PolicyFileError: naming the file, for anything that is not a valid policy, or a pickle
@@ -124,7 +132,7 @@ def load_sb3_agent(path: str | Path, config: MergeRampConfig, trust_pickle: bool
     if str(path) in ("", "."):
         raise PolicyFileError("path= must name a policy directory, got an empty path")
     if (path / METADATA).is_file():
-        return load_policy_dir(path, config)
+        return load_policy_dir(path, config, obs_dim)
     archive = path if path.suffix == ".zip" else path / "model.zip"
     if not archive.is_file():
         raise PolicyFileError(f"{path}: not a policy directory (no {METADATA}) nor an SB3 model.zip")
@@ -136,12 +144,17 @@ def load_sb3_agent(path: str | Path, config: MergeRampConfig, trust_pickle: bool
     return _load_pickled(archive, config)
 
 
-def load_policy_dir(directory: Path, config: MergeRampConfig) -> SB3Agent:
-    """The agent of a policy directory, checked against its recorded checksum."""
+def load_policy_dir(directory: Path, config: MergeRampConfig, obs_dim: int = OBS_DIM) -> SB3Agent:
+    """The agent of a policy directory for observations of ``obs_dim`` numbers, checked against
+    its recorded checksum."""
     from safetensors import SafetensorError
     from safetensors.torch import load as load_tensors
 
     meta = _read_metadata(directory / METADATA)
+    size = len(meta["obs_mean"])
+    if size != obs_dim:
+        trained = meta.get("env", "MergeRamp-v0")
+        raise PolicyFileError(f"{directory}: a policy of {size} observations (trained in {trained}), given {obs_dim}")
     weights = directory / WEIGHTS
     try:
         data = read_regular_file(weights, MAX_WEIGHTS_BYTES, PolicyFileError)
@@ -196,10 +209,15 @@ def _metadata_problem(meta: dict[str, Any]) -> str | None:
     widths_ok = isinstance(arch, list) and all(_is_int(w) and 1 <= w <= MAX_WIDTH for w in arch)
     if not widths_ok or not 1 <= len(arch) <= MAX_LAYERS:
         return f"net_arch must list 1 to {MAX_LAYERS} layer widths in [1, {MAX_WIDTH}], got {arch!r}"
+    size = len(meta["obs_mean"]) if isinstance(meta["obs_mean"], list) else 0
+    if not 1 <= size <= MAX_OBS_DIM:
+        return f"obs_mean must be a list of 1 to {MAX_OBS_DIM} numbers, got {meta['obs_mean']!r}"
     for key in ("observation_low", "observation_high", "obs_mean", "obs_var"):
         values = meta[key]
-        if not (isinstance(values, list) and len(values) == OBS_DIM and all(map(_is_finite, values))):
-            return f"{key} must be a list of {OBS_DIM} finite numbers, got {values!r}"
+        if not (isinstance(values, list) and len(values) == size and all(map(_is_finite, values))):
+            return f"{key} must be a list of {size} finite numbers, got {values!r}"
+    if not isinstance(meta.get("env", ""), str):
+        return f"env must be the name of the env the policy was trained in, got {meta['env']!r}"
     if min(meta["obs_var"]) < 0 or any(lo > hi for lo, hi in zip(meta["observation_low"], meta["observation_high"])):
         return "obs_var must be >= 0 and observation_low <= observation_high"
     clip, eps = meta["clip_obs"], meta["epsilon"]

@@ -29,7 +29,7 @@ AIS_MODELS = {
     "safe-h20": "ais-safe-h20.pt",
     "exploratory-h20": "ais-exploratory-h20.pt",
 }
-SB3_MODELS = ("ppo", "sac")  # policy directories written by merge-ramp train-sb3
+SB3_MODELS = ("ppo", "sac", "ppo-traffic")  # policy directories written by merge-ramp train-sb3
 
 
 def ais_path(name_or_path: str) -> Path:
@@ -50,7 +50,7 @@ def load_ais(name_or_path: str) -> Any:
 
 
 def sb3_policy_dir(name: str) -> Path:
-    """The directory of the shipped PPO or SAC policy (``ppo``, ``sac``)."""
+    """The directory of a shipped PPO or SAC policy (``ppo``, ``sac``, ``ppo-traffic``)."""
     if name not in SB3_MODELS:
         raise ValueError(f"unknown SB3 model {name!r}; shipped: {list(SB3_MODELS)}")
     return MODELS_DIR / name

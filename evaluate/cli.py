@@ -543,6 +543,7 @@ def _train_sb3(args: argparse.Namespace) -> int:
         args.out,
         tensorboard=args.tensorboard,
         eval_every=args.eval_every,
+        env_id=args.env,
     )
     last = s["curve"][-1] if s["curve"] else {}
     print(
@@ -558,6 +559,12 @@ def _train_sb3(args: argparse.Namespace) -> int:
 def _add_sb3(sub) -> None:
     sb = sub.add_parser("train-sb3", help="train a stable-baselines3 PPO or SAC baseline on MergeRamp-v0")
     sb.add_argument("--algo", required=True, choices=["ppo", "sac"], help="the algorithm: ppo or sac")
+    sb.add_argument(
+        "--env",
+        choices=("MergeRamp-v0", TRAFFIC_ENV_ID),
+        default="MergeRamp-v0",
+        help="the env: MergeRamp-v0 (default), or MergeRampTraffic-v0's ego at its default flows",
+    )
     sb.add_argument(
         "--timesteps",
         type=int_in(1, MAX_TIMESTEPS),
@@ -587,6 +594,9 @@ def _benchmark(args: argparse.Namespace) -> int:
     _check_backend(args)
     if args.env == TRAFFIC_ENV_ID:
         return _traffic_benchmark(args)
+    traffic_only = [a for a in args.agents or [] if agent_spec(a).traffic]
+    if traffic_only:
+        raise ValueError(f"{traffic_only} drive {TRAFFIC_ENV_ID}'s ego only: add --env {TRAFFIC_ENV_ID}")
     summary = benchmark(
         args.agents,
         args.rho,
@@ -617,10 +627,13 @@ def _benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
+TRAFFIC_BENCHMARK_AGENTS = ("idm", "idm-yielding", "impc-ais-safe", "impc-ais-robust", "ppo-traffic")
+
+
 def _traffic_benchmark(args: argparse.Namespace) -> int:
     if args.drivers or args.check_ipopt or args.backend != "process":
         raise ValueError("MergeRampTraffic-v0's benchmark takes neither --drivers, --check-ipopt nor --backend ray")
-    agents = args.agents or ["idm", "idm-yielding", "impc-ais-safe", "impc-ais-robust"]
+    agents = args.agents or list(TRAFFIC_BENCHMARK_AGENTS)
     summary = traffic_benchmark(
         agents, args.rho, args.q_ramp, args.episodes, args.seed, args.workers, args.out, q_main=args.q_main
     )
@@ -636,9 +649,10 @@ def _add_benchmark(sub) -> None:
     b.add_argument(
         "--agents",
         nargs="+",
-        choices=available_agents(),
+        choices=available_agents(include_traffic=True),
         metavar="AGENT",
-        help=f"registered agents (default: {' '.join(benchmark_agents())}; in MergeRampSumo-v0 less mpc-oracle)",
+        help=f"registered agents (default: {' '.join(benchmark_agents())}; in MergeRampSumo-v0 less mpc-oracle; "
+        f"in {TRAFFIC_ENV_ID}: {' '.join(TRAFFIC_BENCHMARK_AGENTS)})",
     )
     b.add_argument(
         "--env",

@@ -1,4 +1,4 @@
-"""Training stable-baselines3 PPO and SAC on MergeRamp-v0.
+"""Training stable-baselines3 PPO and SAC on MergeRamp-v0 (or on MergeRampTraffic-v0's ego).
 
 The env is wrapped in ``RescaleAction`` to [-1, 1] and a ``Monitor``; observations are
 normalised by ``VecNormalize`` (positions reach 100 m while accelerations stay within a few
@@ -17,7 +17,8 @@ tensors as safetensors and the observation normalisation as JSON.  The periodic 
 
 Hyperparameters (non-default ones, and why):
 
-- both: ``gamma = 0.99`` spans the 50-step episode; networks 64x64 (the observation has 6 numbers).
+- both: ``gamma = 0.99`` spans the 50-step episode; networks 64x64 (the observation has 6 numbers,
+  42 in traffic).
 - PPO: ``n_steps = 256`` per env with 8 envs (2048 a rollout, several episodes each), ``batch_size
   = 256``, ``ent_coef = 0.0`` (a Gaussian policy explores enough here), ``VecNormalize`` rewards
   too, since the collision penalty (-100) dwarfs the per-step costs.
@@ -48,7 +49,6 @@ from agents.sb3_policy import METADATA, WEIGHTS, SB3Agent, policy_metadata
 from merge_env.config import default_config
 from train.jobs.files import save_figure, write_bytes, write_json
 from train.jobs.outputs import OutputDir
-from train.rollouts import run_episode
 
 ALGOS = ("ppo", "sac")
 HYPERPARAMETERS: dict[str, dict[str, Any]] = {
@@ -74,16 +74,26 @@ HYPERPARAMETERS: dict[str, dict[str, Any]] = {
 }
 TRAINING_REWARD = {"collision_penalty": 2000.0, "unsafe_penalty": 20.0}
 EVAL_SEEDS = range(900_000, 900_050)  # fixed evaluation episodes, apart from training and benchmark seeds
+ENVS = ("MergeRamp-v0", "MergeRampTraffic-v0")
+"""The envs a policy can be trained in: the pair, or the traffic's ego (its default flows)."""
 
 
-def _single_env() -> gym.Env:
-    env = gym.make("merge_env:MergeRamp-v0", reward=TRAINING_REWARD)
+def training_reward_env(env_id: str) -> gym.Env:
+    """``env_id`` with :data:`TRAINING_REWARD` (the traffic's scenario carries the pair's reward)."""
+    if env_id not in ENVS:
+        raise ValueError(f"env must be one of {ENVS}, got {env_id!r}")
+    if env_id == ENVS[0]:
+        return gym.make("merge_env:MergeRamp-v0", reward=TRAINING_REWARD)
+    return gym.make("merge_env:MergeRampTraffic-v0", scenario={"reward": TRAINING_REWARD})
+
+
+def _single_env(env_id: str) -> gym.Env:
     unit = np.ones(1, np.float32)
-    return Monitor(RescaleAction(env, -unit, unit), info_keywords=("unsafe", "collision"))
+    return Monitor(RescaleAction(training_reward_env(env_id), -unit, unit), info_keywords=("unsafe", "collision"))
 
 
-def make_training_env(n_envs: int, seed: int, norm_reward: bool):
-    venv = DummyVecEnv([_single_env for _ in range(n_envs)])
+def make_training_env(n_envs: int, seed: int, norm_reward: bool, env_id: str = ENVS[0]):
+    venv = DummyVecEnv([lambda: _single_env(env_id) for _ in range(n_envs)])
     venv.seed(seed)
     return VecNormalize(venv, norm_obs=True, norm_reward=norm_reward, gamma=0.99)
 
@@ -97,14 +107,17 @@ def train_sb3(
     progress: bool = True,
     tensorboard: bool = False,
     eval_every: int = 20_000,
+    env_id: str = ENVS[0],
 ) -> dict[str, Any]:
-    """Train ``algo`` for ``timesteps`` env steps; writes the policy (``policy.json``,
-    ``policy.safetensors``), ``curve.json``, ``curve.png`` and SB3 checkpoints under ``out``;
-    returns the summary."""
+    """Train ``algo`` for ``timesteps`` env steps of ``env_id`` (one of :data:`ENVS`); writes the
+    policy (``policy.json``, ``policy.safetensors``), ``curve.json``, ``curve.png`` and SB3
+    checkpoints under ``out``; returns the summary."""
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    if env_id not in ENVS:
+        raise ValueError(f"env must be one of {ENVS}, got {env_id!r}")
     with OutputDir(out, "train-sb3") as out:
-        return _train(cls_of(algo), algo, timesteps, n_envs, seed, out, progress, tensorboard, eval_every)
+        return _train(cls_of(algo), algo, timesteps, n_envs, seed, out, progress, tensorboard, eval_every, env_id)
 
 
 def cls_of(algo: str):
@@ -112,8 +125,8 @@ def cls_of(algo: str):
     return PPO if algo == "ppo" else SAC
 
 
-def _train(cls, algo, timesteps, n_envs, seed, out: Path, progress, tensorboard, eval_every) -> dict[str, Any]:
-    venv = make_training_env(n_envs, seed, norm_reward=(algo == "ppo"))
+def _train(cls, algo, timesteps, n_envs, seed, out: Path, progress, tensorboard, eval_every, env_id) -> dict[str, Any]:
+    venv = make_training_env(n_envs, seed, norm_reward=(algo == "ppo"), env_id=env_id)
     model = cls(
         "MlpPolicy",
         venv,
@@ -123,13 +136,14 @@ def _train(cls, algo, timesteps, n_envs, seed, out: Path, progress, tensorboard,
         **HYPERPARAMETERS[algo],
     )
     (out / "checkpoints").mkdir(exist_ok=True)
-    curve = _CurveCallback(venv, eval_every, out, progress, timesteps)
+    curve = _CurveCallback(venv, eval_every, out, progress, timesteps, env_id)
     start = time.perf_counter()
     model.learn(total_timesteps=timesteps, callback=curve)
     seconds = time.perf_counter() - start
-    export_policy(model, venv, algo, out)
+    export_policy(model, venv, algo, out, env_id)
     summary = {
         "algo": algo,
+        "env": env_id,
         "timesteps": timesteps,
         "n_envs": n_envs,
         "seed": seed,
@@ -138,7 +152,7 @@ def _train(cls, algo, timesteps, n_envs, seed, out: Path, progress, tensorboard,
         "curve": curve.points,
     }
     write_json(out / "curve.json", summary)
-    _curve_figure(curve.points, out / "curve.png", algo)
+    _curve_figure(curve.points, out / "curve.png", algo, env_id)
     return summary
 
 
@@ -146,9 +160,9 @@ class _CurveCallback(BaseCallback):
     """Every ``every`` steps: evaluate the current policy on the fixed episodes (mean return,
     unsafe %), save a checkpoint, and advance the progress bar."""
 
-    def __init__(self, venv, every: int, out: Path, progress: bool, total: int):
+    def __init__(self, venv, every: int, out: Path, progress: bool, total: int, env_id: str):
         super().__init__()
-        self.venv, self.every, self.out = venv, every, out
+        self.venv, self.every, self.out, self.env_id = venv, every, out, env_id
         self.points: list[dict[str, float]] = []
         self._next = every
         self._bar = tqdm(total=total, disable=not progress, desc="train-sb3")
@@ -159,7 +173,10 @@ class _CurveCallback(BaseCallback):
         if self.num_timesteps >= self._next:
             self._next += self.every
             self.points.append(
-                {"timesteps": self.num_timesteps, **evaluate_fixed(training_agent(self.model, self.venv))}
+                {
+                    "timesteps": self.num_timesteps,
+                    **evaluate_fixed(training_agent(self.model, self.venv), env_id=self.env_id),
+                }
             )
             point = self.points[-1]
             self._bar.set_postfix(ret=f"{point['mean_return']:.1f}", unsafe=f"{point['unsafe_pct']:.0f}%")
@@ -176,7 +193,7 @@ def training_agent(model, venv) -> SB3Agent:
     return SB3Agent(model.policy, rms.mean, rms.var, venv.clip_obs, venv.epsilon, default_config())
 
 
-def export_policy(model, venv, algo: str, out: Path) -> None:
+def export_policy(model, venv, algo: str, out: Path, env_id: str = ENVS[0]) -> None:
     """Write the pickle-free policy directory of :mod:`agents.sb3_policy` into ``out``."""
     state = {k: v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()}
     data = save(state)
@@ -189,22 +206,33 @@ def export_policy(model, venv, algo: str, out: Path) -> None:
         venv.clip_obs,
         venv.epsilon,
         hashlib.sha256(data).hexdigest(),
+        extra={"env": env_id},
     )
     write_bytes(out / WEIGHTS, data)
     write_json(out / METADATA, meta)
 
 
-def evaluate_fixed(agent: Agent, seeds=EVAL_SEEDS) -> dict[str, float]:
+def evaluate_fixed(agent: Agent, seeds=EVAL_SEEDS, env_id: str = ENVS[0]) -> dict[str, float]:
     """Mean return (training reward) and unsafe % of ``agent`` on the fixed evaluation episodes."""
-    env = gym.make("MergeRamp-v0", reward=TRAINING_REWARD)
-    records = [run_episode(env, agent, seed=s) for s in seeds]
-    return {
-        "mean_return": float(np.mean([r.rewards.sum() for r in records])),
-        "unsafe_pct": 100.0 * float(np.mean([r.metrics["unsafe"] for r in records])),
-    }
+    env = training_reward_env(env_id)
+    returns, unsafe = zip(*(_return_and_unsafe(env, agent, s) for s in seeds))
+    return {"mean_return": float(np.mean(returns)), "unsafe_pct": 100.0 * float(np.mean(unsafe))}
 
 
-def _curve_figure(points, path: Path, algo: str) -> None:
+def _return_and_unsafe(env: gym.Env, agent: Agent, seed: int) -> tuple[float, bool]:
+    """The return of one seeded episode of ``agent`` in ``env`` and whether it was unsafe."""
+    obs, _ = env.reset(seed=seed)
+    rewards, start = [], True
+    while True:
+        action, _ = agent.predict(obs, episode_start=np.array([start]))
+        obs, reward, terminated, truncated, _ = env.step(action)
+        rewards.append(reward)
+        start = False
+        if terminated or truncated:
+            return float(np.array(rewards).sum()), bool(env.unwrapped.episode_metrics()["unsafe"])
+
+
+def _curve_figure(points, path: Path, algo: str, env_id: str) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -218,6 +246,6 @@ def _curve_figure(points, path: Path, algo: str) -> None:
     b.plot(steps, [p["unsafe_pct"] for p in points], marker="o", color="C3")
     b.set_xlabel("timesteps")
     b.set_ylabel("unsafe episodes (%)")
-    fig.suptitle(f"{algo.upper()} on MergeRamp-v0 ({len(EVAL_SEEDS)} fixed evaluation episodes)")
+    fig.suptitle(f"{algo.upper()} on {env_id} ({len(EVAL_SEEDS)} fixed evaluation episodes)")
     fig.tight_layout()
     save_figure(fig, path)
