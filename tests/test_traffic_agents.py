@@ -29,7 +29,7 @@ def traffic_episode(env, agent, seed: int) -> tuple[list, dict]:
             return states, info
 
 
-@pytest.mark.parametrize("name", ["idm", "idm-yielding", "mpc-cv", "impc-ais-safe", "impc-ais-robust"])
+@pytest.mark.parametrize("name", ["idm", "idm-yielding", "mpc-cv", "impc-ais-safe", "impc-ais-robust", "ppo-traffic"])
 def test_every_kind_of_agent_runs_a_seeded_traffic_episode(name):
     env = MergeRampTrafficEnv()
     states, info = traffic_episode(env, load_traffic_agent(name, env=env), seed=3)
