@@ -209,13 +209,13 @@ def _metadata_problem(meta: dict[str, Any]) -> str | None:
     widths_ok = isinstance(arch, list) and all(_is_int(w) and 1 <= w <= MAX_WIDTH for w in arch)
     if not widths_ok or not 1 <= len(arch) <= MAX_LAYERS:
         return f"net_arch must list 1 to {MAX_LAYERS} layer widths in [1, {MAX_WIDTH}], got {arch!r}"
-    size = len(meta["obs_mean"]) if isinstance(meta["obs_mean"], list) else 0
-    if not 1 <= size <= MAX_OBS_DIM:
-        return f"obs_mean must be a list of 1 to {MAX_OBS_DIM} numbers, got {meta['obs_mean']!r}"
-    for key in ("observation_low", "observation_high", "obs_mean", "obs_var"):
-        values = meta[key]
-        if not (isinstance(values, list) and len(values) == size and all(map(_is_finite, values))):
-            return f"{key} must be a list of {size} finite numbers, got {values!r}"
+    lists = ("observation_low", "observation_high", "obs_mean", "obs_var")
+    lengths = [len(meta[key]) if isinstance(meta[key], list) else None for key in lists]
+    if len(set(lengths)) != 1 or lengths[0] is None or not 1 <= lengths[0] <= MAX_OBS_DIM:
+        return f"{', '.join(lists)} must be lists of one length, 1 to {MAX_OBS_DIM}, got lengths {lengths}"
+    for key in lists:
+        if not all(map(_is_finite, meta[key])):
+            return f"{key} must be finite numbers, got {meta[key]!r}"
     if not isinstance(meta.get("env", ""), str):
         return f"env must be the name of the env the policy was trained in, got {meta['env']!r}"
     if min(meta["obs_var"]) < 0 or any(lo > hi for lo, hi in zip(meta["observation_low"], meta["observation_high"])):

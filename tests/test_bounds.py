@@ -109,7 +109,11 @@ def test_a_policy_weights_file_that_is_a_fifo_does_not_hang(tmp_path):
         ({"net_arch": []}, "net_arch must list"),
         ({"obs_var": [-1.0] * 6}, "obs_var must be >= 0"),
         ({"clip_obs": math.nan}, "clip_obs and epsilon must be numbers > 0"),
-        ({"obs_mean": [0.0] * 5}, "obs_mean must be a list of 6 finite numbers"),
+        (
+            {"obs_mean": [0.0] * 5},
+            "observation_low, observation_high, obs_mean, obs_var must be lists of one length, 1 to 6144, "
+            "got lengths [6, 6, 5, 6]",
+        ),
         ({"epsilon": True}, "clip_obs and epsilon must be numbers > 0"),
     ],
 )
