@@ -62,7 +62,8 @@ def _terms(m, xp, x, h, count, beta, w3, sigma, log_u, current, jacobian):
     """One particle's log-likelihood of the ``count`` observations, the newest weighted by
     ``beta``, with the sum of all but the newest term and that term unweighted: ``(total,
     prefix, last)``, ``total`` being ``prefix + beta * last`` as summed in order.  Or, as soon as
-    the Metropolis test ``log_u < total - current + jacobian`` has failed for good, ``-inf``.
+    the Metropolis test ``log_u < total - current + jacobian`` has failed for good, ``-inf``
+    (``log_u = -inf``: no test, the whole sums, NaN included, as the numpy reference has them).
 
     Every term is at most 0 and rounding is monotonic, so the running sum only falls: once the
     test fails on a partial sum it fails on the whole one, and the proposal is rejected without
@@ -78,7 +79,7 @@ def _terms(m, xp, x, h, count, beta, w3, sigma, log_u, current, jacobian):
             total += beta * term
         else:
             total += term
-        if not log_u < (total - current) + jacobian:
+        if log_u > -np.inf and not log_u < (total - current) + jacobian:
             return -np.inf, -np.inf, -np.inf
     return total, prefix, term
 
