@@ -92,3 +92,15 @@ def test_compiled_posterior_loads_from_the_disk_cache_in_a_fresh_process():
     )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     assert out.stdout.split()[-2:] == ["1", "0"]
+
+
+def test_a_nan_log_likelihood_stays_nan_as_in_the_reference():
+    # The kernel's early rejection ends sums only for Metropolis proposals: a whole sum keeps a NaN.
+    (reference, _), _ = _posteriors(2, 4, seed=7)
+    h = reference._history[:, 0, : reference._count[0]].copy()
+    h[4, 1] = np.nan  # an observed action the likelihood cannot weigh
+    params = np.array(driver_params(reference.model))
+    sums = posterior_kernel.log_likelihoods(
+        params, reference.x[0], h, len(h[0]), 1.0, reference.prior.w3, SHIELD_LIKE.action_noise
+    )
+    assert np.isnan(sums).all()
