@@ -18,6 +18,7 @@ import numpy as np
 
 from merge_env.config import MergeRampConfig, make_config
 from merge_env.env import MergeRampEnv
+from merge_env.traffic.config import TrafficConfig, make_traffic_config
 from merge_env.vector_env import MergeRampVectorEnv
 
 
@@ -85,3 +86,14 @@ def config_of(env: Any = None, config: MergeRampConfig | dict | None = None) -> 
             raise ValueError("pass either env= or config=, not both")
         return EnvView(env).config
     return make_config(config)
+
+
+def traffic_config_of(name: str, env: Any = None, config: TrafficConfig | dict | None = None) -> TrafficConfig:
+    """The traffic the agent ``name`` drives the ego of: ``env``'s (a MergeRampTraffic-v0 env,
+    wrapped or not), or ``config`` (the default if neither)."""
+    if env is None:
+        return make_traffic_config(config)
+    traffic = getattr(getattr(env, "unwrapped", env), "config", None)
+    if not isinstance(traffic, TrafficConfig):
+        raise ValueError(f"{name} drives MergeRampTraffic-v0's ego; env is {type(env).__name__}")
+    return traffic

@@ -14,7 +14,7 @@ from typing import Any
 
 from agents.base import Agent
 from agents.baselines import ConstantSpeedAgent, IDMAgent, IDMParams
-from agents.env_view import config_of
+from agents.env_view import config_of, traffic_config_of
 from agents.impc import IterativeMPCAgent
 from agents.irl_driver import IRLDriverAgent
 from agents.mpc_problem import MPCConfig
@@ -27,7 +27,6 @@ from agents.shipped import load_ais, sb3_policy_dir
 from agents.solvers import make_solver
 from agents.yielding import YieldConfig, YieldingIDMAgent
 from merge_env.scenario import Scenario
-from merge_env.traffic.config import TrafficConfig, make_traffic_config
 from merge_env.traffic.env import observation_space as traffic_observation_space
 
 ROBUST_MODEL = "families"  # the AIS model trained on IRL, IDM and SUMO drivers together
@@ -204,21 +203,12 @@ def _sb3(name: str):
 
 def _sb3_traffic(name: str):
     def factory(env=None, config=None, path: str | None = None, trust_pickle: bool = False) -> Agent:
-        traffic = _traffic_config(name, env, config)
+        traffic = traffic_config_of(name, env, config)
         size = traffic_observation_space(traffic).shape[0]
         directory = sb3_policy_dir(name) if path is None else path
         return load_sb3_agent(directory, traffic.scenario, trust_pickle=trust_pickle, obs_dim=size)
 
     return factory
-
-
-def _traffic_config(name: str, env, config) -> TrafficConfig:
-    """The traffic an agent of MergeRampTraffic-v0's observation drives: ``env``'s, or ``config``."""
-    if env is not None:
-        config = getattr(getattr(env, "unwrapped", env), "config", None)
-        if not isinstance(config, TrafficConfig):
-            raise ValueError(f"{name} drives MergeRampTraffic-v0's ego; env is {type(env).__name__}")
-    return make_traffic_config(config)
 
 
 def _register_mpc(

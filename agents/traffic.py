@@ -16,8 +16,9 @@ import numpy as np
 
 from agents.base import Agent, episode_starts
 from agents.baselines import IDMAgent
+from agents.env_view import traffic_config_of
 from agents.registry import agent_spec, load_agent
-from merge_env.traffic import TrafficConfig, make_traffic_config
+from merge_env.traffic import TrafficConfig
 from merge_env.traffic.neighbours import partner_rank
 from merge_env.traffic.sim import FEATURES
 
@@ -89,12 +90,7 @@ def load_traffic_agent(
     takes them) driving the ego of the traffic env ``env``, or of the traffic ``config``: a pair
     agent behind :class:`TrafficAgent`, or an agent of the traffic's own observation
     (``ppo-traffic``) as it is."""
-    if env is not None:
-        traffic = getattr(env, "unwrapped", env).config
-        if not isinstance(traffic, TrafficConfig):
-            raise ValueError(f"env must be a MergeRampTraffic-v0 env, got {type(env).__name__}")
-    else:
-        traffic = make_traffic_config(config)
+    traffic = traffic_config_of(name, env, config)
     if agent_spec(name).traffic:  # it reads the traffic observation itself
         return load_agent(name, config=traffic, **kwargs)
     return TrafficAgent(load_agent(name, config=traffic.scenario, **kwargs), traffic)

@@ -17,6 +17,7 @@ from numba import njit
 
 import merge_env.human.idm
 import merge_env.traffic.following
+import merge_env.traffic.neighbours
 from merge_env import backend, compiled, cubic, driver, dynamics, metrics, scenario, step_kernel
 from merge_env.compiled import numba_backend, numpy_sum
 from merge_env.traffic.following import cav_following_accel, leader_slack, no_overlap_cap
@@ -34,6 +35,7 @@ compiled.drop_stale_cache(
         step_kernel,
         merge_env.human.idm,
         merge_env.traffic.following,
+        merge_env.traffic.neighbours,
     ),
 )
 
@@ -54,6 +56,7 @@ def neighbours(z, road, alive, z_c, partner, leader):
     """Each vehicle's conflict partner and leader into ``partner`` and ``leader`` (slot, or
     :data:`NONE`): :func:`~merge_env.traffic.neighbours.partners` and
     :func:`~merge_env.traffic.neighbours.leaders`, the first of equals as ``argmin`` takes it."""
+    xp = numba_backend()
     n = z.shape[0]
     for i in range(n):
         partner[i] = NONE
@@ -62,7 +65,7 @@ def neighbours(z, road, alive, z_c, partner, leader):
         best = math.inf
         for j in range(n):
             if alive[j] and road[j] != road[i]:
-                rank = z_c - z[j] if z[j] < z_c else 1e9 + (z[j] - z_c)
+                rank = merge_env.traffic.neighbours.partner_rank(z[j], z_c, xp)
                 if rank < best:
                     best, partner[i] = rank, j
     for i in range(n):
@@ -140,14 +143,15 @@ def keep_order(z, v, leader, length, touched):
 
 
 @njit(**_JIT)
-def close_pairs(z, road, alive, crossed, z_c, limit, main, ramp, distance):
+def close_pairs(z, road, alive, crossed, z_c, limit):
     """The pairs of a main-road and a ramp vehicle, not both past the conflict point, whose
     conflict distance is under ``limit`` (m), in the numpy step's order (main road slot, then
-    ramp slot): their slots into ``main`` and ``ramp``, their distances into ``distance``;
-    returns how many."""
+    ramp slot): their main-road slots, ramp slots and distances, (m,) each."""
     xp = numba_backend()
-    count = 0
     n = z.shape[0]
+    most = int((alive & (road == 0)).sum()) * int((alive & (road == 1)).sum())
+    main, ramp, distance = np.empty(most, np.int64), np.empty(most, np.int64), np.empty(most)
+    count = 0
     for i in range(n):
         if not (alive[i] and road[i] == 0):
             continue
@@ -158,7 +162,7 @@ def close_pairs(z, road, alive, crossed, z_c, limit, main, ramp, distance):
             if d < limit:
                 main[count], ramp[count], distance[count] = i, j, d
                 count += 1
-    return count
+    return main[:count], ramp[:count], distance[:count]
 
 
 @njit(**_JIT)

@@ -16,14 +16,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from merge_env.backend import NUMPY, compilable
+
 NONE = -1
 """The index of no vehicle."""
 
 
-def partner_rank(z: np.ndarray, z_c: float) -> np.ndarray:
+@compilable
+def partner_rank(z, z_c, xp=NUMPY):
     """How soon each vehicle is a partner, smallest first: short of the point, its distance to
     come; past it, behind every vehicle short of it, its distance gone."""
-    return np.where(z < z_c, z_c - z, 1e9 + (z - z_c))
+    return xp.where(z < z_c, z_c - z, 1e9 + (z - z_c))
 
 
 def partners(z: np.ndarray, road: np.ndarray, alive: np.ndarray, z_c: float) -> np.ndarray:

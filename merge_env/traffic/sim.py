@@ -64,7 +64,6 @@ class TrafficSim:
         self.control_all_cavs = control_all_cavs
         self.compiled = checked_compiled(compiled)
         self._kernel = None  # merge_env.traffic.kernel and its packed numbers, on the first step
-        self._pairs = None  # the compiled accounting's buffers of close pairs
         self._arrivals = [Arrivals(q, config.min_headway) for q in (config.q_main, config.q_ramp)]
         self._speeds = (config.scenario.init_v1, config.scenario.init_v2)
         self.vehicles: Vehicles | None = None
@@ -274,11 +273,7 @@ class TrafficSim:
         if self.compiled:
             kernel, _ = self._compiled()
             t.energy += kernel.squared_accelerations(veh.u, alive) * c.dt
-            if self._pairs is None or len(self._pairs[1]) < veh.capacity**2:
-                self._pairs = np.empty((2, veh.capacity**2), np.int64), np.empty(veh.capacity**2)
-            (main, ramp), d = self._pairs
-            count = kernel.close_pairs(veh.z, veh.road, alive, veh.crossed, c.conflict_point, limit, main, ramp, d)
-            close = zip(main[:count], ramp[:count], d[:count])
+            close = zip(*kernel.close_pairs(veh.z, veh.road, alive, veh.crossed, c.conflict_point, limit))
         else:
             t.energy += float(np.sum(veh.u[alive] ** 2)) * c.dt
             main, ramp = np.flatnonzero(alive & (veh.road == MAIN)), np.flatnonzero(alive & (veh.road == RAMP))
