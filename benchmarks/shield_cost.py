@@ -68,13 +68,9 @@ def kernel_first_call() -> dict[str, float]:
     import sys
     import tempfile
 
-    probe = (
-        "import time, numpy as np; from agents.bayes import DriverPosterior, PosteriorConfig;"
-        "from merge_env.config import default_config; from merge_env.driver import DriverModel;"
-        "c = default_config(); p = DriverPosterior(DriverModel.for_hdv(c), c.driver_distribution, 1,"
-        " PosteriorConfig(particles=16, moves=1)); p.reset(np.ones(1, bool), [0]); t = time.perf_counter();"
-        "[p.observe(*(np.array([x]) for x in (-40.0 + s, 10.0, -45.0 + s, 10.0, u)), np.ones(1, bool))"
-        " for s, u in ((0, -1.0), (2, 0.3), (4, 0.2))]; print(time.perf_counter() - t)"
+    probe = (  # its modules imported before the clock starts: the kernels alone are timed
+        "import time, agents.bayes, merge_env.config, merge_env.driver; from evaluate.warmup import posterior;"
+        "t = time.perf_counter(); posterior(); print(time.perf_counter() - t)"
     )
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}

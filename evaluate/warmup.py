@@ -24,7 +24,7 @@ def warm(group: str) -> float:
     if group == KERNEL_GROUPS[0]:
         _solver()
     elif group == KERNEL_GROUPS[1]:
-        _posterior()
+        posterior()
         _env_and_ais()
     else:
         raise ValueError(f"unknown kernel group {group!r}; choose one of {list(KERNEL_GROUPS)}")
@@ -39,7 +39,9 @@ def _solver() -> None:
     make_solver("batched", cfg).solve(random_instances(1, cfg)[0], default_guesses(cfg))
 
 
-def _posterior() -> None:
+def posterior() -> None:
+    """Drive a shield-sized posterior through three informative steps (tempering, resampling,
+    moves): what compiles, or loads, its kernels."""
     from agents.bayes import DriverPosterior, PosteriorConfig
     from merge_env.config import default_config
     from merge_env.driver import DriverModel
