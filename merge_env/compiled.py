@@ -31,6 +31,7 @@ import merge_env.human.idm
 import merge_env.metrics
 import merge_env.responsibility
 import merge_env.scenario
+import merge_env.traffic.arrivals
 import merge_env.traffic.following
 import merge_env.traffic.neighbours  # each of these imports marks its compilable functions
 from merge_env.backend import COMPILABLE

@@ -21,6 +21,7 @@ def register_envs() -> None:
         gym.register(
             id=TRAFFIC_ENV_ID,
             entry_point="merge_env.traffic.env:MergeRampTrafficEnv",
+            vector_entry_point="merge_env.traffic.vector_env:MergeRampTrafficVectorEnv",
             max_episode_steps=default_config().max_episode_steps,
         )
     if SUMO_ENV_ID not in gym.registry:

@@ -145,14 +145,7 @@ class MergeRampVectorEnv(VectorEnv):
                     )
 
     def _seeds(self, seed) -> list:
-        if seed is None:
-            return [None] * self.num_envs
-        if isinstance(seed, (int, np.integer)):
-            return [checked_seed(seed) + i for i in range(self.num_envs)]
-        seeds = list(seed)
-        if len(seeds) != self.num_envs:
-            raise ValueError(f"seed must be an int or a sequence of {self.num_envs} seeds, got {len(seeds)}")
-        return [checked_seed(s, f"seed[{i}]") for i, s in enumerate(seeds)]  # None keeps that sub-env's generator
+        return sub_env_seeds(seed, self.num_envs)
 
     def _reset_envs(self, mask: np.ndarray, options: dict) -> None:
         idx = np.flatnonzero(mask)
@@ -210,7 +203,7 @@ class MergeRampVectorEnv(VectorEnv):
         """Step every sub-env with its CAV acceleration (shape (N, 1) or (N,), m/s^2)."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        u = _batched_action(actions, self.num_envs)
+        u = batched_action(actions, self.num_envs)
         lo, hi = self.config.cav_accel
         u_box = NUMPY.clip(u, lo, hi)
         resetting = self._needs_reset.copy()
@@ -315,7 +308,22 @@ class MergeRampVectorEnv(VectorEnv):
         return info
 
 
-def _batched_action(actions, n: int) -> np.ndarray:
+def sub_env_seeds(seed, n: int) -> list:
+    """The seeds of ``n`` sub-envs from a vector env's ``seed``: ``seed + i`` for an int, a
+    sequence of ``n`` seeds (``None`` keeps that sub-env's generator) as it is, or no seeds."""
+    if seed is None:
+        return [None] * n
+    if isinstance(seed, (int, np.integer)):
+        return [checked_seed(seed) + i for i in range(n)]
+    seeds = list(seed)
+    if len(seeds) != n:
+        raise ValueError(f"seed must be an int or a sequence of {n} seeds, got {len(seeds)}")
+    return [checked_seed(s, f"seed[{i}]") for i, s in enumerate(seeds)]
+
+
+def batched_action(actions, n: int) -> np.ndarray:
+    """A vector env's ``actions`` as ``n`` finite float64 accelerations (m/s^2), or a ValueError
+    that says what is wrong with them."""
     raw = np.asarray(actions)
     if raw.dtype.kind not in "iuf":
         raise ValueError(f"actions must be real numbers (m/s^2), got dtype {raw.dtype}")

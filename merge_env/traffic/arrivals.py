@@ -1,4 +1,5 @@
-"""Arrivals on one road: a stream of a given flow with a least headway between vehicles.
+"""Arrivals on one road: a stream of a given flow with a least headway between vehicles; and
+what a vehicle's departure says of its delay.
 
 Headways are ``h_min + Exp(mean 3600 / q - h_min)``, the shifted exponential of traffic-flow
 theory for free-flowing arrivals (Poisson arrivals that cannot come closer than ``h_min``), whose
@@ -11,7 +12,15 @@ import math
 
 import numpy as np
 
+from merge_env.backend import compilable
 from merge_env.traffic.config import SECONDS_PER_HOUR
+
+
+@compilable
+def departure_delay(time, t_enter, z_enter, z_end, free_speed):
+    """How much longer than at its desired speed ``free_speed`` (m/s) a vehicle that entered at
+    ``z_enter`` (m) at ``t_enter`` (s) and leaves past ``z_end`` at ``time`` took, s (floats)."""
+    return time - t_enter - (z_end - z_enter) / max(free_speed, 1e-6)
 
 
 class Arrivals:

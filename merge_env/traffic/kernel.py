@@ -13,13 +13,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 import merge_env.human.idm
+import merge_env.traffic.arrivals
 import merge_env.traffic.following
 import merge_env.traffic.neighbours
 from merge_env import backend, compiled, cubic, driver, dynamics, metrics, scenario, step_kernel
 from merge_env.compiled import numba_backend, numpy_sum
+from merge_env.metrics import EpisodeStats
+from merge_env.traffic.arrivals import departure_delay
 from merge_env.traffic.following import cav_following_accel, leader_slack, no_overlap_cap
 
 compiled.drop_stale_cache(
@@ -34,6 +37,7 @@ compiled.drop_stale_cache(
         scenario,
         step_kernel,
         merge_env.human.idm,
+        merge_env.traffic.arrivals,
         merge_env.traffic.following,
         merge_env.traffic.neighbours,
     ),
@@ -198,3 +202,131 @@ def observation(z, v, u, road, cav, alive, slot, out):
         j = nearest
         out[row, 0], out[row, 1], out[row, 2] = 1.0, road[j], z[j] - z[slot]
         out[row, 3], out[row, 4], out[row, 5] = v[j] - v[slot], u[j], cav[j]
+
+
+# -- a vector env's episodes, all in one call ----------------------------------------------------
+# What MergeRampTrafficEnv's step does to its sim (TrafficSim.step with the ego alone controlled),
+# for every episode of a vector env: the functions above, the pair's step of MergeRamp-v0
+# (scenario.advance_pair) and the traffic's statistics kept in arrays instead of sets. The
+# arrivals, which draw from each episode's generator, are left to the env (``due``).
+# Each episode's loops stop at its last occupied slot: vehicles take the first free one.
+
+MAIN_ROAD, RAMP_ROAD = 0, 1  # as merge_env.traffic.vehicles
+EGO = 0  # as merge_env.traffic.sim
+
+
+@njit(**_JIT)
+def occupied(alive):
+    """One past the last slot on the roads (slots beyond it are empty)."""
+    for j in range(alive.shape[0] - 1, -1, -1):
+        if alive[j]:
+            return j + 1
+    return 0
+
+
+@njit(**_JIT)
+def rearmost(z, road, alive, r):
+    """Position of the rearmost vehicle on road ``r``, m (``inf`` on an empty road)."""
+    last = math.inf
+    for j in range(z.shape[0]):
+        if alive[j] and road[j] == r and z[j] < last:
+            last = z[j]
+    return last
+
+
+@njit(parallel=True, **_JIT)
+def vector_step(fleet, episode, pairs, delays, actions, q, figures, far, ego_next, out_state, distance, rear_end, due):
+    """One step of every episode of a traffic vector env, the ego of episode ``i`` applying
+    ``actions[i]`` (box-clipped, m/s^2); the episodes spread over numba's threads.
+
+    ``fleet`` is the :func:`~merge_env.traffic.vehicles.vehicle_arrays` of the episodes (``alive,
+    road, cav, z, v, u, driver, t_enter, z_enter, crossed``); ``episode`` their running figures
+    ``(stats (N, 9) of the ego against its partner, time (N,), steps (N,), next arrival times
+    (N, 2), vehicles crossed (N,), energy (N,), closest conflict distance (N,))``; ``pairs`` the
+    ``(seen, unsafe, collided)`` flags (N, C, C) by main-road and ramp slot, the rear-ended flags
+    (N, C) and the counts (N, 3) of the three sets of pairs; ``delays`` the departures' delays
+    (N, D) and their count (N,), all updated in place. ``q`` is :func:`packed`, ``figures``
+    ``(r_safe, r_collision, the distance under which a pair is looked at, the CAVs' free speed)``.
+    Written out: the ego's ``(z1', v1', u1_applied)`` of its pair's step (N, 3), the ego's and its
+    partner's ``y_t`` at the step's end (N, 6), the pair's conflict distance (m), whether the ego
+    touched its leader, and whether an arrival is due on each road (N, 2)."""
+    for i in prange(actions.shape[0]):
+        _step_episode(
+            i, fleet, episode, pairs, delays, actions, q, figures, far, ego_next, out_state, distance, rear_end, due
+        )
+
+
+@njit(**_JIT)
+def _step_episode(
+    i, fleet, episode, pairs, delays, actions, q, figures, far, ego_next, out_state, distance, rear_end, due
+):
+    """:func:`vector_step` of episode ``i``."""
+    alive, road, cav, z, v, u, drivers, t_enter, z_enter, crossed = fleet
+    stats, time, steps, next_arrival, crossings, energy, closest = episode
+    seen, unsafe, collided, rear, counts = pairs
+    late, departed = delays
+    xp = numba_backend()
+    p, _ = step_kernel.unpack(q)
+    min_gap, length = q[26], q[27]
+    r_safe, r_collision, limit, cav_free_speed = figures[0], figures[1], figures[2], figures[3]
+    n = occupied(alive[i])
+    al, rd, cv, zi, vi, ui, cr = alive[i, :n], road[i, :n], cav[i, :n], z[i, :n], v[i, :n], u[i, :n], crossed[i, :n]
+    partner, leader = np.empty(n, np.int64), np.empty(n, np.int64)
+    neighbours(zi, rd, al, p.conflict_point, partner, leader)
+    a = partner[EGO]
+    before = (
+        (zi[EGO], vi[EGO], ui[EGO], zi[a], vi[a], ui[a]) if a != NONE else (zi[EGO], vi[EGO], ui[EGO], far, 0.0, 0.0)
+    )
+    controlled, wanted = np.zeros(n, np.bool_), np.zeros(n)
+    controlled[EGO], wanted[EGO] = True, actions[i]
+    drive(zi, vi, ui, cv, al, drivers[i, :, :n], controlled, wanted, partner, leader, q, far)
+    hdv_next = (zi[a], vi[a], ui[a]) if a != NONE else (far, 0.0, 0.0)
+    st = stats[i]
+    old = EpisodeStats(st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7], st[8])
+    nxt, new, distance[i] = scenario.advance_pair(before, old, actions[i], hdv_next, p, xp)
+    zi[EGO], vi[EGO], ui[EGO] = nxt[0], nxt[1], nxt[2]
+    ego_next[i, 0], ego_next[i, 1], ego_next[i, 2] = nxt[0], nxt[1], nxt[2]
+    for k in range(9):
+        st[k] = new[k]
+    touched = np.zeros(n, np.bool_)
+    keep_order(zi, vi, leader, length, touched)
+    time[i] += p.dt
+    steps[i] += 1
+    # the traffic's statistics (TrafficSim._account)
+    for j in range(n):
+        if al[j] and not cr[j] and zi[j] >= p.conflict_point:
+            cr[j] = True
+            crossings[i] += 1
+    energy[i] += squared_accelerations(ui, al) * p.dt
+    mains, ramps, ds = close_pairs(zi, rd, al, cr, p.conflict_point, limit)
+    for k in range(ds.shape[0]):
+        m, r, d = mains[k], ramps[k], ds[k]
+        closest[i] = min(closest[i], d)
+        for flags, bound, count in ((seen, math.inf, 0), (unsafe, r_safe, 1), (collided, r_collision, 2)):
+            if d < bound and not flags[i, m, r]:
+                flags[i, m, r] = True
+                counts[i, count] += 1
+    for j in range(n):
+        if touched[j] and not rear[i, j]:
+            rear[i, j] = True
+            counts[i, 2] += 1
+    rear_end[i] = touched[EGO]
+    # departures (TrafficSim._leave_and_arrive): not the ego, whose leaving ends its episode, nor its partner
+    for j in range(n):
+        if j != EGO and j != a and al[j] and zi[j] >= p.z_end:
+            free = cav_free_speed if cv[j] else drivers[i, 3, j]
+            late[i, departed[i]] = departure_delay(time[i], t_enter[i, j], z_enter[i, j], p.z_end, free)
+            departed[i] += 1
+            al[j] = False
+    for r in range(2):  # a vehicle due where the rearmost one has left room for it (sim.admit)
+        due[i, r] = next_arrival[i, r] <= time[i] and rearmost(zi, rd, al, r) >= length + min_gap
+    out_state[i, 0], out_state[i, 1], out_state[i, 2] = zi[EGO], vi[EGO], ui[EGO]
+    out_state[i, 3], out_state[i, 4], out_state[i, 5] = hdv_next if a == NONE else (zi[a], vi[a], ui[a])
+
+
+@njit(**_JIT)
+def observations(z, v, u, road, cav, alive, out):
+    """Every episode's ego observation into ``out`` (N, 1 + K, 6) float32 (:func:`observation`)."""
+    for i in range(out.shape[0]):
+        n = occupied(alive[i])
+        observation(z[i, :n], v[i, :n], u[i, :n], road[i, :n], cav[i, :n], alive[i, :n], EGO, out[i])

@@ -20,7 +20,7 @@ from merge_env.driver import following_action
 from merge_env.env import checked_compiled
 from merge_env.metrics import EpisodeStats, conflict_distance, episode_metrics
 from merge_env.scenario import Scenario, StepOutcome, move_cav, move_hdv
-from merge_env.traffic.arrivals import Arrivals
+from merge_env.traffic.arrivals import Arrivals, departure_delay
 from merge_env.traffic.config import SECONDS_PER_HOUR, TrafficConfig
 from merge_env.traffic.following import cav_following_accel, leader_slack, no_overlap_cap
 from merge_env.traffic.neighbours import NONE, leaders, nearest, partners
@@ -64,22 +64,16 @@ class TrafficSim:
         self.control_all_cavs = control_all_cavs
         self.compiled = checked_compiled(compiled)
         self._kernel = None  # merge_env.traffic.kernel and its packed numbers, on the first step
-        self._arrivals = [Arrivals(q, config.min_headway) for q in (config.q_main, config.q_ramp)]
-        self._speeds = (config.scenario.init_v1, config.scenario.init_v2)
+        self._arrivals = streams(config)
         self.vehicles: Vehicles | None = None
 
     def reset(self, rng: np.random.Generator, options: dict | None = None) -> None:
         """Start an episode: the ego and the first HDV as MergeRamp-v0 draws them with ``rng``."""
-        state, driver = self.scenario.initial_conditions(self.scenario.draw([rng]), options)
-        z1, v1, z2, v2 = (float(x) for x in state[:, 0])
         self.rng = rng
         self.vehicles = Vehicles(self.config.max_vehicles)
-        self.vehicles.add(MAIN, True, z1, v1, np.zeros(4), 0.0)
-        self.vehicles.add(RAMP, False, z2, v2, driver[:, 0], 0.0)
-        for arrivals in self._arrivals:
-            arrivals.start(rng)
+        start = start_episode(self.scenario, self.vehicles, self._arrivals, rng, options)
         self.time, self.steps = 0.0, 0
-        self.stats: dict[int, EpisodeStats] = {EGO: self.scenario.initial_stats((z1, v1, z2, v2), SCALAR)}
+        self.stats: dict[int, EpisodeStats] = {EGO: self.scenario.initial_stats(start, SCALAR)}
         self.partner: dict[int, int | None] = {EGO: FIRST_HDV}
         self.traffic = TrafficStats()
 
@@ -146,16 +140,10 @@ class TrafficSim:
         within ``r_safe`` and ``r_collision`` of it, and collisions on a lane), and
         ``min_conflict_distance`` over the conflict pairs, m."""
         t = self.traffic
-        hours = max(self.time, self.config.scenario.dt) / SECONDS_PER_HOUR
-        return {
-            "throughput": t.crossed / hours,
-            "mean_delay": float(np.mean(t.delays)) if t.delays else math.nan,
-            "energy": t.energy / max(self.vehicles.count, 1),
-            "conflict_pairs": len(t.pairs),
-            "unsafe_pairs": len(t.unsafe),
-            "collision_pairs": len(t.collisions),
-            "min_conflict_distance": t.closest,
-        }
+        counts = (len(t.pairs), len(t.unsafe), len(t.collisions))
+        return traffic_figures(
+            self.config, self.time, t.crossed, t.delays, t.energy, self.vehicles.count, counts, t.closest
+        )
 
     # -- one step ------------------------------------------------------------------------------
     def _neighbours(self) -> tuple[np.ndarray, np.ndarray]:
@@ -307,39 +295,14 @@ class TrafficSim:
         gone[[p for p in self.partner.values() if p is not None]] = False
         for i in np.flatnonzero(gone):
             free_speed = c.reward_v_max if veh.cav[i] else veh.driver[3, i]
-            t.delays.append(self.time - veh.t_enter[i] - (c.z_end - veh.z_enter[i]) / max(free_speed, 1e-6))
+            t.delays.append(departure_delay(self.time, veh.t_enter[i], veh.z_enter[i], c.z_end, free_speed))
         veh.alive &= ~gone
-        f, new = self.config.follow, []
-        for road, arrivals in enumerate(self._arrivals):
-            while arrivals.due(self.time) and veh.last_on(road) >= f.vehicle_length + f.min_gap:
-                slot = self._arrive(road)
-                arrivals.arrived(self.rng)
-                if slot is not None and veh.cav[slot] and self.control_all_cavs:
-                    self._control(slot)
-                    new.append(slot)
+        new = []
+        for slot in admit(self.config, veh, self._arrivals, self.rng, self.time):
+            if slot is not None and veh.cav[slot] and self.control_all_cavs:
+                self._control(slot)
+                new.append(slot)
         return new
-
-    def _arrive(self, road: int) -> int | None:
-        """A vehicle enters ``road`` at its start: a CAV with the penetration's probability, its
-        speed drawn from the road's initial range, an HDV's driver from the distribution."""
-        rng, c = self.rng, self.config.scenario
-        cav = bool(rng.random() < self.config.penetration)
-        speed = min(float(rng.uniform(*self._speeds[road])), self._entry_speed(road))
-        d = c.driver_distribution
-        draws = rng.uniform(d.lows, d.highs)
-        driver = np.zeros(4) if cav else np.array([10.0 ** draws[0], 10.0 ** draws[1], d.w3, draws[2]])
-        return self.vehicles.add(road, cav, 0.0, speed, driver, self.time)
-
-    def _entry_speed(self, road: int) -> float:
-        """The fastest an arrival may enter ``road`` and still stop its desired gap short of the
-        vehicle ahead, braking at half the HDV's bound (m/s)."""
-        veh, f, c = self.vehicles, self.config.follow, self.config.scenario
-        on = veh.alive & (veh.road == road)
-        if not on.any():
-            return math.inf
-        last = np.flatnonzero(on)[np.argmin(veh.z[on])]
-        room = max(veh.z[last] - f.vehicle_length - f.min_gap, 0.0)
-        return math.sqrt(veh.v[last] ** 2 - c.hdv_accel[0] * room)
 
     def _control(self, slot: int) -> None:
         """Start the statistics of an arriving controlled CAV against its partner."""
@@ -348,6 +311,84 @@ class TrafficSim:
         z1, v1, _, z2, v2, _ = self.pair_state(slot, partner)
         self.stats[slot] = self.scenario.initial_stats((z1, v1, z2, v2), SCALAR)
         self.partner[slot] = partner
+
+
+def streams(config: TrafficConfig) -> list[Arrivals]:
+    """The arrivals of the main road and the ramp, in the order of :data:`MAIN` and :data:`RAMP`."""
+    return [Arrivals(q, config.min_headway) for q in (config.q_main, config.q_ramp)]
+
+
+def start_episode(
+    scenario: Scenario, vehicles: Vehicles, arrivals: list[Arrivals], rng: np.random.Generator, options: dict | None
+) -> tuple[float, float, float, float]:
+    """Put the ego (slot :data:`EGO`) and the first HDV (:data:`FIRST_HDV`) on the empty
+    ``vehicles`` as MergeRamp-v0 draws them with ``rng`` (``options``: its reset options), and
+    start the ``arrivals``; their ``(z1, v1, z2, v2)``."""
+    state, driver = scenario.initial_conditions(scenario.draw([rng]), options)
+    z1, v1, z2, v2 = (float(x) for x in state[:, 0])
+    vehicles.add(MAIN, True, z1, v1, np.zeros(4), 0.0)
+    vehicles.add(RAMP, False, z2, v2, driver[:, 0], 0.0)
+    for stream in arrivals:
+        stream.start(rng)
+    return z1, v1, z2, v2
+
+
+def admit(
+    config: TrafficConfig, vehicles: Vehicles, arrivals: list[Arrivals], rng: np.random.Generator, time: float
+) -> list[int | None]:
+    """Let in, at the start of each road, the vehicles its stream has due by ``time`` (s) while the
+    rearmost vehicle there has left room for one; their slots (``None``: every slot was taken)."""
+    f, new = config.follow, []
+    for road, stream in enumerate(arrivals):
+        while stream.due(time) and vehicles.last_on(road) >= f.vehicle_length + f.min_gap:
+            new.append(_enter(config, vehicles, road, rng, time))
+            stream.arrived(rng)
+    return new
+
+
+def _enter(config: TrafficConfig, vehicles: Vehicles, road: int, rng: np.random.Generator, time: float) -> int | None:
+    """A vehicle enters ``road`` at its start: a CAV with the penetration's probability, its speed
+    drawn from the road's initial range, an HDV's driver from the distribution."""
+    c = config.scenario
+    cav = bool(rng.random() < config.penetration)
+    # lo + (hi - lo) u is what rng.uniform(lo, hi) computes, bit for bit, without its argument checks
+    lo, hi = (c.init_v1, c.init_v2)[road]
+    speed = min(lo + (hi - lo) * rng.random(), _entry_speed(config, vehicles, road))
+    d = c.driver_distribution
+    lows = np.array(d.lows)
+    draws = lows + (np.array(d.highs) - lows) * rng.random(3)
+    driver = np.zeros(4) if cav else np.array([10.0 ** draws[0], 10.0 ** draws[1], d.w3, draws[2]])
+    return vehicles.add(road, cav, 0.0, speed, driver, time)
+
+
+def _entry_speed(config: TrafficConfig, vehicles: Vehicles, road: int) -> float:
+    """The fastest an arrival may enter ``road`` and still stop its desired gap short of the
+    vehicle ahead, braking at half the HDV's bound (m/s)."""
+    veh, f, c = vehicles, config.follow, config.scenario
+    last = veh.rearmost(road)
+    if last is None:
+        return math.inf
+    room = max(veh.z[last] - f.vehicle_length - f.min_gap, 0.0)
+    return math.sqrt(veh.v[last] ** 2 - c.hdv_accel[0] * room)
+
+
+def traffic_figures(
+    config: TrafficConfig, time: float, crossed: int, delays, energy: float, vehicles: int, pairs: tuple, closest: float
+) -> dict[str, float]:
+    """:meth:`TrafficSim.traffic_metrics` of an episode at ``time`` (s) in which ``crossed``
+    vehicles passed the conflict point, those that left were ``delays`` late (s), the squared
+    accelerations summed to ``energy`` over ``vehicles`` vehicles, ``pairs`` counts the conflict,
+    unsafe and collision pairs and ``closest`` is the least conflict distance (m)."""
+    hours = max(time, config.scenario.dt) / SECONDS_PER_HOUR
+    return {
+        "throughput": crossed / hours,
+        "mean_delay": float(np.mean(delays)) if len(delays) else math.nan,
+        "energy": energy / max(vehicles, 1),
+        "conflict_pairs": pairs[0],
+        "unsafe_pairs": pairs[1],
+        "collision_pairs": pairs[2],
+        "min_conflict_distance": closest,
+    }
 
 
 class TrafficStats:

@@ -8,6 +8,25 @@ MAIN, RAMP = 0, 1
 """The roads, as ``Vehicles.road`` holds them."""
 
 
+def vehicle_arrays(shape: tuple, capacity: int) -> dict[str, np.ndarray]:
+    """Empty :class:`Vehicles` fields for ``shape`` groups of ``capacity`` slots each (a vector
+    env's episodes: ``shape = (num_envs,)``), slots last (``driver``: ``shape + (4, capacity)``)."""
+    slots = (*shape, capacity)
+    return {
+        "alive": np.zeros(slots, bool),
+        "road": np.zeros(slots, np.int64),
+        "cav": np.zeros(slots, bool),
+        "z": np.zeros(slots),
+        "v": np.zeros(slots),
+        "u": np.zeros(slots),
+        "driver": np.zeros((*shape, 4, capacity)),
+        "t_enter": np.zeros(slots),
+        "z_enter": np.zeros(slots),
+        "crossed": np.zeros(slots, bool),
+        "ident": np.full(slots, -1, np.int64),
+    }
+
+
 class Vehicles:
     """State of up to ``capacity`` vehicles (float64 arrays unless stated; SI units).
 
@@ -21,26 +40,30 @@ class Vehicles:
         t_enter, z_enter: when and where each vehicle entered, s and m.
         crossed: bool, past the conflict point.
         ident: int, a number per vehicle of the episode, in order of arrival.
+
+    Args:
+        capacity: how many slots.
+        arrays: the fields' arrays to work in (one group of :func:`vehicle_arrays`, such as a
+            row of a vector env's); new empty ones if ``None``.
     """
 
-    def __init__(self, capacity: int):
+    def __init__(self, capacity: int, arrays: dict[str, np.ndarray] | None = None):
         self.capacity = capacity
-        self.alive = np.zeros(capacity, bool)
-        self.road = np.zeros(capacity, np.int64)
-        self.cav = np.zeros(capacity, bool)
-        self.z, self.v, self.u = np.zeros(capacity), np.zeros(capacity), np.zeros(capacity)
-        self.driver = np.zeros((4, capacity))
-        self.t_enter, self.z_enter = np.zeros(capacity), np.zeros(capacity)
-        self.crossed = np.zeros(capacity, bool)
-        self.ident = np.full(capacity, -1, np.int64)
+        for name, array in (arrays or vehicle_arrays((), capacity)).items():
+            setattr(self, name, array)
+        self.count = 0
+
+    def clear(self) -> None:
+        """Empty every slot, in place."""
+        for name, value in vehicle_arrays((), self.capacity).items():
+            getattr(self, name)[...] = value
         self.count = 0
 
     def add(self, road: int, cav: bool, z: float, v: float, driver, time: float) -> int | None:
         """Put a vehicle in a free slot; its slot, or ``None`` when every slot is taken."""
-        free = np.flatnonzero(~self.alive)
-        if len(free) == 0:
+        i = int(np.argmin(self.alive))  # the first free slot, if any
+        if self.alive[i]:
             return None
-        i = int(free[0])
         self.alive[i], self.road[i], self.cav[i] = True, road, cav
         self.z[i], self.v[i], self.u[i] = z, v, 0.0
         self.driver[:, i] = driver
@@ -50,7 +73,12 @@ class Vehicles:
         self.count += 1
         return i
 
+    def rearmost(self, road: int) -> int | None:
+        """The slot of the rearmost vehicle on ``road`` (the first of equals; ``None``: it is empty)."""
+        on = np.flatnonzero(self.alive & (self.road == road))
+        return int(on[np.argmin(self.z[on])]) if len(on) else None
+
     def last_on(self, road: int) -> float:
         """Position of the rearmost vehicle on ``road``, m (``inf`` on an empty road)."""
-        on = self.alive & (self.road == road)
-        return float(self.z[on].min()) if on.any() else np.inf
+        last = self.rearmost(road)
+        return np.inf if last is None else float(self.z[last])
