@@ -22,7 +22,7 @@ import merge_env.traffic.neighbours
 from merge_env import backend, compiled, cubic, driver, dynamics, metrics, scenario, step_kernel
 from merge_env.compiled import numba_backend, numpy_sum
 from merge_env.metrics import EpisodeStats
-from merge_env.traffic.arrivals import departure_delay
+from merge_env.traffic.arrivals import departure_delay, entrant, entry_speed
 from merge_env.traffic.following import cav_following_accel, leader_slack, no_overlap_cap
 
 compiled.drop_stale_cache(
@@ -240,7 +240,7 @@ def vector_step(fleet, episode, pairs, delays, actions, q, figures, far, ego_nex
     ``actions[i]`` (box-clipped, m/s^2); the episodes spread over numba's threads.
 
     ``fleet`` is the :func:`~merge_env.traffic.vehicles.vehicle_arrays` of the episodes (``alive,
-    road, cav, z, v, u, driver, t_enter, z_enter, crossed``); ``episode`` their running figures
+    road, cav, z, v, u, driver, t_enter, z_enter, crossed, ident``); ``episode`` their running figures
     ``(stats (N, 9) of the ego against its partner, time (N,), steps (N,), next arrival times
     (N, 2), vehicles crossed (N,), energy (N,), closest conflict distance (N,))``; ``pairs`` the
     ``(seen, unsafe, collided)`` flags (N, C, C) by main-road and ramp slot, the rear-ended flags
@@ -261,7 +261,7 @@ def _step_episode(
     i, fleet, episode, pairs, delays, actions, q, figures, far, ego_next, out_state, distance, rear_end, due
 ):
     """:func:`vector_step` of episode ``i``."""
-    alive, road, cav, z, v, u, drivers, t_enter, z_enter, crossed = fleet
+    alive, road, cav, z, v, u, drivers, t_enter, z_enter, crossed, _ = fleet
     stats, time, steps, next_arrival, crossings, energy, closest = episode
     seen, unsafe, collided, rear, counts = pairs
     late, departed = delays
@@ -322,6 +322,59 @@ def _step_episode(
         due[i, r] = next_arrival[i, r] <= time[i] and rearmost(zi, rd, al, r) >= length + min_gap
     out_state[i, 0], out_state[i, 1], out_state[i, 2] = zi[EGO], vi[EGO], ui[EGO]
     out_state[i, 3], out_state[i, 4], out_state[i, 5] = hdv_next if a == NONE else (zi[a], vi[a], ui[a])
+
+
+def arrival_numbers(config) -> np.ndarray:
+    """The numbers :func:`admit` takes, of a :class:`~merge_env.traffic.config.TrafficConfig`:
+    the penetration, each road's entry speeds (low, high), the driver distribution's lows and
+    highs of ``log10 w1, log10 w2, v_ref`` and its ``w3``, then the vehicle length, the least
+    gap and the HDV's braking bound (:func:`~merge_env.traffic.arrivals.entry_speed`)."""
+    c, f = config.scenario, config.follow
+    d = c.driver_distribution
+    numbers = (config.penetration, *c.init_v1, *c.init_v2, *d.lows, *d.highs, d.w3)
+    return np.array([*numbers, f.vehicle_length, f.min_gap, c.hdv_accel[0]], float)
+
+
+@njit(**_JIT)
+def admit(fleet, count, pairs, due, draws, time, a):
+    """The vehicles that arrive, at most one a road (``due`` (N, 2)), into each episode's first
+    free slot, as :func:`merge_env.traffic.sim.admit` lets them in: :func:`entrant` of their
+    ``draws`` (N, 2, 5), capped by :func:`entry_speed` behind the rearmost vehicle of their road;
+    ``count`` (N,) numbers them; their pairs' flags are cleared. ``a`` is :func:`arrival_numbers`."""
+    alive, road, cav, z, v, u, drivers, t_enter, z_enter, crossed, ident = fleet
+    seen, unsafe, collided, rear = pairs
+    for i in range(due.shape[0]):
+        for r in range(2):
+            if not due[i, r]:
+                continue
+            last, cap = NONE, math.inf
+            for j in range(alive.shape[1]):
+                if alive[i, j] and road[i, j] == r and (last == NONE or z[i, j] < z[i, last]):
+                    last = j
+            if last != NONE:
+                cap = entry_speed(z[i, last], v[i, last], a[12], a[13], a[14])
+            style = (draws[i, r, 2], draws[i, r, 3], draws[i, r, 4])
+            speeds = (a[1 + 2 * r], a[2 + 2 * r])
+            is_cav, speed, w1, w2, w3, v_ref = entrant(
+                draws[i, r, 0], draws[i, r, 1], style, a[0], speeds, cap, a[5:8], a[8:11], a[11]
+            )
+            slot = NONE
+            for j in range(alive.shape[1]):  # the first free slot (Vehicles.add)
+                if not alive[i, j]:
+                    slot = j
+                    break
+            if slot == NONE:
+                continue
+            alive[i, slot], road[i, slot], cav[i, slot] = True, r, is_cav
+            z[i, slot], v[i, slot], u[i, slot] = 0.0, speed, 0.0
+            drivers[i, 0, slot], drivers[i, 1, slot], drivers[i, 2, slot], drivers[i, 3, slot] = w1, w2, w3, v_ref
+            t_enter[i, slot], z_enter[i, slot], crossed[i, slot] = time[i], 0.0, False
+            ident[i, slot] = count[i]
+            count[i] += 1
+            for flags in (seen, unsafe, collided):
+                flags[i, slot, :] = False
+                flags[i, :, slot] = False
+            rear[i, slot] = False
 
 
 @njit(**_JIT)

@@ -20,17 +20,18 @@ from merge_env.driver import following_action
 from merge_env.env import checked_compiled
 from merge_env.metrics import EpisodeStats, conflict_distance, episode_metrics
 from merge_env.scenario import Scenario, StepOutcome, move_cav, move_hdv
-from merge_env.traffic.arrivals import Arrivals, departure_delay
+from merge_env.traffic.arrivals import Arrivals, departure_delay, entrant, entry_speed
 from merge_env.traffic.config import SECONDS_PER_HOUR, TrafficConfig
 from merge_env.traffic.following import cav_following_accel, leader_slack, no_overlap_cap
 from merge_env.traffic.neighbours import NONE, leaders, nearest, partners
-from merge_env.traffic.vehicles import MAIN, RAMP, Vehicles
+from merge_env.traffic.vehicles import MAIN, RAMP, Vehicles, vehicle_arrays
 
 EGO, FIRST_HDV = 0, 1  # slots
 FEATURES = ("presence", "road", "z", "v", "u_prev", "cav")
 """Columns of an observation: the CAV's own row absolute, the others' ``z`` and ``v`` relative."""
 FAR = -1e4  # m: where a CAV's pair statistics put a ramp partner when there is none
 LOOKED_AT = 30.0  # m: pairs of the two roads this close to meeting count as conflict pairs
+ENTRANT_DRAWS = 5  # uniforms an arriving vehicle takes from the episode's generator
 
 
 class CavStep(NamedTuple):
@@ -71,9 +72,12 @@ class TrafficSim:
         """Start an episode: the ego and the first HDV as MergeRamp-v0 draws them with ``rng``."""
         self.rng = rng
         self.vehicles = Vehicles(self.config.max_vehicles)
-        start = start_episode(self.scenario, self.vehicles, self._arrivals, rng, options)
+        start = start_episodes(self.scenario, self.vehicles.as_rows(), np.array([0]), [self._arrivals], [rng], options)[
+            :, 0
+        ]
+        self.vehicles.count = 2
         self.time, self.steps = 0.0, 0
-        self.stats: dict[int, EpisodeStats] = {EGO: self.scenario.initial_stats(start, SCALAR)}
+        self.stats: dict[int, EpisodeStats] = {EGO: self.scenario.initial_stats(tuple(map(float, start)), SCALAR)}
         self.partner: dict[int, int | None] = {EGO: FIRST_HDV}
         self.traffic = TrafficStats()
 
@@ -318,19 +322,32 @@ def streams(config: TrafficConfig) -> list[Arrivals]:
     return [Arrivals(q, config.min_headway) for q in (config.q_main, config.q_ramp)]
 
 
-def start_episode(
-    scenario: Scenario, vehicles: Vehicles, arrivals: list[Arrivals], rng: np.random.Generator, options: dict | None
-) -> tuple[float, float, float, float]:
-    """Put the ego (slot :data:`EGO`) and the first HDV (:data:`FIRST_HDV`) on the empty
-    ``vehicles`` as MergeRamp-v0 draws them with ``rng`` (``options``: its reset options), and
-    start the ``arrivals``; their ``(z1, v1, z2, v2)``."""
-    state, driver = scenario.initial_conditions(scenario.draw([rng]), options)
-    z1, v1, z2, v2 = (float(x) for x in state[:, 0])
-    vehicles.add(MAIN, True, z1, v1, np.zeros(4), 0.0)
-    vehicles.add(RAMP, False, z2, v2, driver[:, 0], 0.0)
-    for stream in arrivals:
-        stream.start(rng)
-    return z1, v1, z2, v2
+def start_episodes(
+    scenario: Scenario,
+    fleet: dict[str, np.ndarray],
+    rows: np.ndarray,
+    arrivals: list[list[Arrivals]],
+    rngs: list[np.random.Generator],
+    options: dict | None,
+) -> np.ndarray:
+    """Start the episodes of ``rows`` (indices) of the vehicle arrays ``fleet`` (rows of
+    :func:`~merge_env.traffic.vehicles.vehicle_arrays`): empty them, put in each the ego (slot
+    :data:`EGO`) and the first HDV (:data:`FIRST_HDV`) as MergeRamp-v0 draws them with the
+    row's generator in ``rngs`` (``options``: its reset options, for every row) and start the
+    row's ``arrivals``. Their ``(z1, v1, z2, v2)``, (4, m); each row now holds two vehicles."""
+    state, driver = scenario.initial_conditions(scenario.draw(rngs), options)
+    z1, v1, z2, v2 = state
+    for name, empty in vehicle_arrays((), fleet["alive"].shape[1]).items():
+        fleet[name][rows] = empty
+    for slot, (road, cav, z, v) in ((EGO, (MAIN, True, z1, v1)), (FIRST_HDV, (RAMP, False, z2, v2))):
+        fleet["alive"][rows, slot], fleet["road"][rows, slot], fleet["cav"][rows, slot] = True, road, cav
+        fleet["z"][rows, slot], fleet["v"][rows, slot], fleet["z_enter"][rows, slot] = z, v, z
+        fleet["ident"][rows, slot] = slot
+    fleet["driver"][rows, :, FIRST_HDV] = driver.T
+    for streams_of_row, rng in zip(arrivals, rngs):
+        for stream in streams_of_row:
+            stream.start(rng)
+    return state
 
 
 def admit(
@@ -347,29 +364,22 @@ def admit(
 
 
 def _enter(config: TrafficConfig, vehicles: Vehicles, road: int, rng: np.random.Generator, time: float) -> int | None:
-    """A vehicle enters ``road`` at its start: a CAV with the penetration's probability, its speed
-    drawn from the road's initial range, an HDV's driver from the distribution."""
+    """A vehicle enters ``road`` at its start (:func:`~merge_env.traffic.arrivals.entrant` of its
+    :data:`ENTRANT_DRAWS` draws: first the CAV's, then the speed's, then the driver's three)."""
     c = config.scenario
-    cav = bool(rng.random() < config.penetration)
-    # lo + (hi - lo) u is what rng.uniform(lo, hi) computes, bit for bit, without its argument checks
-    lo, hi = (c.init_v1, c.init_v2)[road]
-    speed = min(lo + (hi - lo) * rng.random(), _entry_speed(config, vehicles, road))
+    u = rng.random(ENTRANT_DRAWS)
+    u_cav, u_speed, u_style = u[0], u[1], u[2:]
+    last = vehicles.rearmost(road)
+    cap = math.inf if last is None else entry_speed(vehicles.z[last], vehicles.v[last], *_entry_gaps(config))
     d = c.driver_distribution
-    lows = np.array(d.lows)
-    draws = lows + (np.array(d.highs) - lows) * rng.random(3)
-    driver = np.zeros(4) if cav else np.array([10.0 ** draws[0], 10.0 ** draws[1], d.w3, draws[2]])
-    return vehicles.add(road, cav, 0.0, speed, driver, time)
+    speeds = (c.init_v1, c.init_v2)[road]
+    cav, speed, *driver = entrant(u_cav, u_speed, u_style, config.penetration, speeds, cap, d.lows, d.highs, d.w3)
+    return vehicles.add(road, bool(cav), 0.0, speed, np.array(driver), time)
 
 
-def _entry_speed(config: TrafficConfig, vehicles: Vehicles, road: int) -> float:
-    """The fastest an arrival may enter ``road`` and still stop its desired gap short of the
-    vehicle ahead, braking at half the HDV's bound (m/s)."""
-    veh, f, c = vehicles, config.follow, config.scenario
-    last = veh.rearmost(road)
-    if last is None:
-        return math.inf
-    room = max(veh.z[last] - f.vehicle_length - f.min_gap, 0.0)
-    return math.sqrt(veh.v[last] ** 2 - c.hdv_accel[0] * room)
+def _entry_gaps(config: TrafficConfig) -> tuple[float, float, float]:
+    """The ``length``, ``min_gap`` and ``hdv_brake`` of :func:`~merge_env.traffic.arrivals.entry_speed`."""
+    return config.follow.vehicle_length, config.follow.min_gap, config.scenario.hdv_accel[0]
 
 
 def traffic_figures(

@@ -10,7 +10,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from merge_env.backend import NUMPY, SCALAR
+from merge_env.backend import NUMPY
 from merge_env.env import action_space
 from merge_env.metrics import EpisodeStats, episode_metrics
 from merge_env.reward import reward_terms, total_reward
@@ -19,19 +19,22 @@ from merge_env.traffic.config import TrafficConfig, make_traffic_config
 from merge_env.traffic.env import observation_space
 from merge_env.traffic.sim import (
     EGO,
+    ENTRANT_DRAWS,
     FAR,
     FEATURES,
     FIRST_HDV,
     LOOKED_AT,
     admit,
-    start_episode,
+    start_episodes,
     streams,
     traffic_figures,
 )
-from merge_env.traffic.vehicles import Vehicles, vehicle_arrays
+from merge_env.traffic.vehicles import MAIN, RAMP, Vehicles, vehicle_arrays
 from merge_env.vector_env import batched_action, sub_env_seeds
 
 STATS = len(EpisodeStats._fields)
+FLEET = ("alive", "road", "cav", "z", "v", "u", "driver", "t_enter", "z_enter", "crossed", "ident")
+"""The vehicle arrays, in the order the kernels take them."""
 
 
 class MergeRampTrafficVectorEnv(VectorEnv):
@@ -105,6 +108,7 @@ class MergeRampTrafficVectorEnv(VectorEnv):
         self._flags = np.zeros((3, n, capacity, capacity), bool)  # seen, unsafe, collided: by main and ramp slot
         self._rear, self._counts = np.zeros((n, capacity), bool), np.zeros((n, 3), np.int64)
         self._late, self._departed = np.zeros((n, 4 * capacity)), np.zeros(n, np.int64)
+        self._count = np.zeros(n, np.int64)  # vehicles of each episode so far
         self._obs = np.zeros((n, 1 + self.config.k_nearest, len(FEATURES)), np.float32)
         self._needs_reset = np.ones(n, bool)
         self._started = False
@@ -128,20 +132,22 @@ class MergeRampTrafficVectorEnv(VectorEnv):
         for i in np.flatnonzero(mask):
             if seeds[i] is not None or not self._started:
                 self._rngs[i] = seeding.np_random(seeds[i])[0]
-            self._start(i, options)
+        self._start(np.flatnonzero(mask), options)
         self._started = True
         self._needs_reset &= ~mask
         return self._observation(), {"state": self._pair_states(), "vehicles": self._fleet["alive"].sum(axis=1)}
 
-    def _start(self, i: int, options: dict | None) -> None:
-        """Begin sub-env ``i``'s episode, drawn with its generator."""
-        vehicles = self._vehicles[i]
-        vehicles.clear()
-        start = start_episode(self.scenario, vehicles, self._arrivals[i], self._rngs[i], options)
-        self._stats[i] = self.scenario.initial_stats(start, SCALAR)
-        self._time[i], self._steps[i], self._crossings[i], self._energy[i], self._closest[i] = 0.0, 0, 0, 0.0, np.inf
-        self._flags[:, i], self._rear[i], self._counts[i], self._departed[i] = False, False, 0, 0
-        self._next[i] = [stream.next_time for stream in self._arrivals[i]]
+    def _start(self, rows: np.ndarray, options: dict | None) -> None:
+        """Begin the episodes of the sub-envs ``rows``, drawn with their generators."""
+        if len(rows) == 0:
+            return
+        streams_of = [self._arrivals[i] for i in rows]
+        start = start_episodes(self.scenario, self._fleet, rows, streams_of, [self._rngs[i] for i in rows], options)
+        self._stats[rows] = np.stack(self.scenario.initial_stats(tuple(start), NUMPY), axis=1)
+        self._time[rows], self._steps[rows], self._crossings[rows], self._energy[rows] = 0.0, 0, 0, 0.0
+        self._closest[rows], self._departed[rows], self._counts[rows], self._count[rows] = np.inf, 0, 0, 2
+        self._flags[:, rows], self._rear[rows] = False, False
+        self._next[rows] = [[stream.next_time for stream in streams] for streams in streams_of]
 
     # ------------------------------------------------------------------------------------ step
     def step(self, actions):
@@ -159,8 +165,7 @@ class MergeRampTrafficVectorEnv(VectorEnv):
             )
         ego, state, distance, rear_end, due = self._advance(u_box)
         live = ~resetting
-        for i in np.flatnonzero(due.any(axis=1) & live):
-            self._admit(i)
+        self._arrive(due & live[:, None])
         collision = distance < c.r_collision
         terms = reward_terms(ego[:, 2], ego[:, 1], distance, c)
         terms["collision"] = np.where(rear_end & ~collision, -c.reward.collision_penalty, terms["collision"])
@@ -177,13 +182,11 @@ class MergeRampTrafficVectorEnv(VectorEnv):
         if done.any():
             info.update(self._metrics_info(done, collision | rear_end))
         if self.autoreset_mode is AutoresetMode.NEXT_STEP:
-            for i in np.flatnonzero(resetting):
-                self._start(i, None)
+            self._start(np.flatnonzero(resetting), None)
             self._needs_reset = done
         elif self.autoreset_mode is AutoresetMode.SAME_STEP and done.any():
             info["final_obs"], info["_final_obs"] = self._observation(), done
-            for i in np.flatnonzero(done):
-                self._start(i, None)
+            self._start(np.flatnonzero(done), None)
         elif self.autoreset_mode is AutoresetMode.DISABLED:
             self._needs_reset = done
         return self._observation(), total_reward(terms), terminated, truncated, info
@@ -196,6 +199,7 @@ class MergeRampTrafficVectorEnv(VectorEnv):
             step = step_kernel.packed(self.scenario.params, self.scenario.hdv)
             c = self.config
             self._kernel = kernel, kernel.packed(step, c.follow, c.scenario.cav_speed[1])
+            self._arrival_numbers = kernel.arrival_numbers(c)
         return self._kernel
 
     def _advance(self, u: np.ndarray):
@@ -204,29 +208,59 @@ class MergeRampTrafficVectorEnv(VectorEnv):
         pair's conflict distance (m), whether the ego touched its leader, and whether an arrival
         is due."""
         kernel, numbers = self._compiled()
-        f = self._fleet
-        fleet = (f["alive"], f["road"], f["cav"], f["z"], f["v"], f["u"], f["driver"], f["t_enter"], f["z_enter"])
+        fleet = tuple(self._fleet[k] for k in FLEET)
         episode = (self._stats, self._time, self._steps, self._next, self._crossings, self._energy, self._closest)
         pairs = (*self._flags, self._rear, self._counts)
         n = self.num_envs
         ego, state, distance = np.empty((n, 3)), np.empty((n, 6)), np.empty(n)
         rear_end, due = np.empty(n, bool), np.empty((n, 2), bool)
         kernel.vector_step(
-            (*fleet, f["crossed"]), episode, pairs, (self._late, self._departed), u, numbers, self._figures, FAR,
+            fleet, episode, pairs, (self._late, self._departed), u, numbers, self._figures, FAR,
             ego, state, distance, rear_end, due,
         )  # fmt: skip
         return ego, state, distance, rear_end, due
 
-    def _admit(self, i: int) -> None:
-        """Let into sub-env ``i`` the vehicles due (:func:`~merge_env.traffic.sim.admit`)."""
+    def _arrive(self, due: np.ndarray) -> None:
+        """Let in the vehicles due on each road (N, 2): their draws from each sub-env's generator,
+        in :func:`~merge_env.traffic.sim.admit`'s order, then the compiled :func:`admit` (a
+        sub-env with every slot taken, or with no room between vehicles, by ``admit`` itself)."""
+        rows = np.flatnonzero(due.any(axis=1))
+        if len(rows) == 0:
+            return
+        f = self.config.follow
+        by_hand = self._fleet["alive"][rows].all(axis=1) | (f.vehicle_length + f.min_gap <= 0.0)
+        for i in rows[by_hand]:
+            self._admit_by_hand(i)
+        due[rows[by_hand]] = False
+        draws = np.empty((self.num_envs, 2, ENTRANT_DRAWS))
+        rows = rows[~by_hand]
+        for i, roads in zip(rows.tolist(), due[rows].tolist()):
+            rng, streams_i = self._rngs[i], self._arrivals[i]
+            for r in (MAIN, RAMP):
+                if roads[r]:
+                    draws[i, r] = rng.random(ENTRANT_DRAWS)
+                    streams_i[r].arrived(rng)
+            self._next[i] = streams_i[MAIN].next_time, streams_i[RAMP].next_time
+        kernel, _ = self._compiled()
+        pairs = (*self._flags, self._rear)
+        fleet = tuple(self._fleet[k] for k in FLEET)
+        kernel.admit(fleet, self._count, pairs, due, draws, self._time, self._arrival_numbers)
+        self._grow_delays()
+
+    def _admit_by_hand(self, i: int) -> None:
+        """:func:`~merge_env.traffic.sim.admit` on sub-env ``i``'s vehicles."""
         vehicles = self._vehicles[i]
+        vehicles.count = int(self._count[i])
         for slot in admit(self.config, vehicles, self._arrivals[i], self._rngs[i], float(self._time[i])):
             if slot is not None:  # a new vehicle in the slot: no pair of it seen yet
                 self._flags[:, i, slot, :] = False
                 self._flags[:, i, :, slot] = False
                 self._rear[i, slot] = False
+        self._count[i] = vehicles.count
         self._next[i] = [stream.next_time for stream in self._arrivals[i]]
-        if vehicles.count > self._late.shape[1]:  # as many departures as vehicles, at most
+
+    def _grow_delays(self) -> None:
+        if self._count.max() > self._late.shape[1]:  # as many departures as vehicles, at most
             self._late = np.concatenate([self._late, np.zeros_like(self._late)], axis=1)
 
     # ------------------------------------------------------------------------------ helpers
@@ -259,7 +293,7 @@ class MergeRampTrafficVectorEnv(VectorEnv):
     def _traffic_figures(self, i: int) -> dict[str, float]:
         counts = tuple(int(x) for x in self._counts[i])
         delays = self._late[i, : self._departed[i]]
-        figures = (int(self._crossings[i]), delays, float(self._energy[i]), self._vehicles[i].count)
+        figures = (int(self._crossings[i]), delays, float(self._energy[i]), int(self._count[i]))
         return traffic_figures(self.config, float(self._time[i]), *figures, counts, float(self._closest[i]))
 
 

@@ -53,11 +53,9 @@ class Vehicles:
             setattr(self, name, array)
         self.count = 0
 
-    def clear(self) -> None:
-        """Empty every slot, in place."""
-        for name, value in vehicle_arrays((), self.capacity).items():
-            getattr(self, name)[...] = value
-        self.count = 0
+    def as_rows(self) -> dict[str, np.ndarray]:
+        """The fields as one group of :func:`vehicle_arrays` (views with a leading axis of 1)."""
+        return {name: getattr(self, name)[None] for name in vehicle_arrays((), 1)}
 
     def add(self, road: int, cav: bool, z: float, v: float, driver, time: float) -> int | None:
         """Put a vehicle in a free slot; its slot, or ``None`` when every slot is taken."""
