@@ -7,6 +7,7 @@ specification by :func:`episode_metrics`.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 from merge_env.backend import NUMPY, compilable
@@ -72,12 +73,13 @@ class EpisodeStats(NamedTuple):
     stop before it (:mod:`merge_env.responsibility`), else 0.0."""
 
 
+@compilable
 def initial_stats(start: tuple, z_c, rule: RuleArgs, xp=NUMPY) -> EpisodeStats:
     """Statistics of an episode that has just started in ``start = (z1, v1, z2, v2)``."""
     z1, v1, z2, v2 = start
     d = conflict_distance(z1, z2, z_c, xp)
     zero = d * 0.0
-    nan = zero + xp.nan
+    nan = zero + math.nan
     committed, violation = initial_flags(z1, v1, z2, v2, rule, xp)
     return EpisodeStats(zero, d, zero, zero, nan, nan, nan, committed + zero, violation + zero)
 

@@ -108,7 +108,9 @@ class Scenario:
         without a replayed state or driver.  (The same values as ``rng.uniform(lows, highs)``,
         without its per-call argument checks.)
         """
-        unit = np.stack([rng.random(len(self._lows)) for rng in rngs])
+        unit = np.empty((len(rngs), len(self._lows)))
+        for row, rng in zip(unit, rngs):
+            rng.random(out=row)
         return self._lows + self._spans * unit
 
     def initial_conditions(self, draws: np.ndarray, options: Mapping[str, Any] | None = None):

@@ -10,7 +10,7 @@ the statistics ``(9, N)`` in the fields' order of :class:`~merge_env.metrics.Epi
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from merge_env import backend, compiled, cubic, driver, dynamics, metrics, responsibility, scenario
 from merge_env.compiled import DriverParams, driver_params, numba_backend
@@ -52,26 +52,55 @@ def step(state, stats, u, u2, drivers, q, out_state, out_stats, distance, reques
     has columns, the IRL drivers ``(w1, w2, w3, v_ref)`` choose it; ``requested`` gets the HDVs'
     accelerations before their bounds and ``distance`` the conflict distances (m).  ``q`` is
     :func:`packed`."""
+    for i in range(u.shape[0]):
+        _step_episode(i, state, stats, u, u2, drivers, q, out_state, out_stats, distance, requested)
+
+
+@njit(parallel=True, **_JIT)
+def step_parallel(state, stats, u, u2, drivers, q, out_state, out_stats, distance, requested):
+    """:func:`step` with the episodes spread over numba's threads (each episode's numbers are
+    the same as alone: it reads and writes only its own columns)."""
+    for i in prange(u.shape[0]):
+        _step_episode(i, state, stats, u, u2, drivers, q, out_state, out_stats, distance, requested)
+
+
+@njit(**_JIT)
+def _step_episode(i, state, stats, u, u2, drivers, q, out_state, out_stats, distance, requested):
+    """:func:`step` of episode ``i``."""
     xp = numba_backend()
     p, m = unpack(q)
-    irl = drivers.shape[1] > 0
-    for i in range(u.shape[0]):
-        s = (state[0, i], state[1, i], state[2, i], state[3, i], state[4, i], state[5, i])
-        st = EpisodeStats(
-            stats[0, i], stats[1, i], stats[2, i], stats[3, i], stats[4, i], stats[5, i], stats[6, i], stats[7, i],
-            stats[8, i],
-        )  # fmt: skip
-        if irl:
-            w = drivers[:, i]
-            requested[i] = driver.action(m, s[3], s[4], s[0], s[1], w[0], w[1], w[2], w[3], xp)
-        else:
-            requested[i] = u2[i]
-        hdv_next = scenario.move_hdv(s[3], s[4], requested[i], p, xp)
-        nxt, st, distance[i] = scenario.advance_pair(s, st, u[i], hdv_next, p, xp)
-        for row in range(6):
-            out_state[row, i] = nxt[row]
+    s = (state[0, i], state[1, i], state[2, i], state[3, i], state[4, i], state[5, i])
+    st = EpisodeStats(
+        stats[0, i], stats[1, i], stats[2, i], stats[3, i], stats[4, i], stats[5, i], stats[6, i], stats[7, i],
+        stats[8, i],
+    )  # fmt: skip
+    if drivers.shape[1] > 0:
+        w = drivers[:, i]
+        requested[i] = driver.action(m, s[3], s[4], s[0], s[1], w[0], w[1], w[2], w[3], xp)
+    else:
+        requested[i] = u2[i]
+    hdv_next = scenario.move_hdv(s[3], s[4], requested[i], p, xp)
+    nxt, st, distance[i] = scenario.advance_pair(s, st, u[i], hdv_next, p, xp)
+    for row in range(6):
+        out_state[row, i] = nxt[row]
+    for row in range(9):
+        out_stats[row, i] = st[row]
+
+
+@njit(**_JIT)
+def begin(idx, start, q, state, stats):
+    """Start the episodes of the columns ``idx`` (m,) at ``start`` ``(z1, v1, z2, v2)`` (4, m):
+    their ``state`` (6, N) with no previous actions and their statistics ``stats`` (9, N)
+    (:func:`~merge_env.metrics.initial_stats`)."""
+    xp = numba_backend()
+    p, _ = unpack(q)
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        z1, v1, z2, v2 = start[0, k], start[1, k], start[2, k], start[3, k]
+        fresh = metrics.initial_stats((z1, v1, z2, v2), p.conflict_point, p.right_of_way, xp)
+        state[0, i], state[1, i], state[2, i], state[3, i], state[4, i], state[5, i] = z1, v1, 0.0, z2, v2, 0.0
         for row in range(9):
-            out_stats[row, i] = st[row]
+            stats[row, i] = fresh[row]
 
 
 @njit(**_JIT)

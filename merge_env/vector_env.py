@@ -25,6 +25,10 @@ from merge_env.metrics import EpisodeStats, episode_metrics
 from merge_env.reward import total_reward
 from merge_env.scenario import Scenario, StepOutcome
 
+PARALLEL_FROM = 64
+"""Episodes from which the compiled step spreads them over numba's threads (fewer are stepped on
+one: starting the threads would cost more than it saves)."""
+
 
 class MergeRampVectorEnv(VectorEnv):
     """``num_envs`` MergeRamp-v0 episodes in numpy arrays, with no Python loop over episodes per step.
@@ -182,13 +186,18 @@ class MergeRampVectorEnv(VectorEnv):
 
     def _start(self, idx: np.ndarray, state: np.ndarray, driver: np.ndarray) -> None:
         """Begin the episodes of the sub-envs ``idx`` at ``state`` (4, m) with ``driver`` (4, m)."""
-        z1, v1, z2, v2 = state
-        zeros = np.zeros(len(idx))
-        self._state[:, idx] = np.stack([z1, v1, zeros, z2, v2, zeros])
+        if self.compiled:
+            kernel, packed = self._compiled_kernel()
+            stats = np.stack(self._stats)
+            kernel.begin(idx, np.ascontiguousarray(state, float), packed, self._state, stats)
+            self._stats = EpisodeStats(*stats)
+        else:
+            z1, v1, z2, v2 = state
+            zeros = np.zeros(len(idx))
+            self._state[:, idx] = np.stack([z1, v1, zeros, z2, v2, zeros])
+            for field, value in zip(self._stats, self.scenario.initial_stats((z1, v1, z2, v2), NUMPY)):
+                field[idx] = value
         self._driver[:, idx] = driver
-        fresh = self.scenario.initial_stats((z1, v1, z2, v2), NUMPY)
-        for field, value in zip(self._stats, fresh):
-            field[idx] = value
         self._needs_reset[idx] = False
         # Drivers change only here; step infos share this snapshot instead of copying each step.
         self._driver_view = self._driver_snapshot()
@@ -264,16 +273,21 @@ class MergeRampVectorEnv(VectorEnv):
     def _compiled_step(self, u: np.ndarray, u2: np.ndarray, drivers: np.ndarray | None) -> StepOutcome:
         """:meth:`Scenario.step` (``drivers`` (4, N): the IRL drivers) or :meth:`Scenario.move`
         (``drivers`` None: the HDVs ask for ``u2``) by the compiled kernel."""
-        if self._kernel is None:
-            from merge_env import step_kernel  # imports numba: only for a compiled vector env
-
-            self._kernel = step_kernel, step_kernel.packed(self.scenario.params, self.scenario.hdv)
-        kernel, packed = self._kernel
+        kernel, packed = self._compiled_kernel()
         n = self.num_envs
         state, stats, distance, requested = np.empty((6, n)), np.empty((9, n)), np.empty(n), np.empty(n)
         drivers = kernel.NO_DRIVERS if drivers is None else drivers
-        kernel.step(self._state, np.stack(self._stats), u, u2, drivers, packed, state, stats, distance, requested)
+        step = kernel.step_parallel if n >= PARALLEL_FROM else kernel.step
+        step(self._state, np.stack(self._stats), u, u2, drivers, packed, state, stats, distance, requested)
         return self.scenario.outcome(tuple(state), EpisodeStats(*stats), distance, u, requested)
+
+    def _compiled_kernel(self):
+        """:mod:`merge_env.step_kernel` and its packed parameters (imported on first use: numba)."""
+        if self._kernel is None:
+            from merge_env import step_kernel
+
+            self._kernel = step_kernel, step_kernel.packed(self.scenario.params, self.scenario.hdv)
+        return self._kernel
 
     @property
     def state(self) -> np.ndarray:
