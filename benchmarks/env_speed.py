@@ -191,6 +191,11 @@ def main() -> None:
         from train.jobs.files import write_json
 
         results = {"steps_per_second": best, "family_vs_irl": ratios, "kernel_first_call_s": first_call}
+        if "MergeRampSumo-v0" in best:
+            results["sumo_us"] = {
+                "own_step_a_pair": sumo_floor * 1e6,
+                "single_env_step": 1e6 / best["MergeRampSumo-v0"],
+            }
         write_json(args.json, {**results, "arguments": vars(args)})
 
 
