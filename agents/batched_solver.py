@@ -135,7 +135,7 @@ class _Batch:
         self.cfg, self.maps = cfg, solver
         zs, vs = (np.array(x) for x in cav_rollout(z0, v0, np.zeros((h, len(z0))), cfg.dt))
         self.own0, self.v_free = conflict_offset(zs, vs, cfg), vs  # (H, B): offsets and speeds of the plan u = 0
-        self.other = np.ascontiguousarray(conflict_offset(z2_hat, v2_hat, cfg))  # C order: see _columns
+        self.other = np.ascontiguousarray(conflict_offset(z2_hat, v2_hat, cfg))  # (P, H, B); C order: see _columns
         self.v0 = v0
         self.upper = np.repeat([[cfg.u_max], [cfg.v_max]], h, axis=0)  # (2H, 1), the bounds on x
         self.lower = np.repeat([[cfg.u_min], [cfg.v_min]], h, axis=0)
@@ -289,11 +289,13 @@ class BatchedSolver:
 
         Args:
             z0, v0: (n,) CAV position (m) and speed (m/s).
-            z2_hat, v2_hat: (n, H) predicted HDV positions and speeds at steps 1..H.
+            z2_hat, v2_hat: (n, H) predicted HDV positions and speeds at steps 1..H, or (n, P, H)
+                those of the ``P`` HDVs each problem weighs.
             guesses: (n, G, H) initial plans, m/s^2.
         """
         z0, v0 = np.asarray(z0, float), np.asarray(v0, float)
-        z2_hat, v2_hat, guesses = (np.asarray(a, float) for a in (z2_hat, v2_hat, guesses))
+        z2_hat, v2_hat = (_with_partners(np.asarray(a, float)) for a in (z2_hat, v2_hat))
+        guesses = np.asarray(guesses, float)
         n = len(z0)
         abandoned = self.abandoned_starts
         plans, value = self._starts(z0, v0, z2_hat, v2_hat, guesses)
@@ -322,7 +324,7 @@ class BatchedSolver:
 
         u0 = np.ascontiguousarray(guesses.reshape(n * g, h).T)  # C order: see _columns
         u, value, converged = self._solve_starts(
-            rep(z0), rep(v0), rep(z2_hat).T, rep(v2_hat).T, u0, np.repeat(np.arange(n), g)
+            rep(z0), rep(v0), _problems_last(rep(z2_hat)), _problems_last(rep(v2_hat)), u0, np.repeat(np.arange(n), g)
         )
         return u.T.reshape(n, g, h), np.where(converged, value, np.inf).reshape(n, g)
 
@@ -344,11 +346,10 @@ class BatchedSolver:
         return u, value
 
     def objective(self, u, z0, v0, z2_hat, v2_hat) -> np.ndarray:
-        """MPC objectives (n,) of plans ``u`` (n, H) for the problems' data."""
+        """MPC objectives (n,) of plans ``u`` (n, H) for the problems' data (as :meth:`solve_batch`)."""
+        z2_hat, v2_hat = (_problems_last(_with_partners(np.asarray(a, float))) for a in (z2_hat, v2_hat))
         with _one_blas_thread():
-            batch = _Batch(
-                self, np.asarray(z0, float), np.asarray(v0, float), np.asarray(z2_hat).T, np.asarray(v2_hat).T
-            )
+            batch = _Batch(self, np.asarray(z0, float), np.asarray(v0, float), z2_hat, v2_hat)
             return batch.cost(np.asarray(u, float).T)
 
     # -- the interior-point method --------------------------------------------------------------------
@@ -525,6 +526,16 @@ def _one_blas_thread():
     also cost more to wake than they save.
     """
     return _blas().limit(limits=1, user_api="blas")
+
+
+def _with_partners(hat: np.ndarray) -> np.ndarray:
+    """Predictions (n, H) of one HDV a problem as (n, 1, H); (n, P, H) as they are."""
+    return hat[:, None] if hat.ndim == 2 else hat
+
+
+def _problems_last(hat: np.ndarray) -> np.ndarray:
+    """Predictions (n, P, H) as the numpy method's (P, H, n) columns."""
+    return np.moveaxis(hat, 0, -1)
 
 
 def _columns(a: np.ndarray, cols: np.ndarray) -> np.ndarray:

@@ -8,9 +8,9 @@ tested against.  The numpy version pays numpy's per-call cost on arrays of ten e
 call solves the whole batch.  Compiled on first use and cached on disk (``cache=True``), so that
 a later process loads the machine code instead of compiling again.
 
-The cost and its derivatives are :func:`agents.mpc_problem.stage_cost` and
-:func:`~agents.mpc_problem.stage_cost_derivatives` themselves, compiled; the speed and offset
-maps come from the solver, which builds them from the dynamics.
+The cost and its derivatives are :mod:`agents.mpc_problem`'s ``control_cost``,
+``conflict_cost`` (summed over the HDVs a problem weighs) and their derivatives themselves,
+compiled; the speed and offset maps come from the solver, which builds them from the dynamics.
 
 Every vector of the method is a row of one 2-D array ``V`` and every function takes row
 numbers: an array view (``V[i]``) costs two atomic reference-count updates, which at about 40
@@ -30,7 +30,13 @@ from numba import njit, prange
 
 import agents.mpc_problem
 import merge_env.dynamics
-from agents.mpc_problem import conflict_offset, stage_cost, stage_cost_derivatives
+from agents.mpc_problem import (
+    conflict_cost,
+    conflict_derivatives,
+    conflict_offset,
+    control_cost,
+    control_derivatives,
+)
 from merge_env import compiled
 from merge_env.dynamics import integrate
 
@@ -68,8 +74,10 @@ _JIT = dict(cache=True, error_model="numpy")
 # Helpers are inlined into the kernel when it is compiled: a fifth faster, at 17 s of compiling instead of 11.
 _INLINE = dict(_JIT, inline="always")
 
-_cost = njit(**_INLINE)(stage_cost)
-_cost_derivatives = njit(**_INLINE)(stage_cost_derivatives)
+_control = njit(**_INLINE)(control_cost)
+_conflict = njit(**_INLINE)(conflict_cost)
+_control_derivatives = njit(**_INLINE)(control_derivatives)
+_conflict_derivatives = njit(**_INLINE)(conflict_derivatives)
 _offset = njit(**_INLINE)(conflict_offset)
 _integrate = njit(**_INLINE)(integrate)
 
@@ -87,10 +95,30 @@ _WORK = (
 
 
 @njit(**_INLINE)
+def _cost(u, v, own, other, k, c):
+    """:func:`~agents.mpc_problem.stage_cost` at step ``k`` against the HDVs' offsets ``other`` (P, H)."""
+    cost = _control(u, v, c)
+    for j in range(other.shape[0]):
+        cost = cost + _conflict(own, other[j, k], c, math.log)
+    return cost
+
+
+@njit(**_INLINE)
+def _cost_derivatives(u, v, own, other, k, c):
+    """:func:`~agents.mpc_problem.stage_cost_derivatives` at step ``k`` (``other`` (P, H))."""
+    d_u, d_v = _control_derivatives(u, v, c)
+    d_own, dd_own = 0.0, 0.0
+    for j in range(other.shape[0]):
+        d, dd = _conflict_derivatives(own, other[j, k], c)
+        d_own, dd_own = d_own + d, dd_own + dd
+    return d_u, d_v, d_own, dd_own
+
+
+@njit(**_INLINE)
 def _evaluate(V, x, own, up, lo, w, other, c):
     """Fill the slacks (rows ``up``, ``lo``) of the point (rows ``x``, ``own``); return its
     objective and ``-sum log(slack)`` (inf outside the bounds)."""
-    h = other.shape[0]
+    h = other.shape[1]
     inside = True
     for i in range(2 * h):
         V[up, i] = V[w + UPPER, i] - V[x, i]
@@ -99,7 +127,7 @@ def _evaluate(V, x, own, up, lo, w, other, c):
             inside = False
     cost, log_barrier = 0.0, 0.0
     for k in range(h):
-        cost += _cost(V[x, k], V[x, h + k], V[own, k], other[k], c, math.log)
+        cost += _cost(V[x, k], V[x, h + k], V[own, k], other, k, c)
         # The product of a step's four slacks stays within float64 range and takes a quarter of the logarithms.
         log_barrier -= math.log(max((V[up, k] * V[lo, k]) * (V[up, h + k] * V[lo, h + k]), _TINY))
     return cost, (log_barrier if inside else math.inf)
@@ -169,9 +197,9 @@ def _newton_system(V, r, w, other, mu, c, maps, convex, a):
     barrier problem in the plan, the part of the multipliers' step that does not depend on the
     step (rows ``DLUP``, ``DLLO``) and the slacks' inverses (``IUP``, ``ILO``); ``convex``: the
     conflict term's concave curvature dropped."""
-    h = other.shape[0]
+    h = other.shape[1]
     for k in range(h):
-        d_u, d_v, d_own, dd_own = _cost_derivatives(V[r + _X, k], V[r + _X, h + k], V[r + _OWN, k], other[k], c)
+        d_u, d_v, d_own, dd_own = _cost_derivatives(V[r + _X, k], V[r + _X, h + k], V[r + _OWN, k], other, k, c)
         V[w + GX, k], V[w + GX, h + k], V[w + GOWN, k] = d_u, d_v, d_own
         V[w + DD, k] = max(dd_own, 0.0) if convex else dd_own
     for i in range(2 * h):
@@ -247,7 +275,7 @@ def _projected(V, r, w, v0, projection, dt, maps):
 def _trial(V, r, w, dx, d_own, scale, other, c):
     """Evaluate start ``r``'s point plus ``scale`` times the step (rows ``dx``, ``d_own``) into
     rows ``TX``, ``TOWN``, ``TUP``, ``TLO``; returns its objective and ``-sum log(slack)``."""
-    h = other.shape[0]
+    h = other.shape[1]
     for i in range(2 * h):
         V[w + TX, i] = V[r + _X, i] + scale * V[dx, i]
     for k in range(h):
@@ -261,7 +289,7 @@ def _line_search(V, r, w, other, v0, f0, mu, decrement, c, o, maps):
     fails the test, the damped step, then Armijo backtracking: 30 trials at most (see
     :meth:`agents.batched_solver.BatchedSolver._line_search`).  Returns ``(moved, cost,
     log_barrier)`` of the accepted trial, which is left in the trial rows."""
-    h = other.shape[0]
+    h = other.shape[1]
     alpha = min(1.0, 0.99 * _step_to_bounds(V, r, w + DX, 2 * h))
     cut = alpha < 1.0 and o.projection >= 0
     if cut:
@@ -308,7 +336,7 @@ def _update_multipliers(V, r, w, n, mu, spread):
 def _iterate(V, r, w, state, other, v0, c, o, maps, a):
     """One Newton step of the start whose rows begin at ``r`` (updated in place; ``state`` = its
     cost, ``-sum log(slack)`` and barrier weight); returns ``(done, failed)``."""
-    h = other.shape[0]
+    h = other.shape[1]
     mu = state[2]
     _newton_system(V, r, w, other, mu, c, maps, False, a)
     if not _cholesky_solve(a, V, w + RHS, w + DU):
@@ -346,7 +374,7 @@ def solve_problems(z0, v0, other, guesses, c, o, maps, out_u, out_value, counts)
 
     Args:
         z0, v0: (n,) CAV positions (m) and speeds (m/s).
-        other: (n, H) the HDV's predicted conflict offsets at steps 1..H, m.
+        other: (n, P, H) the conflict offsets of the P HDVs a problem weighs, predicted at steps 1..H, m.
         guesses: (n, G, H) initial plans, m/s^2.
         c: a :data:`Problem`; o: the :data:`Options`.
         maps: (3, H, H) the solver's speed map, offset map and the Hessian's constant part.
@@ -410,7 +438,7 @@ def _plan_cost(V, u, w, other, maps, c):
     _plan_state(V, w + PX, w + TX, w + TOWN, w, maps)
     value = 0.0
     for k in range(h):
-        value += _cost(V[w + TX, k], V[w + TX, h + k], V[w + TOWN, k], other[k], c, math.log)
+        value += _cost(V[w + TX, k], V[w + TX, h + k], V[w + TOWN, k], other, k, c)
     return value
 
 

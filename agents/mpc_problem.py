@@ -7,6 +7,9 @@ of the HDV at steps ``1..H``::
                      - w3 log((z_{k+1} - z_c + rho v_{k+1})^2 + (z2_hat_{k+1} - z_c + rho v2_hat_{k+1})^2 + eps)
     subject to the double integrator, u_k in [u_min, u_max], v_{k+1} in [v_min, v_max].
 
+Against several HDVs (``MPCConfig.partners``, for traffic) the conflict term is summed over
+them, each with its own prediction; with one it is the paper's problem, to the last bit.
+
 The objective is written once, over an array namespace whose ``log`` is numpy's or CasADi's, so
 that the same expression is evaluated by numpy and differentiated by CasADi.
 """
@@ -21,8 +24,9 @@ import numpy as np
 from merge_env.config import MergeRampConfig, default_config
 from merge_env.dynamics import feasible_interval, integrate
 
-RHO_RANGE = (0.0, 5.0)
 MAX_HORIZON = 200  # steps: 40 s at the paper's 0.2 s, longer than any episode; bounds the solver's memory
+MAX_PARTNERS = 16  # HDVs one MPC weighs at most
+RHO_RANGE = (0.0, 5.0)
 """Allowed look-ahead rho, s: how far ahead, at each vehicle's speed, the conflict term looks."""
 
 
@@ -44,6 +48,9 @@ class MPCConfig:
         horizon: H, steps of ``dt``.
         omega3: weight of the conflict term.
         rho: look-ahead of the conflict term, s (the paper uses 0.6, 0.8, 1.0).
+        partners: how many HDVs the conflict term weighs, each with its own prediction (the
+            paper's MPC: 1; the CasADi solvers are built for this many, the batched solver
+            takes any).
     """
 
     dt: float
@@ -58,11 +65,15 @@ class MPCConfig:
     horizon: int = 10
     omega3: float = 1e3
     rho: float = 1.0
+    partners: int = 1
 
     def __post_init__(self) -> None:
         h = self.horizon
         if isinstance(h, bool) or not (isinstance(h, int) and 1 <= h <= MAX_HORIZON):
             raise ValueError(f"MPCConfig.horizon must be an integer in [1, {MAX_HORIZON}], got {h!r}")
+        p = self.partners
+        if isinstance(p, bool) or not (isinstance(p, int) and 1 <= p <= MAX_PARTNERS):
+            raise ValueError(f"MPCConfig.partners must be an integer in [1, {MAX_PARTNERS}], got {p!r}")
         for name in ("dt", "omega3", "eps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"MPCConfig.{name} must be > 0, got {getattr(self, name)!r}")
@@ -124,7 +135,8 @@ class BatchSolution(NamedTuple):
 
 
 class MPCInstance(NamedTuple):
-    """The data of one MPC solve: CAV state (m, m/s) and HDV prediction (H,) at steps 1..H."""
+    """The data of one MPC solve: CAV state (m, m/s) and HDV prediction (H,) at steps 1..H (or
+    the predictions (P, H) of the ``P`` HDVs the MPC weighs)."""
 
     z0: float
     v0: float
@@ -132,8 +144,9 @@ class MPCInstance(NamedTuple):
     v2_hat: np.ndarray
 
     def as_parameters(self) -> np.ndarray:
-        """``[z0, v0, z2_hat..., v2_hat...]``, the parameter vector of the compiled solvers."""
-        return np.concatenate([[self.z0, self.v0], self.z2_hat, self.v2_hat])
+        """``[z0, v0, z2_hat..., v2_hat...]`` (the HDVs' one after the other), the parameter
+        vector of the compiled solvers."""
+        return np.concatenate([[self.z0, self.v0], np.ravel(self.z2_hat), np.ravel(self.v2_hat)])
 
 
 def cav_rollout(z0, v0, u, dt: float):
@@ -152,31 +165,72 @@ def conflict_offset(z, v, cfg: MPCConfig):
     return z - cfg.z_c + cfg.rho * v
 
 
-def stage_cost(u, v, own, other, cfg: MPCConfig, log=np.log):
-    """``l_k`` from the CAV's action ``u_k``, its speed ``v_{k+1}`` and both conflict offsets at ``k+1``."""
+def control_cost(u, v, cfg: MPCConfig):
+    """``omega1 u^2 + omega2 (v - v_max)^2``: the effort and speed part of ``l_k``."""
     dv = v - cfg.v_max
-    return cfg.omega1 * u * u + cfg.omega2 * dv * dv - cfg.omega3 * log(own * own + other * other + cfg.eps)
+    return cfg.omega1 * u * u + cfg.omega2 * dv * dv
 
 
-def stage_cost_derivatives(u, v, own, other, cfg: MPCConfig):
+def conflict_cost(own, other, cfg: MPCConfig, log=np.log):
+    """``-omega3 log(own^2 + other^2 + eps)``: the part of ``l_k`` for one HDV at conflict offset ``other``."""
+    return -cfg.omega3 * log(own * own + other * other + cfg.eps)
+
+
+def stage_cost(u, v, own, others, cfg: MPCConfig, log=np.log):
+    """``l_k`` from the CAV's action ``u_k``, its speed ``v_{k+1}`` and conflict offset ``own`` at
+    ``k+1``, and the HDVs' offsets ``others`` along the first axis (one entry per HDV weighed;
+    the paper's MPC has one)."""
+    cost = control_cost(u, v, cfg)
+    for other in others:
+        cost = cost + conflict_cost(own, other, cfg, log)
+    return cost
+
+
+def control_derivatives(u, v, cfg: MPCConfig):
+    """``d/du`` and ``d/dv`` of :func:`control_cost`; its second derivatives are the constants
+    ``2 omega1`` and ``2 omega2``."""
+    return 2.0 * cfg.omega1 * u, 2.0 * cfg.omega2 * (v - cfg.v_max)
+
+
+def conflict_derivatives(own, other, cfg: MPCConfig):
+    """First and second derivatives of :func:`conflict_cost` in ``own``."""
+    r = own * own + other * other + cfg.eps
+    return -2.0 * cfg.omega3 * own / r, -2.0 * cfg.omega3 * (r - 2.0 * own * own) / (r * r)
+
+
+def stage_cost_derivatives(u, v, own, others, cfg: MPCConfig):
     """First and second partial derivatives of :func:`stage_cost` in ``(u, v, own)``.
 
     Returns:
         ``(d_u, d_v, d_own, dd_own)``; the second derivatives in ``u`` and ``v`` are the
         constants ``2 omega1`` and ``2 omega2`` and the mixed ones are zero.
     """
-    r = own * own + other * other + cfg.eps
-    d_own = -2.0 * cfg.omega3 * own / r
-    dd_own = -2.0 * cfg.omega3 * (r - 2.0 * own * own) / (r * r)
-    return 2.0 * cfg.omega1 * u, 2.0 * cfg.omega2 * (v - cfg.v_max), d_own, dd_own
+    d_u, d_v = control_derivatives(u, v, cfg)
+    d_own, dd_own = 0.0, 0.0
+    for other in others:
+        d, dd = conflict_derivatives(own, other, cfg)
+        d_own, dd_own = d_own + d, dd_own + dd
+    return d_u, d_v, d_own, dd_own
+
+
+def partners_of(hat) -> list:
+    """A prediction of one HDV ``(H,)``, or of several ``(P, H)``, as the list of their ``(H,)`` rows."""
+    return [hat] if np.ndim(hat) == 1 else list(hat)
 
 
 def objective_terms(u, z0, v0, z2_hat, v2_hat, cfg: MPCConfig, log=np.log):
-    """The stage costs ``l_k`` of plan ``u``; ``log`` is ``np.log`` or ``casadi.log``."""
+    """The stage costs ``l_k`` of plan ``u``, against the HDVs predicted at ``z2_hat`` and
+    ``v2_hat`` (sequences of their ``(H,)`` predictions, one an HDV); ``log`` is ``np.log`` or
+    ``casadi.log``."""
     zs, vs = cav_rollout(z0, v0, u, cfg.dt)
     return [
         stage_cost(
-            u[k], vs[k], conflict_offset(zs[k], vs[k], cfg), conflict_offset(z2_hat[k], v2_hat[k], cfg), cfg, log
+            u[k],
+            vs[k],
+            conflict_offset(zs[k], vs[k], cfg),
+            [conflict_offset(z2[k], v2[k], cfg) for z2, v2 in zip(z2_hat, v2_hat)],
+            cfg,
+            log,
         )
         for k in range(cfg.horizon)
     ]
@@ -184,9 +238,8 @@ def objective_terms(u, z0, v0, z2_hat, v2_hat, cfg: MPCConfig, log=np.log):
 
 def objective(u, instance: MPCInstance, cfg: MPCConfig) -> float:
     """The MPC objective of plan ``u`` (H,) in numpy."""
-    return float(
-        sum(objective_terms(np.asarray(u, float), instance.z0, instance.v0, instance.z2_hat, instance.v2_hat, cfg))
-    )
+    z2_hat, v2_hat = partners_of(instance.z2_hat), partners_of(instance.v2_hat)
+    return float(sum(objective_terms(np.asarray(u, float), instance.z0, instance.v0, z2_hat, v2_hat, cfg)))
 
 
 def speeds(u, v0: float, dt: float) -> np.ndarray:

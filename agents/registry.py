@@ -25,6 +25,7 @@ from agents.sb3_policy import load_sb3_agent
 from agents.shield import PosteriorDrivers, SafetyShield, ShieldConfig, TrueDriver
 from agents.shipped import load_ais, sb3_policy_dir
 from agents.solvers import make_solver
+from agents.traffic_mpc import TrafficMPCAgent
 from agents.yielding import YieldConfig, YieldingIDMAgent
 from merge_env.scenario import Scenario
 from merge_env.traffic.env import observation_space as traffic_observation_space
@@ -211,6 +212,15 @@ def _sb3_traffic(name: str):
     return factory
 
 
+def _mpc_traffic(env=None, config=None, rho: float = 1.0, partners: int = 2, **mpc) -> Agent:
+    """The MPC of MergeRampTraffic-v0's ego against its next ``partners`` ramp vehicles (:mod:`agents.traffic_mpc`)."""
+    traffic = traffic_config_of("mpc-cv-traffic", env, config)
+    if isinstance(partners, int) and not isinstance(partners, bool) and partners > traffic.k_nearest:
+        raise ValueError(f"partners = {partners} is more than the {traffic.k_nearest} vehicles the observation shows")
+    mpc_cfg = MPCConfig.from_env(traffic.scenario, rho=rho, partners=partners, **mpc)
+    return TrafficMPCAgent(traffic, mpc_cfg, make_solver("batched", mpc_cfg))
+
+
 def _register_mpc(
     name: str, predictor: str, j_max: int, description: str, model: str | None = None, **flags: Any
 ) -> None:
@@ -268,6 +278,14 @@ register_agent(
     _sb3_traffic("ppo-traffic"),
     "stable-baselines3 PPO trained on MergeRampTraffic-v0's ego, on its observation (shipped)",
     takes_path=True,
+    in_benchmark=False,
+    traffic=True,
+)
+register_agent(
+    "mpc-cv-traffic",
+    _mpc_traffic,
+    "MPC of MergeRampTraffic-v0's ego against its next 2 ramp vehicles at constant velocity (partners=), capped by IDM",
+    takes_rho=True,
     in_benchmark=False,
     traffic=True,
 )

@@ -54,10 +54,12 @@ class CasadiSolver:
 
     def __init__(self, cfg: MPCConfig, plugin: str, options: dict):
         self.cfg = cfg
-        h = cfg.horizon
+        h, m = cfg.horizon, cfg.partners
         u = ca.SX.sym("u", h)
-        p = ca.SX.sym("p", 2 + 2 * h)
-        z0, v0, z2_hat, v2_hat = p[0], p[1], p[2 : 2 + h], p[2 + h :]
+        p = ca.SX.sym("p", 2 + 2 * m * h)  # MPCInstance.as_parameters
+        z0, v0 = p[0], p[1]
+        z2_hat = [p[2 + j * h : 2 + (j + 1) * h] for j in range(m)]
+        v2_hat = [p[2 + (m + j) * h : 2 + (m + j + 1) * h] for j in range(m)]
         plan = [u[k] for k in range(h)]
         f = ca.sum1(ca.vertcat(*objective_terms(plan, z0, v0, z2_hat, v2_hat, cfg, log=ca.log)))
         g = ca.vertcat(*cav_rollout(z0, v0, plan, cfg.dt)[1])  # speeds at steps 1..H
@@ -115,6 +117,11 @@ class CasadiSolver:
 
     def _start(self, instance: MPCInstance, guess: np.ndarray) -> tuple[np.ndarray, float] | None:
         c = self.cfg
+        if np.size(instance.z2_hat) != c.partners * c.horizon:
+            raise ValueError(
+                f"this solver weighs {c.partners} HDV(s) over {c.horizon} steps; the prediction has "
+                f"shape {np.shape(instance.z2_hat)}"
+            )
         try:
             u, f, success = self._evaluate(instance.as_parameters(), np.asarray(guess, float))
         except RuntimeError:

@@ -18,12 +18,11 @@ from agents.base import Agent, episode_starts
 from agents.baselines import IDMAgent
 from agents.env_view import traffic_config_of
 from agents.registry import agent_spec, load_agent
+from agents.traffic_view import Neighbours, U, V, Z
 from merge_env.traffic import TrafficConfig
-from merge_env.traffic.neighbours import partner_rank
 from merge_env.traffic.sim import FEATURES
 
 NO_PARTNER = (-200.0, 0.0, 0.0)  # (z, v, u): a ramp vehicle too far back to matter, for an empty ramp
-PRESENCE, ROAD, Z, V, U, CAV = range(len(FEATURES))
 
 
 class TrafficAgent:
@@ -58,29 +57,18 @@ class TrafficAgent:
     def read(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """From traffic observations (N, 1 + k, 6): the pair observations (N, 6) of the ego and its
         conflict partner, and the gap to its leader (m, ``inf`` without one) and its speed."""
-        z_c, length = self.traffic.scenario.conflict_point, self.traffic.follow.vehicle_length
-        ego = rows[:, 0]
-        others = rows[:, 1:]
-        present = others[..., PRESENCE] > 0.5
-        z = ego[:, None, Z] + others[..., Z]
-        v = ego[:, None, V] + others[..., V]
-        on_ramp = present & (others[..., ROAD] > 0.5)
-        distance = np.where(on_ramp, partner_rank(z, z_c), np.inf)
-        partner = np.argmin(distance, axis=1)
+        seen = Neighbours(rows, self.traffic)
+        partner = seen.partners(1)[:, 0]
         n = np.arange(len(rows))
-        has_partner = np.isfinite(distance[n, partner])
+        has_partner = np.isfinite(seen.rank[n, partner])
         hdv = np.where(
             has_partner[:, None],
-            np.stack([z[n, partner], v[n, partner], others[n, partner, U]], axis=1),
+            np.stack([seen.z[n, partner], seen.v[n, partner], rows[n, 1 + partner, U]], axis=1),
             NO_PARTNER,
         )
-        pair_obs = np.concatenate([ego[:, [Z, V, U]], hdv], axis=1)
-        is_partner = np.zeros_like(present)
-        is_partner[n, partner] = has_partner
-        ahead = present & ~is_partner & (others[..., Z] > 0.0) & ((others[..., ROAD] < 0.5) | (z >= z_c))
-        gaps = np.where(ahead, others[..., Z] - length, np.inf)
-        lead = np.argmin(gaps, axis=1)
-        return pair_obs, gaps[n, lead], v[n, lead]
+        pair_obs = np.concatenate([rows[:, 0][:, [Z, V, U]], hdv], axis=1)
+        gap, v_lead = seen.leader(partner, has_partner)
+        return pair_obs, gap, v_lead
 
 
 def load_traffic_agent(

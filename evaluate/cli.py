@@ -627,7 +627,15 @@ def _benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
-TRAFFIC_BENCHMARK_AGENTS = ("idm", "idm-yielding", "impc-ais-safe", "impc-ais-robust", "ppo-traffic")
+TRAFFIC_BENCHMARK_AGENTS = (
+    "idm",
+    "idm-yielding",
+    "mpc-cv",
+    "mpc-cv-traffic",
+    "impc-ais-safe",
+    "impc-ais-robust",
+    "ppo-traffic",
+)
 
 
 def _traffic_benchmark(args: argparse.Namespace) -> int:

@@ -1,5 +1,7 @@
 """The MPC problem, its solvers, the iterative agent and its registry names."""
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -43,6 +45,50 @@ def test_fast_solvers_match_ipopt_on_300_instances():
             assert bound_violation(u, inst.v0, CFG) <= 1e-8
             if j is not None:
                 assert j == pytest.approx(objective(u, inst, CFG), rel=1e-12)
+
+
+def _two_hdvs(n: int, seed: int) -> list[MPCInstance]:
+    """Random instances against two HDVs (the second from another draw of the first's kind)."""
+    first, second = random_instances(n, CFG, seed=seed), random_instances(n, CFG, seed=seed + 1)
+    return [
+        MPCInstance(a.z0, a.v0, np.stack([a.z2_hat, b.z2_hat]), np.stack([a.v2_hat, b.v2_hat]))
+        for a, b in zip(first, second)
+    ]
+
+
+def test_solvers_weigh_several_hdvs_as_ipopt_does():
+    cfg = dataclasses.replace(CFG, partners=2)
+    instances = _two_hdvs(60, seed=11)
+    guesses = np.array([default_guesses(cfg)] * len(instances))
+    compiled = make_solver("batched", cfg).solve_batch(*_arrays(instances), guesses)
+    reference = BatchedSolver(cfg, compiled=False).solve_batch(*_arrays(instances), guesses)
+    np.testing.assert_allclose(compiled.u, reference.u, atol=1e-8)
+    ipopt = make_solver("ipopt", cfg)
+    for i, inst in enumerate(instances):
+        ref = ipopt.solve(inst, list(guesses[i]))
+        assert ref.success and ref.objective == pytest.approx(objective(ref.u, inst, cfg), rel=1e-12)
+        assert compiled.objective[i] <= ref.objective + 1e-6 * abs(ref.objective), i
+        assert compiled.objective[i] == pytest.approx(objective(compiled.u[i], inst, cfg), rel=1e-12)
+        assert bound_violation(compiled.u[i], inst.v0, cfg) <= 1e-8
+    with pytest.raises(ValueError, match="weighs 1 HDV"):
+        make_solver("ipopt", CFG).solve(instances[0], list(guesses[0]))
+
+
+def test_one_hdv_in_a_list_is_the_papers_problem_to_the_last_bit():
+    instances = random_instances(40, CFG, seed=3)
+    z0, v0, z2_hat, v2_hat = _arrays(instances)
+    guesses = np.array([default_guesses(CFG)] * len(instances))
+    for compiled in (True, False):
+        solver = BatchedSolver(CFG, compiled=compiled)
+        plain, listed = (
+            solver.solve_batch(z0, v0, z2_hat, v2_hat, guesses),
+            solver.solve_batch(z0, v0, z2_hat[:, None], v2_hat[:, None], guesses),
+        )
+        np.testing.assert_array_equal(plain.u, listed.u)
+        np.testing.assert_array_equal(plain.objective, listed.objective)
+    u, v, own, other = 0.7, 11.0, -12.0, 3.5  # the paper's stage cost, as written in eq. 6
+    paper = CFG.omega1 * u * u + CFG.omega2 * (v - CFG.v_max) ** 2 - CFG.omega3 * np.log(own**2 + other**2 + CFG.eps)
+    assert stage_cost(u, v, own, [other], CFG) == paper
 
 
 def test_batched_solver_gives_each_problem_its_own_answer():
@@ -121,20 +167,22 @@ def test_batched_cholesky_solves_and_flags_indefinite_matrices():
     np.testing.assert_allclose(x.T[ok], np.linalg.solve(a[ok], b[ok][..., None])[..., 0], atol=1e-10)
 
 
-def test_stage_cost_derivatives_match_finite_differences():
+@pytest.mark.parametrize("hdvs", [1, 3])
+def test_stage_cost_derivatives_match_finite_differences(hdvs):
     rng = np.random.default_rng(1)
-    u, v, own, other = rng.normal(size=(4, 200)) * np.array([[2], [5], [3], [3]]) + np.array([[0], [7], [0], [0]])
-    d_u, d_v, d_own, dd_own = stage_cost_derivatives(u, v, own, other, CFG)
+    u, v, own = rng.normal(size=(3, 200)) * np.array([[2], [5], [3]]) + np.array([[0], [7], [0]])
+    others = rng.normal(size=(hdvs, 200)) * 3
+    d_u, d_v, d_own, dd_own = stage_cost_derivatives(u, v, own, others, CFG)
     h = 1e-6
 
     def cost(du=0, dv=0, do=0):
-        return stage_cost(u + du, v + dv, own + do, other, CFG)
+        return stage_cost(u + du, v + dv, own + do, others, CFG)
 
     np.testing.assert_allclose(d_u, (cost(du=h) - cost(du=-h)) / (2 * h), rtol=1e-5, atol=1e-4)
     np.testing.assert_allclose(d_v, (cost(dv=h) - cost(dv=-h)) / (2 * h), rtol=1e-5, atol=1e-4)
     np.testing.assert_allclose(d_own, (cost(do=h) - cost(do=-h)) / (2 * h), rtol=1e-5, atol=1e-3)
     num = (
-        stage_cost_derivatives(u, v, own + h, other, CFG)[2] - stage_cost_derivatives(u, v, own - h, other, CFG)[2]
+        stage_cost_derivatives(u, v, own + h, others, CFG)[2] - stage_cost_derivatives(u, v, own - h, others, CFG)[2]
     ) / (2 * h)
     np.testing.assert_allclose(dd_own, num, rtol=1e-5, atol=1e-3)
 
@@ -348,7 +396,7 @@ def test_compiled_solver_gives_the_same_plans_on_any_number_of_threads():
     solver = BatchedSolver(CFG)
     z0, v0, z2_hat, v2_hat = _arrays(instances)
     guesses = np.array([default_guesses(CFG)] * len(instances))
-    other = conflict_offset(z2_hat, v2_hat, CFG)
+    other = np.ascontiguousarray(conflict_offset(z2_hat, v2_hat, CFG)[:, None])  # one HDV a problem
     outputs = []
     for blocks in (None, 1, 3, 7):  # None: the serial kernel
         out = np.empty_like(guesses), np.empty(guesses.shape[:2]), np.zeros(2, np.int64)

@@ -29,7 +29,9 @@ def traffic_episode(env, agent, seed: int) -> tuple[list, dict]:
             return states, info
 
 
-@pytest.mark.parametrize("name", ["idm", "idm-yielding", "mpc-cv", "impc-ais-safe", "impc-ais-robust", "ppo-traffic"])
+@pytest.mark.parametrize(
+    "name", ["idm", "idm-yielding", "mpc-cv", "impc-ais-safe", "impc-ais-robust", "ppo-traffic", "mpc-cv-traffic"]
+)
 def test_every_kind_of_agent_runs_a_seeded_traffic_episode(name):
     env = MergeRampTrafficEnv()
     states, info = traffic_episode(env, load_traffic_agent(name, env=env), seed=3)
@@ -42,6 +44,38 @@ def test_without_traffic_the_agent_is_the_pair_agent():
     pair_env = gym.make("MergeRamp-v0")
     pair = run_episode(pair_env, load_agent("impc-ais-safe", env=pair_env), seed=5)
     assert np.allclose(np.array(states), np.array(pair.states), atol=1e-4)  # float32 observations
+
+
+def test_the_traffic_mpc_with_one_partner_is_the_pair_mpc_in_traffic():
+    # the same MPC against the same partner; they differ in where an empty ramp's partner stands,
+    # in the pair agent's float32 observation of its pair and in its fourth start (plan zeros)
+    env = MergeRampTrafficEnv(q_main=1200.0, q_ramp=900.0)
+    for seed in (4, 5):
+        pair, _ = traffic_episode(env, load_traffic_agent("mpc-cv", env=env), seed=seed)
+        one, _ = traffic_episode(env, load_traffic_agent("mpc-cv-traffic", env=env, partners=1), seed=seed)
+        assert len(pair) == len(one) and np.allclose(pair, one, atol=5e-3)
+
+
+def test_the_traffic_mpc_weighs_the_next_partners_as_predicted():
+    env = MergeRampTrafficEnv(q_main=1200.0, q_ramp=1800.0)
+    agent = load_traffic_agent("mpc-cv-traffic", env=env, partners=3)
+    obs, _ = env.reset(seed=1)
+    for _ in range(15):  # until the ramp holds several vehicles short of the conflict point
+        obs, *_ = env.step(np.zeros(1, np.float32))
+    from agents.traffic_view import Neighbours
+
+    seen = Neighbours(obs.reshape(1, -1, 6).astype(np.float64), env.config)
+    z_hat, v_hat = agent.predictions(seen)
+    veh, z_c = env.sim.vehicles, env.config.scenario.conflict_point
+    ramp = np.flatnonzero(veh.alive & (veh.road == 1) & (veh.z < z_c))
+    soonest = ramp[np.argsort(z_c - veh.z[ramp], kind="stable")][:3]
+    assert len(soonest) >= 2
+    dt = env.config.scenario.dt
+    for j, slot in enumerate(soonest):  # constant velocity from where each is now
+        np.testing.assert_allclose(z_hat[0, j, :2], veh.z[slot] + dt * np.arange(1, 3) * veh.v[slot], atol=1e-3)
+    assert (z_hat[0, len(soonest) :] <= -1e5).all() and np.all(v_hat[0, len(soonest) :] == 0.0)
+    with pytest.raises(ValueError, match="more than the 6 vehicles"):
+        load_traffic_agent("mpc-cv-traffic", env=env, partners=7)
 
 
 def test_the_partner_and_leader_are_read_off_the_observation():
