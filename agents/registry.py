@@ -112,6 +112,11 @@ def load_agent(name: str, guard: bool | GuardConfig = False, **kwargs: Any) -> A
     the agent's own constructor.
     """
     spec = agent_spec(name)
+    if spec.traffic and guard not in (False, None):
+        raise ValueError(
+            f"the guard reads MergeRamp-v0's pair observation; {name} reads the traffic's "
+            "(a traffic agent's guard is in its name, as mpc-cv-traffic-guarded)"
+        )
     if spec.privileged and kwargs.get("env") is None:
         raise ValueError(f"{name} needs the env whose true state it reads: load_agent({name!r}, env=env)")
     agent = spec.factory(**kwargs)
@@ -212,13 +217,20 @@ def _sb3_traffic(name: str):
     return factory
 
 
-def _mpc_traffic(env=None, config=None, rho: float = 1.0, partners: int = 2, **mpc) -> Agent:
-    """The MPC of MergeRampTraffic-v0's ego against its next ``partners`` ramp vehicles (:mod:`agents.traffic_mpc`)."""
-    traffic = traffic_config_of("mpc-cv-traffic", env, config)
-    if isinstance(partners, int) and not isinstance(partners, bool) and partners > traffic.k_nearest:
-        raise ValueError(f"partners = {partners} is more than the {traffic.k_nearest} vehicles the observation shows")
-    mpc_cfg = MPCConfig.from_env(traffic.scenario, rho=rho, partners=partners, **mpc)
-    return TrafficMPCAgent(traffic, mpc_cfg, make_solver("batched", mpc_cfg))
+def _mpc_traffic(guarded: bool):
+    def factory(env=None, config=None, rho: float = 1.0, partners: int = 2, **mpc) -> Agent:
+        """The MPC of MergeRampTraffic-v0's ego against its next ``partners`` ramp vehicles
+        (:mod:`agents.traffic_mpc`), with the right-of-way guard against each if ``guarded``."""
+        traffic = traffic_config_of("mpc-cv-traffic", env, config)
+        if isinstance(partners, int) and not isinstance(partners, bool) and partners > traffic.k_nearest:
+            raise ValueError(
+                f"partners = {partners} is more than the {traffic.k_nearest} vehicles the observation shows"
+            )
+        mpc_cfg = MPCConfig.from_env(traffic.scenario, rho=rho, partners=partners, **mpc)
+        guard = RightOfWayGuard(traffic.scenario) if guarded else None
+        return TrafficMPCAgent(traffic, mpc_cfg, make_solver("batched", mpc_cfg), guard)
+
+    return factory
 
 
 def _register_mpc(
@@ -281,14 +293,16 @@ register_agent(
     in_benchmark=False,
     traffic=True,
 )
-register_agent(
-    "mpc-cv-traffic",
-    _mpc_traffic,
-    "MPC of MergeRampTraffic-v0's ego against its next 2 ramp vehicles at constant velocity (partners=), capped by IDM",
-    takes_rho=True,
-    in_benchmark=False,
-    traffic=True,
-)
+for _suffix, _guarded in (("", False), ("-guarded", True)):
+    register_agent(
+        f"mpc-cv-traffic{_suffix}",
+        _mpc_traffic(_guarded),
+        "MPC of MergeRampTraffic-v0's ego against its next 2 ramp vehicles at constant velocity (partners=), "
+        "capped by IDM" + (", under the right-of-way guard against each" if _guarded else ""),
+        takes_rho=True,
+        in_benchmark=False,
+        traffic=True,
+    )
 register_agent("idm", _idm, "IDM car-following with the HDV as virtual leader")
 register_agent("constant-speed", _constant_speed, "zero acceleration", in_benchmark=False)
 register_agent(

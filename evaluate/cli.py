@@ -632,6 +632,7 @@ TRAFFIC_BENCHMARK_AGENTS = (
     "idm-yielding",
     "mpc-cv",
     "mpc-cv-traffic",
+    "mpc-cv-traffic-guarded",
     "impc-ais-safe",
     "impc-ais-robust",
     "ppo-traffic",

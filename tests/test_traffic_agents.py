@@ -12,6 +12,8 @@ import pytest
 from agents import load_agent
 from agents.traffic import TrafficAgent, load_traffic_agent
 from evaluate.traffic_benchmark import traffic_benchmark
+from merge_env.dynamics import bounded_step
+from merge_env.responsibility import cav_committed, ramp_committed
 from merge_env.traffic import MergeRampTrafficEnv
 from train.rollouts import run_episode
 
@@ -76,6 +78,35 @@ def test_the_traffic_mpc_weighs_the_next_partners_as_predicted():
     assert (z_hat[0, len(soonest) :] <= -1e5).all() and np.all(v_hat[0, len(soonest) :] == 0.0)
     with pytest.raises(ValueError, match="more than the 6 vehicles"):
         load_traffic_agent("mpc-cv-traffic", env=env, partners=7)
+
+
+def test_the_guard_holds_against_every_partner_weighed():
+    env = MergeRampTrafficEnv()
+    agent = load_traffic_agent("mpc-cv-traffic-guarded", env=env)
+    c, rule = env.config.scenario, env.config.scenario.right_of_way_args
+    v1 = 12.0  # an ego about to commit: at full throttle it could no longer stop before the zone
+    after = lambda z, u: bounded_step(z, v1, u, *c.cav_accel, *c.cav_speed, c.dt)[:2]  # noqa: E731
+    z1 = next(z for z in np.arange(0.0, rule.zone_lo, 0.05) if cav_committed(*after(z, c.cav_accel[1]), rule))
+    assert not cav_committed(z1, v1, rule)
+    rows = np.zeros((1, 7, 6))
+    rows[0, 0, :4] = 1.0, 0.0, z1, v1
+    slow, fast = (rule.zone_lo - 25.0, 1.0), (rule.zone_lo - 30.0, 16.0)  # slow can stop; fast can no longer
+    assert not ramp_committed(*slow, rule) and ramp_committed(*fast, rule)
+    u_max = np.array([c.cav_accel[1]])
+    alone = agent.guarded(rows, np.array([[slow[0], -1e6]]), np.array([[slow[1], 0.0]]), u_max)
+    both = agent.guarded(rows, np.array([[slow[0], fast[0]]]), np.array([[slow[1], fast[1]]]), u_max)
+    assert alone[0] == u_max[0] and both[0] < u_max[0]  # a pair guard on the first partner alone lets it commit
+    assert not cav_committed(*after(z1, both[0]), rule)
+    with pytest.raises(ValueError, match="guard is in its name"):
+        load_agent("mpc-cv-traffic", guard=True, env=env)
+
+
+def test_the_guarded_traffic_mpc_never_takes_the_right_of_way():
+    env = MergeRampTrafficEnv(q_main=1200.0, q_ramp=900.0)
+    agent = load_traffic_agent("mpc-cv-traffic-guarded", env=env)
+    outcomes = [traffic_episode(env, agent, seed)[1] for seed in range(40)]
+    assert not any(info["cav_responsible"] for info in outcomes)
+    assert sum(np.isfinite(info["travel_time"]) for info in outcomes) >= 38
 
 
 def test_the_partner_and_leader_are_read_off_the_observation():
