@@ -43,6 +43,9 @@ class ConstantVelocityPredictor:
     def update(self, observations: np.ndarray) -> None:
         pass
 
+    def reorder(self, rows: np.ndarray) -> None:
+        pass  # no memory
+
     def predict(self, observations: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         z2, v2 = observations[:, 3:4], observations[:, 4:5]
         return z2 + self._k_dt * v2, np.repeat(v2, len(self._k_dt), axis=1)
@@ -188,6 +191,12 @@ class AISPredictor:
 
     def update(self, observations: np.ndarray) -> None:
         self.state = self.inference.encode(self.state, observations)
+
+    def reorder(self, rows: np.ndarray) -> None:
+        """Give episode ``k`` the memory of episode ``rows[k]`` (the traffic MPC's partners change
+        rank from step to step: :class:`~agents.traffic_view.PartnerTracker`)."""
+        if self.state is not None and len(self.state) == len(rows):
+            self.state = self.state[rows]
 
     def predict(self, observations: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.model.config

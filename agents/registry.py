@@ -217,18 +217,33 @@ def _sb3_traffic(name: str):
     return factory
 
 
-def _mpc_traffic(guarded: bool):
-    def factory(env=None, config=None, rho: float = 1.0, partners: int = 2, **mpc) -> Agent:
-        """The MPC of MergeRampTraffic-v0's ego against its next ``partners`` ramp vehicles
-        (:mod:`agents.traffic_mpc`), with the right-of-way guard against each if ``guarded``."""
-        traffic = traffic_config_of("mpc-cv-traffic", env, config)
+def _mpc_traffic(predictor: str, default_j_max: int, default_model: str | None, guarded: bool):
+    def factory(
+        env=None,
+        config=None,
+        rho: float = 1.0,
+        partners: int = 2,
+        j_max: int = default_j_max,
+        model: str | None = default_model,
+        **mpc,
+    ) -> Agent:
+        """The MPC of MergeRampTraffic-v0's ego against its next ``partners`` ramp vehicles, each
+        predicted by ``predictor`` (:mod:`agents.traffic_mpc`), with the right-of-way guard
+        against each if ``guarded``."""
+        traffic = traffic_config_of(f"the traffic MPC ({predictor})", env, config)
         if isinstance(partners, int) and not isinstance(partners, bool) and partners > traffic.k_nearest:
             raise ValueError(
                 f"partners = {partners} is more than the {traffic.k_nearest} vehicles the observation shows"
             )
+        if model is not None and predictor != "ais":
+            raise ValueError(f"model= is for the AIS agents; the {predictor} predictor has no model")
+        ais = load_ais(model) if predictor == "ais" else None
+        if ais is not None:  # the MPC plans over the steps the model predicts
+            mpc.setdefault("horizon", ais.config.horizon)
         mpc_cfg = MPCConfig.from_env(traffic.scenario, rho=rho, partners=partners, **mpc)
+        hdv = make_predictor(predictor, None, traffic.scenario, mpc_cfg, ais)
         guard = RightOfWayGuard(traffic.scenario) if guarded else None
-        return TrafficMPCAgent(traffic, mpc_cfg, make_solver("batched", mpc_cfg), guard)
+        return TrafficMPCAgent(traffic, mpc_cfg, make_solver("batched", mpc_cfg), hdv, j_max, guard)
 
     return factory
 
@@ -293,16 +308,22 @@ register_agent(
     in_benchmark=False,
     traffic=True,
 )
-for _suffix, _guarded in (("", False), ("-guarded", True)):
-    register_agent(
-        f"mpc-cv-traffic{_suffix}",
-        _mpc_traffic(_guarded),
-        "MPC of MergeRampTraffic-v0's ego against its next 2 ramp vehicles at constant velocity (partners=), "
-        "capped by IDM" + (", under the right-of-way guard against each" if _guarded else ""),
-        takes_rho=True,
-        in_benchmark=False,
-        traffic=True,
-    )
+for _name, _predictor, _j_max, _model, _what in (
+    ("mpc-cv-traffic", "cv", 1, None, "MPC against its next 2 ramp vehicles at constant velocity"),
+    ("impc-ais-traffic", "ais", 3, "safe", "iterative MPC against its next 2 ramp vehicles, the AIS model on each"),
+):
+    for _suffix, _guarded in (("", False), ("-guarded", True)):
+        register_agent(
+            _name + _suffix,
+            _mpc_traffic(_predictor, _j_max, _model, _guarded),
+            f"MergeRampTraffic-v0's ego: {_what} (partners=), capped by IDM"
+            + (", under the right-of-way guard against each" if _guarded else ""),
+            takes_rho=True,
+            takes_model=_model is not None,
+            default_model=_model,
+            in_benchmark=False,
+            traffic=True,
+        )
 register_agent("idm", _idm, "IDM car-following with the HDV as virtual leader")
 register_agent("constant-speed", _constant_speed, "zero acceleration", in_benchmark=False)
 register_agent(

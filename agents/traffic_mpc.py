@@ -4,9 +4,11 @@ In MergeRampTraffic-v0 the ego meets a stream of ramp vehicles: the pair agents
 (:class:`~agents.traffic.TrafficAgent`) plan against the next one only, so a plan that lets it go
 first can run into the one behind it. :class:`TrafficMPCAgent` reads the ego's next ``partners``
 ramp vehicles off the traffic observation (soonest at the conflict point first, as the env ranks
-partners), predicts each at constant velocity, and solves the MPC whose conflict term is summed
-over them (:mod:`agents.mpc_problem`, ``MPCConfig.partners``); the lane's leader caps the action
-by IDM car-following, as for the pair agents. With a right-of-way guard
+partners), predicts each with a pair predictor of :mod:`agents.predictors` (constant velocity, or
+the AIS model with a memory for each partner, which follows it as its rank changes:
+:class:`~agents.traffic_view.PartnerTracker`), and runs Algorithm 1's iterations on the MPC whose
+conflict term is summed over them (:mod:`agents.mpc_problem`, ``MPCConfig.partners``); the lane's
+leader caps the action by IDM car-following, as for the pair agents. With a right-of-way guard
 (:mod:`agents.right_of_way`) the action then passes it against each of those partners in turn:
 the CAV commits only while every one of them can still stop.
 """
@@ -19,9 +21,10 @@ from agents.base import Agent
 from agents.baselines import IDMAgent
 from agents.batched_solver import BatchedSolver
 from agents.mpc_problem import MPCConfig
+from agents.predictors import Predictor
 from agents.right_of_way import RightOfWayGuard
 from agents.solvers import default_guesses
-from agents.traffic_view import Neighbours, V, Z
+from agents.traffic_view import Neighbours, PartnerTracker, U, V, Z
 from merge_env.traffic import TrafficConfig
 from merge_env.traffic.sim import FEATURES
 
@@ -31,24 +34,37 @@ conflict term is flat in the ego's plan (its gradient is under 1e-6 of a present
 
 
 class TrafficMPCAgent(Agent):
-    """The MPC against the ego's next ``mpc.partners`` conflict partners, each at constant
-    velocity, capped by IDM behind its leader (see the module's docstring).
+    """Algorithm 1 against the ego's next ``mpc.partners`` conflict partners, each predicted by
+    ``predictor``, capped by IDM behind the ego's leader (see the module's docstring).
 
     Args:
         traffic: the traffic env's settings.
         mpc: the MPC; ``mpc.partners`` is how many ramp vehicles its conflict term weighs.
         solver: a batched solver for ``mpc`` (any number of partners).
+        predictor: a pair predictor (:mod:`agents.predictors`) with ``reorder``, serving every
+            partner of every episode as a pair of its own with the ego.
+        j_max: predict-then-solve iterations a step (as :class:`~agents.impc.IterativeMPCAgent`).
         guard: the right-of-way guard, applied against each of the partners (None: unguarded).
     """
 
     def __init__(
-        self, traffic: TrafficConfig, mpc: MPCConfig, solver: BatchedSolver, guard: RightOfWayGuard | None = None
+        self,
+        traffic: TrafficConfig,
+        mpc: MPCConfig,
+        solver: BatchedSolver,
+        predictor: Predictor,
+        j_max: int = 1,
+        guard: RightOfWayGuard | None = None,
     ):
         super().__init__(traffic.scenario)
-        self.traffic, self.mpc, self.solver, self.guard = traffic, mpc, solver, guard
+        if not (isinstance(j_max, int) and j_max >= 1):
+            raise ValueError(f"j_max must be an integer >= 1, got {j_max!r}")
+        self.traffic, self.mpc, self.solver, self.predictor, self.j_max, self.guard = (
+            traffic, mpc, solver, predictor, j_max, guard,
+        )  # fmt: skip
         self.obs_dim = (1 + traffic.k_nearest) * len(FEATURES)
         self.follow = IDMAgent(traffic.scenario)
-        self._k_dt = mpc.dt * np.arange(1, mpc.horizon + 1)
+        self.tracker = PartnerTracker(mpc.partners, mpc.dt)
         self._previous = np.zeros((0, mpc.horizon))  # each episode's last plan (zeros: none yet)
         self.last_info: dict = {}
 
@@ -56,21 +72,57 @@ class TrafficMPCAgent(Agent):
         n, h = len(observations), self.mpc.horizon
         if len(self._previous) != n:
             self._previous = np.zeros((n, h))
+            episode_start = np.ones(n, bool)
         self._previous[episode_start] = 0.0
         rows = observations.reshape(n, -1, len(FEATURES))
         seen = Neighbours(rows, self.traffic)
-        z2_hat, v2_hat = self.predictions(seen)
-        shifted = np.concatenate([self._previous[:, 1:], self._previous[:, -1:]], axis=1)
-        guesses = np.stack([shifted, *(np.broadcast_to(g, (n, h)) for g in default_guesses(self.mpc))], axis=1)
-        solution = self.solver.solve_batch(rows[:, 0, Z], rows[:, 0, V], z2_hat, v2_hat, guesses)
-        self._previous = solution.u
+        z2, v2, present = self.observe(rows, seen, episode_start)
+        plans = self.plan(rows, z2, v2, present)
         first = seen.partners(1)[:, 0]
         gap, v_lead = seen.leader(first, np.isfinite(seen.rank[np.arange(n), first]))
         led = np.isfinite(gap)
         u_follow = np.where(led, self.follow.accel(rows[:, 0, V], gap, np.where(led, v_lead, 0.0)), np.inf)
-        self.last_info = {"solver_failed": solution.fallback, "plans": solution.u, "partners": z2_hat.shape[1]}
-        u = np.minimum(solution.u[:, 0], u_follow)
-        return u if self.guard is None else self.guarded(rows, *self.partner_states(seen), u)
+        u = np.minimum(plans[:, 0], u_follow)
+        return u if self.guard is None else self.guarded(rows, z2, v2, u)
+
+    def observe(self, rows: np.ndarray, seen: Neighbours, episode_start: np.ndarray):
+        """Track the partners and give the predictor this step's pairs, each partner keeping its
+        memory; the partners' positions (m) and speeds (m/s), (N, P) each (a missing one at
+        :data:`ABSENT_Z`, standing), and which are there."""
+        n, p = len(rows), self.mpc.partners
+        picked, present, was = self.tracker.update(seen, episode_start)
+        idx = np.arange(n)[:, None]
+        z2, v2 = np.where(present, seen.z[idx, picked], ABSENT_Z), np.where(present, seen.v[idx, picked], 0.0)
+        u2 = np.where(present, rows[idx, 1 + picked, U], 0.0)
+        ego = np.repeat(rows[:, 0, [Z, V, U]], p, axis=0)
+        self._pairs = np.concatenate([ego, np.stack([z2, v2, u2], axis=2).reshape(n * p, 3)], axis=1)
+        self.predictor.reorder((idx * p + np.maximum(was, 0)).ravel())
+        self.predictor.reset(self._pairs, (was < 0).ravel())  # a partner new to the ego starts afresh
+        self.predictor.update(self._pairs)
+        return z2, v2, present
+
+    def plan(self, rows: np.ndarray, z2: np.ndarray, v2: np.ndarray, present: np.ndarray) -> np.ndarray:
+        """Algorithm 1's plans (N, H) against the partners :meth:`observe` gave the predictor."""
+        n, h, p = len(rows), self.mpc.horizon, self.mpc.partners
+        shifted = np.concatenate([self._previous[:, 1:], self._previous[:, -1:]], axis=1)
+        fixed = [shifted, *(np.broadcast_to(g, (n, h)) for g in default_guesses(self.mpc))]
+        plans, failed, last = np.zeros((n, h)), np.zeros(n, bool), None
+        for _ in range(self.j_max):
+            z_hat, v_hat = (a.reshape(n, p, h) for a in self.predictor.predict(self._pairs, np.repeat(plans, p, 0)))
+            z_hat = np.where(present[..., None], z_hat, ABSENT_Z)  # a missing partner stands far back
+            v_hat = np.where(present[..., None], v_hat, 0.0)
+            todo = np.ones(n, bool) if last is None else ~((z_hat == last[0]) & (v_hat == last[1])).all(axis=(1, 2))
+            last = (z_hat, v_hat)
+            if not todo.any():
+                break
+            guesses = np.stack(fixed + [plans], axis=1)[todo]
+            solution = self.solver.solve_batch(rows[todo, 0, Z], rows[todo, 0, V], z_hat[todo], v_hat[todo], guesses)
+            plans = plans.copy()
+            plans[todo] = solution.u
+            failed[todo] |= solution.fallback
+        self._previous = plans
+        self.last_info = {"solver_failed": failed, "plans": plans, "partners_present": present}
+        return plans
 
     def guarded(self, rows: np.ndarray, z2: np.ndarray, v2: np.ndarray, u: np.ndarray) -> np.ndarray:
         """``u`` (N,) through the guard against each partner at ``(z2, v2)`` (N, P) in turn: the
@@ -84,17 +136,3 @@ class TrafficMPCAgent(Agent):
             overridden |= self.guard.last_info["guard_override"]
         self.last_info["guard_override"] = overridden
         return u
-
-    def partner_states(self, seen: Neighbours) -> tuple[np.ndarray, np.ndarray]:
-        """The next ``mpc.partners`` partners' positions (m) and speeds (m/s), (N, P) each; a
-        missing one stands at :data:`ABSENT_Z` (where it never stops the guard, nor weighs in
-        the plan)."""
-        picked = seen.partners(self.mpc.partners)
-        n = np.arange(len(picked))[:, None]
-        present = np.isfinite(seen.rank[n, picked])
-        return np.where(present, seen.z[n, picked], ABSENT_Z), np.where(present, seen.v[n, picked], 0.0)
-
-    def predictions(self, seen: Neighbours) -> tuple[np.ndarray, np.ndarray]:
-        """The partners' positions and speeds at steps 1..H at constant velocity, (N, P, H) each."""
-        z, v = (x[..., None] for x in self.partner_states(seen))
-        return z + self._k_dt * v, np.repeat(v, len(self._k_dt), axis=2)

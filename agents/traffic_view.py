@@ -50,3 +50,51 @@ class Neighbours:
         gaps = np.where(ahead, others[..., Z] - length, np.inf)
         lead = np.argmin(gaps, axis=1)
         return gaps[n, lead], self.v[n, lead]
+
+
+class PartnerTracker:
+    """Who each of the ego's next ``count`` conflict partners is, from one observation to the next.
+
+    The traffic observation names no vehicle, and a partner's rank changes (the first passes the
+    conflict point, the second becomes the first, a new one arrives), so a predictor with a memory
+    of each partner (the AIS model's state) needs to know which partner of the last step each one
+    is. Vehicles of one road keep their order and stay a vehicle length apart, while a step moves
+    a vehicle less than ``TRACK_TOLERANCE`` from where its speed would take it; so the partner
+    found within that distance of a last-step partner's constant-velocity position is that one.
+
+    Args:
+        count: partners tracked (the MPC's ``partners``).
+        dt: the step, s.
+    """
+
+    def __init__(self, count: int, dt: float):
+        self.count, self.dt = count, dt
+        self._z = np.zeros((0, count))  # last step's partners, (N, count): positions (m), speeds, presence
+        self._v = np.zeros((0, count))
+        self._present = np.zeros((0, count), bool)
+
+    def update(self, seen: Neighbours, episode_start: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """This step's partners ``(picked, present, was)`` (N, count) each: the neighbours that are
+        the next partners (soonest first, :meth:`Neighbours.partners`), whether each is there, and
+        which slot of the last step each was in (-1: none, a partner new to the ego)."""
+        picked = seen.partners(self.count)
+        if picked.shape[1] < self.count:  # the observation shows fewer vehicles than the partners asked
+            raise ValueError(f"{self.count} partners tracked but the observation shows {picked.shape[1]} vehicles")
+        n = np.arange(len(picked))[:, None]
+        present = np.isfinite(seen.rank[n, picked])
+        z, v = seen.z[n, picked], seen.v[n, picked]
+        if len(self._z) != len(picked):
+            self._z, self._v = np.zeros_like(z), np.zeros_like(v)
+            self._present = np.zeros_like(present)
+        expected = self._z + self.dt * self._v
+        close = np.abs(z[:, :, None] - expected[:, None, :]) < TRACK_TOLERANCE
+        close &= present[:, :, None] & (self._present & ~np.asarray(episode_start, bool)[:, None])[:, None, :]
+        was = np.where(close.any(axis=2), np.argmax(close, axis=2), -1)
+        self._z, self._v, self._present = z, v, present
+        return picked, present, was
+
+
+TRACK_TOLERANCE = 1.0
+"""m: how far from its constant-velocity position a partner may be a step later and still be
+recognised (a step of 0.2 s at the HDV's strongest acceleration moves it 0.1 m off it; vehicles
+of one road are a length, 5 m, apart)."""

@@ -634,6 +634,7 @@ TRAFFIC_BENCHMARK_AGENTS = (
     "mpc-cv-traffic",
     "mpc-cv-traffic-guarded",
     "impc-ais-safe",
+    "impc-ais-traffic",
     "impc-ais-robust",
     "ppo-traffic",
 )

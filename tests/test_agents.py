@@ -14,7 +14,13 @@ def test_registry_names_and_errors():
     others = {"constant-speed", "idm", "irl-driver", "ppo", "sac", "idm-guarded", "impc-ais-guarded", "impc-ais-robust"}
     others |= {"idm-yielding"}
     assert set(available_agents()) == mpc | others | {f"{name}-shielded" for name in mpc}
-    assert set(available_agents(include_traffic=True)) - set(available_agents()) == {"ppo-traffic", "mpc-cv-traffic"}
+    assert set(available_agents(include_traffic=True)) - set(available_agents()) == {
+        "ppo-traffic",
+        "mpc-cv-traffic",
+        "mpc-cv-traffic-guarded",
+        "impc-ais-traffic",
+        "impc-ais-traffic-guarded",
+    }
     with pytest.raises(ValueError, match="unknown agent"):
         load_agent("teleport")
     with pytest.raises(ValueError, match="model= is for the AIS agents"):

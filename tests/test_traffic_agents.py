@@ -11,6 +11,7 @@ import pytest
 
 from agents import load_agent
 from agents.traffic import TrafficAgent, load_traffic_agent
+from agents.traffic_view import Neighbours
 from evaluate.traffic_benchmark import traffic_benchmark
 from merge_env.dynamics import bounded_step
 from merge_env.responsibility import cav_committed, ramp_committed
@@ -32,7 +33,17 @@ def traffic_episode(env, agent, seed: int) -> tuple[list, dict]:
 
 
 @pytest.mark.parametrize(
-    "name", ["idm", "idm-yielding", "mpc-cv", "impc-ais-safe", "impc-ais-robust", "ppo-traffic", "mpc-cv-traffic"]
+    "name",
+    [
+        "idm",
+        "idm-yielding",
+        "mpc-cv",
+        "impc-ais-safe",
+        "impc-ais-robust",
+        "ppo-traffic",
+        "mpc-cv-traffic",
+        "impc-ais-traffic",
+    ],
 )
 def test_every_kind_of_agent_runs_a_seeded_traffic_episode(name):
     env = MergeRampTrafficEnv()
@@ -64,20 +75,48 @@ def test_the_traffic_mpc_weighs_the_next_partners_as_predicted():
     obs, _ = env.reset(seed=1)
     for _ in range(15):  # until the ramp holds several vehicles short of the conflict point
         obs, *_ = env.step(np.zeros(1, np.float32))
-    from agents.traffic_view import Neighbours
-
-    seen = Neighbours(obs.reshape(1, -1, 6).astype(np.float64), env.config)
-    z_hat, v_hat = agent.predictions(seen)
+    rows = obs.reshape(1, -1, 6).astype(np.float64)
+    z2, v2, present = agent.observe(rows, Neighbours(rows, env.config), np.array([True]))
     veh, z_c = env.sim.vehicles, env.config.scenario.conflict_point
     ramp = np.flatnonzero(veh.alive & (veh.road == 1) & (veh.z < z_c))
     soonest = ramp[np.argsort(z_c - veh.z[ramp], kind="stable")][:3]
-    assert len(soonest) >= 2
-    dt = env.config.scenario.dt
-    for j, slot in enumerate(soonest):  # constant velocity from where each is now
-        np.testing.assert_allclose(z_hat[0, j, :2], veh.z[slot] + dt * np.arange(1, 3) * veh.v[slot], atol=1e-3)
-    assert (z_hat[0, len(soonest) :] <= -1e5).all() and np.all(v_hat[0, len(soonest) :] == 0.0)
+    assert 2 <= present.sum() == len(soonest)
+    np.testing.assert_allclose(z2[0, : len(soonest)], veh.z[soonest], atol=1e-3)
+    np.testing.assert_allclose(v2[0, : len(soonest)], veh.v[soonest], atol=1e-3)
+    assert (z2[0, len(soonest) :] <= -1e5).all()
     with pytest.raises(ValueError, match="more than the 6 vehicles"):
         load_traffic_agent("mpc-cv-traffic", env=env, partners=7)
+
+
+def test_each_partner_keeps_its_memory_as_its_rank_changes():
+    env = MergeRampTrafficEnv(q_main=600.0, q_ramp=1800.0)
+    agent = load_traffic_agent("impc-ais-traffic", env=env)
+    obs, _ = env.reset(seed=2)
+    idents, start, passed = {}, True, 0
+    for _ in range(60):
+        rows = obs.reshape(1, -1, 6).astype(np.float64)
+        picked, present, was = agent.tracker.update(Neighbours(rows, env.config), np.array([start]))
+        veh = env.sim.vehicles
+        alive = np.flatnonzero(veh.alive)
+        now = {}
+        for slot in range(2):  # who each partner is, by the env's vehicle numbers
+            if present[0, slot]:
+                z = rows[0, 0, 2] + rows[0, 1 + picked[0, slot], 2]
+                now[slot] = int(veh.ident[alive[np.argmin(np.abs(veh.z[alive] - z))]])
+                if was[0, slot] >= 0:  # tracked: the same vehicle as in the slot it was in
+                    assert idents[was[0, slot]] == now[slot]
+                else:
+                    assert now[slot] not in idents.values() or start
+        passed += sum(1 for slot, who in now.items() if slot == 0 and idents.get(1) == who)
+        idents, start = now, False
+        obs, _, term, trunc, _ = env.step(np.zeros(1, np.float32))
+        if term or trunc:
+            break
+    assert passed >= 1  # a second partner became the first, with its memory
+    state = np.arange(6.0).reshape(3, 2)
+    agent.predictor.state = state.copy()
+    agent.predictor.reorder(np.array([2, 0, 0]))
+    np.testing.assert_array_equal(agent.predictor.state, state[[2, 0, 0]])
 
 
 def test_the_guard_holds_against_every_partner_weighed():
