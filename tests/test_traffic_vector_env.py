@@ -56,8 +56,10 @@ def test_sub_envs_are_single_envs_bit_for_bit_across_resets():
 
 
 def test_full_roads_and_no_gap_between_vehicles_let_vehicles_in_as_the_single_env():
-    # every slot taken (the arrivals wait), and vehicles of no length, which may arrive together
+    # every slot taken (the arrivals wait), one slot left for two arrivals (the single env draws
+    # again for the one left out), and vehicles of no length, which may arrive together
     assert _compare(3, 150, seed=7, max_vehicles=4, **BUSY) >= 3
+    assert _compare(3, 150, seed=1, max_vehicles=3, **BUSY) >= 3
     assert _compare(3, 150, seed=8, follow={"vehicle_length": 0.0, "min_gap": 0.0}, **BUSY) >= 3
 
 

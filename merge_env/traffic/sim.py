@@ -72,9 +72,8 @@ class TrafficSim:
         """Start an episode: the ego and the first HDV as MergeRamp-v0 draws them with ``rng``."""
         self.rng = rng
         self.vehicles = Vehicles(self.config.max_vehicles)
-        start = start_episodes(self.scenario, self.vehicles.as_rows(), np.array([0]), [self._arrivals], [rng], options)[
-            :, 0
-        ]
+        one = self.vehicles.as_rows()
+        start = start_episodes(self.scenario, one, np.array([0]), [self._arrivals], [rng], options)[:, 0]
         self.vehicles.count = 2
         self.time, self.steps = 0.0, 0
         self.stats: dict[int, EpisodeStats] = {EGO: self.scenario.initial_stats(tuple(map(float, start)), SCALAR)}

@@ -223,12 +223,15 @@ class MergeRampTrafficVectorEnv(VectorEnv):
     def _arrive(self, due: np.ndarray) -> None:
         """Let in the vehicles due on each road (N, 2): their draws from each sub-env's generator,
         in :func:`~merge_env.traffic.sim.admit`'s order, then the compiled :func:`admit` (a
-        sub-env with every slot taken, or with no room between vehicles, by ``admit`` itself)."""
+        sub-env with fewer free slots than vehicles due, whose ``admit`` draws again for a vehicle
+        left out, or with no room between vehicles, where more than one may enter a road, by
+        ``admit`` itself)."""
         rows = np.flatnonzero(due.any(axis=1))
         if len(rows) == 0:
             return
         f = self.config.follow
-        by_hand = self._fleet["alive"][rows].all(axis=1) | (f.vehicle_length + f.min_gap <= 0.0)
+        free = (~self._fleet["alive"][rows]).sum(axis=1)
+        by_hand = (free < due[rows].sum(axis=1)) | (f.vehicle_length + f.min_gap <= 0.0)
         for i in rows[by_hand]:
             self._admit_by_hand(i)
         due[rows[by_hand]] = False
