@@ -11,6 +11,16 @@ from agents.shield import SafetyShield
 from merge_env.config import MergeRampConfig
 
 
+def last_plans(previous: np.ndarray, episode_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each episode's last plan (N, H), zeros where one starts, and which start: all of them when
+    the number of episodes changed (a new batch)."""
+    n = len(episode_start)
+    if len(previous) != n:
+        previous, episode_start = np.zeros((n, previous.shape[1])), np.ones(n, bool)
+    previous[episode_start] = 0.0
+    return previous, episode_start
+
+
 class IterativeMPCAgent(Agent):
     """At each step: with ``u^(0) = 0``, repeat ``j_max`` times: predict the HDV against
     ``u^(j-1)``, solve the MPC for ``u^(j)``; apply the first action of ``u^(j_max)``.
@@ -57,10 +67,7 @@ class IterativeMPCAgent(Agent):
 
     def act(self, observations: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
         n, h = len(observations), self.mpc.horizon
-        if len(self._previous) != n:
-            self._previous = np.zeros((n, h))
-            episode_start = np.ones(n, bool)
-        self._previous[episode_start] = 0.0
+        self._previous, episode_start = last_plans(self._previous, episode_start)
         self.predictor.reset(observations, episode_start)
         self.predictor.update(observations)
         solver = self.solver if n == 1 else self.batch_solver

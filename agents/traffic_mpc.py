@@ -20,6 +20,7 @@ import numpy as np
 from agents.base import Agent
 from agents.baselines import IDMAgent
 from agents.batched_solver import BatchedSolver
+from agents.impc import last_plans
 from agents.mpc_problem import MPCConfig
 from agents.predictors import Predictor
 from agents.right_of_way import RightOfWayGuard
@@ -69,11 +70,8 @@ class TrafficMPCAgent(Agent):
         self.last_info: dict = {}
 
     def act(self, observations: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
-        n, h = len(observations), self.mpc.horizon
-        if len(self._previous) != n:
-            self._previous = np.zeros((n, h))
-            episode_start = np.ones(n, bool)
-        self._previous[episode_start] = 0.0
+        n = len(observations)
+        self._previous, episode_start = last_plans(self._previous, episode_start)
         rows = observations.reshape(n, -1, len(FEATURES))
         seen = Neighbours(rows, self.traffic)
         z2, v2, present = self.observe(rows, seen, episode_start)

@@ -76,11 +76,9 @@ class MergeRampVectorEnv(VectorEnv):
         compiled: bool = True,
         **overrides: Any,
     ):
-        if isinstance(num_envs, (bool, np.bool_)) or not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if render_mode is not None:
             raise ValueError("MergeRampVectorEnv does not render; render a single MergeRampEnv instead")
-        self.num_envs = int(num_envs)
+        self.num_envs = checked_num_envs(num_envs)
         self.config = make_config(config, **overrides)
         self.scenario = Scenario(self.config)
         self.autoreset_mode = AutoresetMode(autoreset_mode)
@@ -111,12 +109,7 @@ class MergeRampVectorEnv(VectorEnv):
         scalars or (N,) arrays), applied to every reset sub-env.
         """
         options = dict(options or {})
-        mask = np.asarray(options.pop("reset_mask", np.ones(self.num_envs, bool)))
-        if mask.dtype != bool or mask.shape != (self.num_envs,):
-            raise ValueError(
-                f"options['reset_mask'] must be bools of shape ({self.num_envs},), "
-                f"got {mask.dtype} of shape {mask.shape}"
-            )
+        mask = reset_mask(options, self.num_envs)
         self._check_batched_options(options)
         seeds = self._seeds(seed)
         for i in np.flatnonzero(mask):
@@ -320,6 +313,22 @@ class MergeRampVectorEnv(VectorEnv):
             info[name] = full
             info["_" + name] = done
         return info
+
+
+def checked_num_envs(num_envs) -> int:
+    """A vector env's ``num_envs``: an integer >= 1 (a bool is refused)."""
+    if isinstance(num_envs, (bool, np.bool_)) or not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+        raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+    return int(num_envs)
+
+
+def reset_mask(options: dict, n: int) -> np.ndarray:
+    """The sub-envs a vector env's ``reset`` resets: ``options["reset_mask"]`` (n bools, taken
+    out of ``options``), or all."""
+    mask = np.asarray(options.pop("reset_mask", np.ones(n, bool)))
+    if mask.dtype != bool or mask.shape != (n,):
+        raise ValueError(f"options['reset_mask'] must be bools of shape ({n},), got {mask.dtype} of shape {mask.shape}")
+    return mask
 
 
 def sub_env_seeds(seed, n: int) -> list:

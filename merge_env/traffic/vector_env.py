@@ -30,7 +30,7 @@ from merge_env.traffic.sim import (
     traffic_figures,
 )
 from merge_env.traffic.vehicles import MAIN, RAMP, Vehicles, vehicle_arrays
-from merge_env.vector_env import batched_action, sub_env_seeds
+from merge_env.vector_env import batched_action, checked_num_envs, reset_mask, sub_env_seeds
 
 STATS = len(EpisodeStats._fields)
 FLEET = ("alive", "road", "cav", "z", "v", "u", "driver", "t_enter", "z_enter", "crossed", "ident")
@@ -76,11 +76,9 @@ class MergeRampTrafficVectorEnv(VectorEnv):
         max_episode_steps: int | None = None,
         **overrides: Any,
     ):
-        if isinstance(num_envs, (bool, np.bool_)) or not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if render_mode is not None:
             raise ValueError("MergeRampTrafficVectorEnv does not render; render a single MergeRampTrafficEnv instead")
-        self.num_envs = n = int(num_envs)
+        self.num_envs = n = checked_num_envs(num_envs)
         self.config = make_traffic_config(config, **overrides)
         self.scenario = Scenario(self.config.scenario)
         self.max_episode_steps = self.config.scenario.max_episode_steps
@@ -122,12 +120,7 @@ class MergeRampTrafficVectorEnv(VectorEnv):
         MergeRamp-v0's ``"state"`` and ``"driver"`` (of each ego and first HDV), applied to every
         reset sub-env."""
         options = dict(options or {})
-        mask = np.asarray(options.pop("reset_mask", np.ones(self.num_envs, bool)))
-        if mask.dtype != bool or mask.shape != (self.num_envs,):
-            raise ValueError(
-                f"options['reset_mask'] must be bools of shape ({self.num_envs},), "
-                f"got {mask.dtype} of shape {mask.shape}"
-            )
+        mask = reset_mask(options, self.num_envs)
         seeds = sub_env_seeds(seed, self.num_envs)
         for i in np.flatnonzero(mask):
             if seeds[i] is not None or not self._started:
