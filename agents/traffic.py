@@ -5,7 +5,9 @@ vehicle next to reach the conflict point, as the traffic env defines it) and its
 vehicle ahead on the main road, or past the conflict point, other than the partner). The pair
 agent acts on the ego and its partner as if they were MergeRamp-v0's pair, and the action is
 capped by IDM car-following behind the leader, so that the pair agent's merging and the lane's
-car-following both hold: the tighter of the two applies.
+car-following both hold: the tighter of the two applies. Each new partner is a new pair to the
+pair agent (its memory, such as the AIS model's state or the shield's posterior, starts afresh):
+:class:`~agents.traffic_view.PartnerTracker` tells a new partner from the last step's.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from agents.base import Agent, episode_starts
 from agents.baselines import IDMAgent
 from agents.env_view import traffic_config_of
 from agents.registry import agent_spec, load_agent
-from agents.traffic_view import Neighbours, U, V, Z
+from agents.traffic_view import Neighbours, PartnerTracker, U, V, Z
 from merge_env.traffic import TrafficConfig
 from merge_env.traffic.sim import FEATURES
 
@@ -37,6 +39,7 @@ class TrafficAgent:
         self.pair, self.traffic = pair, traffic
         self.follow = IDMAgent(traffic.scenario)
         self.rows = 1 + traffic.k_nearest
+        self.tracker = PartnerTracker(1, traffic.scenario.dt)
 
     def predict(self, observation, state: Any = None, episode_start=None, deterministic: bool = True):
         """The ego's acceleration (1,) or (N, 1), m/s^2, for traffic observations (see
@@ -46,6 +49,8 @@ class TrafficAgent:
         rows = obs.reshape(-1, self.rows, len(FEATURES))
         pair_obs, leader_gap, leader_v = self.read(rows)
         starts = episode_starts(episode_start, len(rows))
+        _, present, was = self.tracker.update(Neighbours(rows, self.traffic), starts)
+        starts = starts | (present[:, 0] & (was[:, 0] < 0))  # a partner new to the ego: a new pair
         u_pair, state = self.pair.predict(pair_obs.astype(np.float32), state, starts, deterministic)
         led = np.isfinite(leader_gap)  # without a leader nothing caps the pair agent
         u_follow = np.where(led, self.follow.accel(rows[:, 0, V], leader_gap, np.where(led, leader_v, 0.0)), np.inf)
