@@ -10,7 +10,7 @@ the statistics ``(9, N)`` in the fields' order of :class:`~merge_env.metrics.Epi
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
 
 from merge_env import backend, compiled, cubic, driver, dynamics, metrics, responsibility, scenario
 from merge_env.compiled import DriverParams, driver_params, numba_backend
@@ -54,6 +54,12 @@ def step(state, stats, u, u2, drivers, q, out_state, out_stats, distance, reques
     :func:`packed`."""
     for i in range(u.shape[0]):
         _step_episode(i, state, stats, u, u2, drivers, q, out_state, out_stats, distance, requested)
+
+
+def threads() -> int:
+    """numba's threads in this process (one in the benchmark's workers, which step in parallel
+    processes instead)."""
+    return get_num_threads()
 
 
 @njit(parallel=True, **_JIT)

@@ -26,8 +26,8 @@ from merge_env.reward import total_reward
 from merge_env.scenario import Scenario, StepOutcome
 
 PARALLEL_FROM = 64
-"""Episodes from which the compiled step spreads them over numba's threads (fewer are stepped on
-one: starting the threads would cost more than it saves)."""
+"""Episodes from which the compiled step spreads them over numba's threads, where it has more
+than one (fewer are stepped on one: starting the threads would cost more than it saves)."""
 
 
 class MergeRampVectorEnv(VectorEnv):
@@ -270,7 +270,7 @@ class MergeRampVectorEnv(VectorEnv):
         n = self.num_envs
         state, stats, distance, requested = np.empty((6, n)), np.empty((9, n)), np.empty(n), np.empty(n)
         drivers = kernel.NO_DRIVERS if drivers is None else drivers
-        step = kernel.step_parallel if n >= PARALLEL_FROM else kernel.step
+        step = kernel.step_parallel if n >= PARALLEL_FROM and kernel.threads() > 1 else kernel.step
         step(self._state, np.stack(self._stats), u, u2, drivers, packed, state, stats, distance, requested)
         return self.scenario.outcome(tuple(state), EpisodeStats(*stats), distance, u, requested)
 
