@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from agents import load_agent
+from agents.registry import agent_spec, available_agents
 from agents.traffic import TrafficAgent, load_traffic_agent
 from agents.traffic_view import Neighbours
 from evaluate.traffic_benchmark import traffic_benchmark
@@ -32,19 +33,10 @@ def traffic_episode(env, agent, seed: int) -> tuple[list, dict]:
             return states, info
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        "idm",
-        "idm-yielding",
-        "mpc-cv",
-        "impc-ais-safe",
-        "impc-ais-robust",
-        "ppo-traffic",
-        "mpc-cv-traffic",
-        "impc-ais-traffic",
-    ],
-)
+TRAFFIC_OWN = [name for name in available_agents(include_traffic=True) if agent_spec(name).traffic]
+
+
+@pytest.mark.parametrize("name", ["idm", "idm-yielding", "mpc-cv", "impc-ais-safe", "impc-ais-robust", *TRAFFIC_OWN])
 def test_every_kind_of_agent_runs_a_seeded_traffic_episode(name):
     env = MergeRampTrafficEnv()
     states, info = traffic_episode(env, load_traffic_agent(name, env=env), seed=3)
