@@ -36,8 +36,9 @@ def _compare(n: int, steps: int, seed: int, **config) -> int:
         obs, reward, terminated, truncated, info = venv.step(actions)
         for i, env in enumerate(envs):
             if ending[i]:  # NEXT_STEP: this step reset the sub-env
-                single_obs, _ = env.reset()
+                single_obs, single_info = env.reset()
                 assert _same(obs[i], single_obs) and reward[i] == 0.0 and not (terminated[i] or truncated[i])
+                assert _same(info["state"][i], single_info["state"]) and info["vehicles"][i] == 2
                 ending[i] = False
                 continue
             single_obs, r, te, tr, single_info = env.step(actions[i : i + 1])

@@ -166,22 +166,22 @@ class MergeRampTrafficVectorEnv(VectorEnv):
         terminated = (collision | rear_end | (ego[:, 0] >= c.z_end)) & live
         truncated = ~terminated & live & (self._steps >= self.max_episode_steps)
         done = terminated | truncated
-        info = {
-            "state": state,
-            "reward_terms": terms,
-            "action_clipped": (u_box != u) & live,
-            "vehicles": self._fleet["alive"].sum(axis=1),
-        }
+        info = {"reward_terms": terms, "action_clipped": (u_box != u) & live}
         if done.any():
             info.update(self._metrics_info(done, collision | rear_end))
+        started = np.zeros(self.num_envs, bool)
         if self.autoreset_mode is AutoresetMode.NEXT_STEP:
-            self._start(np.flatnonzero(resetting), None)
+            started = resetting
             self._needs_reset = done
         elif self.autoreset_mode is AutoresetMode.SAME_STEP and done.any():
             info["final_obs"], info["_final_obs"] = self._observation(), done
-            self._start(np.flatnonzero(done), None)
+            started = done
         elif self.autoreset_mode is AutoresetMode.DISABLED:
             self._needs_reset = done
+        self._start(np.flatnonzero(started), None)
+        # a sub-env that started this step reports its start, as the single env's reset does
+        info["state"] = np.where(started[:, None], self._pair_states(), state)
+        info["vehicles"] = self._fleet["alive"].sum(axis=1)
         return self._observation(), total_reward(terms), terminated, truncated, info
 
     def _compiled(self):
