@@ -67,6 +67,7 @@ class TrafficMPCAgent(Agent):
         self.follow = IDMAgent(traffic.scenario)
         self.tracker = PartnerTracker(mpc.partners, mpc.dt)
         self._previous = np.zeros((0, mpc.horizon))  # each episode's last plan (zeros: none yet)
+        self._pairs = np.zeros((0, 6))  # this step's (ego, partner) pairs, N * P rows of y_t
         self.last_info: dict = {}
 
     def act(self, observations: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
