@@ -140,6 +140,17 @@ class DriverPosterior:
         self._misses[idx] = 0
         self.mismatch[idx] = False
 
+    def reorder(self, rows: np.ndarray) -> None:
+        """Give episode ``k`` the posterior of episode ``rows[k]`` (its particles, history and
+        generator; the traffic MPC's partners change rank from step to step). An episode taken
+        twice shares its generator until one of the two is reset."""
+        rows = np.asarray(rows, int)
+        self.x, self._history = self.x[rows], self._history[:, rows]
+        self._sums, self._summed = self._sums[rows], self._summed[rows]
+        for name in ("_count", "_beta", "_interior_seen", "_misses", "mismatch"):
+            setattr(self, name, getattr(self, name)[rows])
+        self._rngs = [self._rngs[i] for i in rows]
+
     def drivers(self, idx=slice(None)) -> tuple[np.ndarray, ...]:
         """``(w1, w2, w3, v_ref)`` of every particle, each (n, K) (or of the episodes ``idx``)."""
         return self.drivers_of(self.x[idx])

@@ -119,6 +119,13 @@ class BayesPredictor:
         self.posterior.reset(mask, keys)
         self._fresh = np.asarray(mask, bool).copy()
 
+    def reorder(self, rows: np.ndarray) -> None:
+        """Give episode ``k`` the posterior and last observation of episode ``rows[k]`` (the
+        traffic MPC's partners change rank: :class:`~agents.traffic_view.PartnerTracker`)."""
+        if self.posterior is not None and self.posterior.n == len(rows):
+            self.posterior.reorder(rows)
+            self._last, self._fresh = self._last[rows], self._fresh[rows]
+
     def update(self, observations: np.ndarray, active: np.ndarray | None = None) -> None:
         """Condition on the HDV's last action in each episode, or only in those ``active`` (n,)."""
         obs = np.asarray(observations, float)

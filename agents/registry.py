@@ -311,6 +311,7 @@ register_agent(
 for _name, _predictor, _j_max, _model, _what in (
     ("mpc-cv-traffic", "cv", 1, None, "MPC against its next 2 ramp vehicles at constant velocity"),
     ("impc-ais-traffic", "ais", 3, "safe", "iterative MPC against its next 2 ramp vehicles, the AIS model on each"),
+    ("mpc-bayes-traffic", "bayes", 3, None, "iterative MPC against its next 2 ramp vehicles, the posterior on each"),
 ):
     for _suffix, _guarded in (("", False), ("-guarded", True)):
         register_agent(

@@ -635,6 +635,7 @@ TRAFFIC_BENCHMARK_AGENTS = (
     "mpc-cv-traffic-guarded",
     "impc-ais-safe",
     "impc-ais-traffic",
+    "mpc-bayes-traffic",
     "impc-ais-robust",
     "ppo-traffic",
 )

@@ -20,6 +20,8 @@ def test_registry_names_and_errors():
         "mpc-cv-traffic-guarded",
         "impc-ais-traffic",
         "impc-ais-traffic-guarded",
+        "mpc-bayes-traffic",
+        "mpc-bayes-traffic-guarded",
     }
     with pytest.raises(ValueError, match="unknown agent"):
         load_agent("teleport")

@@ -104,3 +104,25 @@ def test_a_nan_log_likelihood_stays_nan_as_in_the_reference():
         params, reference.x[0], h, len(h[0]), 1.0, reference.prior.w3, SHIELD_LIKE.action_noise
     )
     assert np.isnan(sums).all()
+
+
+def test_a_reordered_posterior_goes_on_as_its_episodes_would_have():
+    # the traffic MPC moves each partner's posterior with it as partners change rank
+    n, seed = 4, 9
+    env = MergeRampVectorEnv(n)
+    obs, _ = env.reset(seed=seed)
+    posts = [DriverPosterior(SCENARIO.hdv, CONFIG.driver_distribution, n, SHIELD_LIKE) for _ in range(2)]
+    for p in posts:
+        p.reset(np.ones(n, bool), [(seed, i) for i in range(n)])
+    rng, order = np.random.default_rng(seed), np.array([2, 0, 3, 1])
+    for step in range(12):
+        new, *_ = env.step(rng.uniform(-1.0, 1.0, n))
+        if step == 6:
+            posts[1].reorder(order)
+        rows = order if step >= 6 else np.arange(n)
+        posts[0].observe(obs[:, 3], obs[:, 4], obs[:, 0], obs[:, 1], new[:, 5], np.ones(n, bool))
+        o, u = obs[rows], new[rows, 5]
+        posts[1].observe(o[:, 3], o[:, 4], o[:, 0], o[:, 1], u, np.ones(n, bool))
+        obs = new
+    np.testing.assert_array_equal(posts[1].x, posts[0].x[order])
+    np.testing.assert_array_equal(posts[1].mismatch, posts[0].mismatch[order])
