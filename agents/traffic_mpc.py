@@ -4,9 +4,9 @@ In MergeRampTraffic-v0 the ego meets a stream of ramp vehicles: the pair agents
 (:class:`~agents.traffic.TrafficAgent`) plan against the next one only, so a plan that lets it go
 first can run into the one behind it. :class:`TrafficMPCAgent` reads the ego's next ``partners``
 ramp vehicles off the traffic observation (soonest at the conflict point first, as the env ranks
-partners), predicts each with a pair predictor of :mod:`agents.predictors` (constant velocity, or
-the AIS model with a memory for each partner, which follows it as its rank changes:
-:class:`~agents.traffic_view.PartnerTracker`), and runs Algorithm 1's iterations on the MPC whose
+partners), predicts each with a pair predictor of :mod:`agents.predictors` (constant velocity,
+the AIS model or the posterior, the last two with a memory for each partner, which follows it as
+its rank changes: :class:`~agents.traffic_view.PartnerTracker`), and runs Algorithm 1's iterations on the MPC whose
 conflict term is summed over them (:mod:`agents.mpc_problem`, ``MPCConfig.partners``); the lane's
 leader caps the action by IDM car-following, as for the pair agents. With a right-of-way guard
 (:mod:`agents.right_of_way`) the action then passes it against each of those partners in turn:

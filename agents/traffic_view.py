@@ -52,6 +52,12 @@ class Neighbours:
         return gaps[n, lead], self.v[n, lead]
 
 
+TRACK_TOLERANCE = 1.0
+"""m: how far from its constant-velocity position a partner may be a step later and still be
+recognised (a step of 0.2 s at the HDV's strongest acceleration moves it 0.1 m off it; vehicles
+of one road are a length, 5 m, apart)."""
+
+
 class PartnerTracker:
     """Who each of the ego's next ``count`` conflict partners is, from one observation to the next.
 
@@ -60,7 +66,8 @@ class PartnerTracker:
     of each partner (the AIS model's state) needs to know which partner of the last step each one
     is. Vehicles of one road keep their order and stay a vehicle length apart, while a step moves
     a vehicle less than ``TRACK_TOLERANCE`` from where its speed would take it; so the partner
-    found within that distance of a last-step partner's constant-velocity position is that one.
+    found within that distance of a last-step partner's constant-velocity position is that one
+    (one put back behind its leader after running into it may be taken for a new partner).
 
     Args:
         count: partners tracked (the MPC's ``partners``).
@@ -92,9 +99,3 @@ class PartnerTracker:
         was = np.where(close.any(axis=2), np.argmax(close, axis=2), -1)
         self._z, self._v, self._present = z, v, present
         return picked, present, was
-
-
-TRACK_TOLERANCE = 1.0
-"""m: how far from its constant-velocity position a partner may be a step later and still be
-recognised (a step of 0.2 s at the HDV's strongest acceleration moves it 0.1 m off it; vehicles
-of one road are a length, 5 m, apart)."""
