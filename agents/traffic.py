@@ -47,9 +47,10 @@ class TrafficAgent:
         obs = np.asarray(observation, np.float64)
         single = obs.ndim == 1
         rows = obs.reshape(-1, self.rows, len(FEATURES))
-        pair_obs, leader_gap, leader_v = self.read(rows)
+        seen = Neighbours(rows, self.traffic)
+        pair_obs, leader_gap, leader_v = self.read(rows, seen)
         starts = episode_starts(episode_start, len(rows))
-        _, present, was = self.tracker.update(Neighbours(rows, self.traffic), starts)
+        _, present, was = self.tracker.update(seen, starts)
         starts = starts | (present[:, 0] & (was[:, 0] < 0))  # a partner new to the ego: a new pair
         u_pair, state = self.pair.predict(pair_obs.astype(np.float32), state, starts, deterministic)
         led = np.isfinite(leader_gap)  # without a leader nothing caps the pair agent
@@ -59,10 +60,11 @@ class TrafficAgent:
         actions = np.clip(u, lo, hi).astype(np.float32).reshape(-1, 1)
         return (actions[0] if single else actions), state
 
-    def read(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """From traffic observations (N, 1 + k, 6): the pair observations (N, 6) of the ego and its
-        conflict partner, and the gap to its leader (m, ``inf`` without one) and its speed."""
-        seen = Neighbours(rows, self.traffic)
+    def read(self, rows: np.ndarray, seen: Neighbours | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """From traffic observations (N, 1 + k, 6) (and their :class:`Neighbours`, if read
+        already): the pair observations (N, 6) of the ego and its conflict partner, and the gap
+        to its leader (m, ``inf`` without one) and its speed."""
+        seen = Neighbours(rows, self.traffic) if seen is None else seen
         partner = seen.partners(1)[:, 0]
         n = np.arange(len(rows))
         has_partner = np.isfinite(seen.rank[n, partner])

@@ -75,10 +75,9 @@ class TrafficMPCAgent(Agent):
         self._previous, episode_start = last_plans(self._previous, episode_start)
         rows = observations.reshape(n, -1, len(FEATURES))
         seen = Neighbours(rows, self.traffic)
-        z2, v2, present = self.observe(rows, seen, episode_start)
+        first, z2, v2, present = self.observe(rows, seen, episode_start)
         plans = self.plan(rows, z2, v2, present)
-        first = seen.partners(1)[:, 0]
-        gap, v_lead = seen.leader(first, np.isfinite(seen.rank[np.arange(n), first]))
+        gap, v_lead = seen.leader(first, present[:, 0])
         led = np.isfinite(gap)
         u_follow = np.where(led, self.follow.accel(rows[:, 0, V], gap, np.where(led, v_lead, 0.0)), np.inf)
         u = np.minimum(plans[:, 0], u_follow)
@@ -86,8 +85,8 @@ class TrafficMPCAgent(Agent):
 
     def observe(self, rows: np.ndarray, seen: Neighbours, episode_start: np.ndarray):
         """Track the partners and give the predictor this step's pairs, each partner keeping its
-        memory; the partners' positions (m) and speeds (m/s), (N, P) each (a missing one at
-        :data:`ABSENT_Z`, standing), and which are there."""
+        memory; the first partner's neighbour index (N,), the partners' positions (m) and speeds
+        (m/s), (N, P) each (a missing one at :data:`ABSENT_Z`, standing), and which are there."""
         n, p = len(rows), self.mpc.partners
         picked, present, was = self.tracker.update(seen, episode_start)
         idx = np.arange(n)[:, None]
@@ -98,7 +97,7 @@ class TrafficMPCAgent(Agent):
         self.predictor.reorder((idx * p + np.maximum(was, 0)).ravel())
         self.predictor.reset(self._pairs, (was < 0).ravel())  # a partner new to the ego starts afresh
         self.predictor.update(self._pairs)
-        return z2, v2, present
+        return picked[:, 0], z2, v2, present
 
     def plan(self, rows: np.ndarray, z2: np.ndarray, v2: np.ndarray, present: np.ndarray) -> np.ndarray:
         """Algorithm 1's plans (N, H) against the partners :meth:`observe` gave the predictor."""

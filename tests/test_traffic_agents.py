@@ -68,7 +68,7 @@ def test_the_traffic_mpc_weighs_the_next_partners_as_predicted():
     for _ in range(15):  # until the ramp holds several vehicles short of the conflict point
         obs, *_ = env.step(np.zeros(1, np.float32))
     rows = obs.reshape(1, -1, 6).astype(np.float64)
-    z2, v2, present = agent.observe(rows, Neighbours(rows, env.config), np.array([True]))
+    _, z2, v2, present = agent.observe(rows, Neighbours(rows, env.config), np.array([True]))
     veh, z_c = env.sim.vehicles, env.config.scenario.conflict_point
     ramp = np.flatnonzero(veh.alive & (veh.road == 1) & (veh.z < z_c))
     soonest = ramp[np.argsort(z_c - veh.z[ramp], kind="stable")][:3]
