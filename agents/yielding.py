@@ -7,8 +7,11 @@ when the ramp driver waits for the CAV, and SUMO's drivers, which yield to the m
 for it for ever. This agent makes the order plain to the other driver:
 
 - it goes first (full throttle) past a ramp vehicle that brakes or crawls only when, at full
-  throttle, it would commit at ``pass_speed`` or more at least ``race_margin`` s before that
-  vehicle, holding its speed, could no longer stop before the zone (:meth:`wins_race`);
+  throttle, it would commit at ``pass_speed`` or more, and, unless it is level with that vehicle
+  (ahead, or less than a vehicle length behind), at least ``race_margin`` s before the vehicle,
+  holding its speed, could no longer stop before the zone (:meth:`wins_race`). Level with a
+  braking driver it presses on even while the rule gives that driver the way, at the edge of
+  what the right-of-way guard lets it stop from, so as to go as soon as the driver can stop;
 - otherwise, while the ramp vehicle short of the conflict point has the right of way (it can no
   longer stop before the zone under the responsibility rule,
   :func:`~merge_env.responsibility.ramp_committed`) or yields (it brakes, or moves at under
@@ -105,8 +108,9 @@ class YieldingIDMAgent(IDMAgent):
         short_of_point = z2 < 0.5 * (rule.zone_lo + rule.zone_hi)
         yields = (a2 < BRAKING) | (v2 < CREEP)
         has_way = ramp_committed(z2, v2, rule)
-        race = short_of_point & yields & ~has_way  # only these may go first by racing: look at them alone
-        race[race] = self.wins_race(z1[race], v1[race], z2[race], v2[race], a2[race])
+        level = z2 < z1 + self.params.vehicle_length  # the CAV leads, or is beside the HDV
+        race = short_of_point & yields & (~has_way | level)  # only these may go first: look at them alone
+        race[race] = self.wins_race(z1[race], v1[race], z2[race], v2[race], a2[race], level[race])
         passes = short_of_point & yields & (self._going | race)
         wait = short_of_point & ~passes & ~cav_committed(z1, v1, rule) & (has_way | yields)
         leader = wait | (ahead & ~passes)
@@ -115,10 +119,14 @@ class YieldingIDMAgent(IDMAgent):
         u = np.where(passes, self.config.cav_accel[1], self.accel(v1, gap, v2, jam))
         return np.where(wait & (v1 < CREEP) & (u < CREEP_ACCEL), self.config.cav_accel[0], u)
 
-    def wins_race(self, z1, v1, z2, v2, a2) -> np.ndarray:
-        """Whether the CAV, at full throttle, commits at ``pass_speed`` or more ``race_margin`` s
-        before the HDV, accelerating as it does now or holding its speed if it brakes, would have
-        the right of way: the CAV may then go first, legally and fast."""
+    def wins_race(self, z1, v1, z2, v2, a2, level) -> np.ndarray:
+        """Whether the CAV, at full throttle, commits at ``pass_speed`` or more and, unless it is
+        ``level`` with the yielding HDV (ahead, or less than a vehicle length behind),
+        ``race_margin`` s before that HDV, accelerating as it does now or holding its speed if it
+        brakes, could no longer stop: the CAV may then go first, legally and fast. A level CAV
+        needs no margin: the driver brakes beside it, and a CAV that brakes too leaves both
+        standing at the zone (the right-of-way guard still holds it back while the rule gives the
+        driver the way)."""
         c, rule = self.config, self._rule
         margin = round(self.yielding.race_margin / c.dt)
         cav_at = np.full(len(z1), np.inf)
@@ -130,4 +138,4 @@ class YieldingIDMAgent(IDMAgent):
             commits = np.isinf(cav_at) & cav_committed(z1, v1, rule)
             cav_at, fast = np.where(commits, k, cav_at), np.where(commits, v1 >= self.yielding.pass_speed, fast)
             hdv_at = np.where(np.isinf(hdv_at) & ramp_committed(z2, v2, rule), k, hdv_at)
-        return fast & (cav_at + margin < hdv_at)
+        return fast & (level | (cav_at + margin < hdv_at))

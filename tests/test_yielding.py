@@ -10,6 +10,7 @@ import pytest
 from agents import load_agent
 from agents.yielding import YieldConfig, YieldingIDMAgent
 from merge_env.config import default_config
+from merge_env.responsibility import ramp_committed
 from train.rollouts import run_episode
 
 CONFIG = default_config()
@@ -36,6 +37,17 @@ def test_a_yielding_hdv_ahead_is_given_a_wide_berth():
     yielding = YieldingIDMAgent(CONFIG).act(obs, START)[0]
     plain = YieldingIDMAgent(CONFIG, yielding=YieldConfig(yield_gap=0.0)).act(obs, START)[0]
     assert yielding < plain - 1.0
+
+
+def test_a_cav_level_with_a_braking_driver_presses_on():
+    # a driver braking beside the CAV whom the rule still gives the way (it could not stop before
+    # the zone): level with it the fallback goes on at full throttle, the guard holding it to
+    # what it can stop from; from 6 m behind it yields as before
+    obs = np.array([[35.0, 10.0, 0.0, 36.5, 10.6, -2.1]])
+    rule = CONFIG.right_of_way_args
+    assert ramp_committed(obs[:, 3], obs[:, 4], rule)[0]
+    assert YieldingIDMAgent(CONFIG).act(obs, START)[0] == CONFIG.cav_accel[1]
+    assert YieldingIDMAgent(CONFIG).act(obs - [6.0, 0, 0, 0, 0, 0], START)[0] < 0.0
 
 
 def test_a_waiting_cav_stands_instead_of_creeping():
