@@ -290,7 +290,8 @@ class BatchedSolver:
         Args:
             z0, v0: (n,) CAV position (m) and speed (m/s).
             z2_hat, v2_hat: (n, H) predicted HDV positions and speeds at steps 1..H, or (n, P, H)
-                those of the ``P`` HDVs each problem weighs.
+                those of the ``P`` HDVs each problem weighs (the last row the leader's,
+                :func:`~agents.mpc_problem.leader_row`, with ``MPCConfig.leader``).
             guesses: (n, G, H) initial plans, m/s^2.
         """
         z0, v0 = np.asarray(z0, float), np.asarray(v0, float)

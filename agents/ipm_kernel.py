@@ -36,6 +36,8 @@ from agents.mpc_problem import (
     conflict_offset,
     control_cost,
     control_derivatives,
+    leader_cost,
+    leader_derivatives,
 )
 from merge_env import compiled
 from merge_env.dynamics import integrate
@@ -45,7 +47,8 @@ compiled.drop_stale_cache(__file__, compiled.sources_of(agents.mpc_problem, merg
 _TINY = float(np.finfo(float).tiny)
 
 Problem = namedtuple(
-    "Problem", ["dt", "z_c", "rho", "u_min", "u_max", "v_min", "v_max", "omega1", "omega2", "omega3", "eps"]
+    "Problem",
+    ["dt", "z_c", "rho", "u_min", "u_max", "v_min", "v_max", "omega1", "omega2", "omega3", "eps", "leader", "omega4"],
 )
 """The MPC's scalars as the kernel reads them (a namedtuple compiles to a struct): the fields of
 :class:`~agents.mpc_problem.MPCConfig` that the cost, the dynamics and the bounds use."""
@@ -78,6 +81,8 @@ _control = njit(**_INLINE)(control_cost)
 _conflict = njit(**_INLINE)(conflict_cost)
 _control_derivatives = njit(**_INLINE)(control_derivatives)
 _conflict_derivatives = njit(**_INLINE)(conflict_derivatives)
+_leader = njit(**_INLINE)(leader_cost)
+_leader_derivatives = njit(**_INLINE)(leader_derivatives)
 _offset = njit(**_INLINE)(conflict_offset)
 _integrate = njit(**_INLINE)(integrate)
 
@@ -96,10 +101,14 @@ _WORK = (
 
 @njit(**_INLINE)
 def _cost(u, v, own, other, k, c):
-    """:func:`~agents.mpc_problem.stage_cost` at step ``k`` against the HDVs' offsets ``other`` (P, H)."""
+    """:func:`~agents.mpc_problem.stage_cost` at step ``k`` against the rows' offsets ``other``
+    (P, H): the HDVs', then the leader's if ``c.leader``."""
     cost = _control(u, v, c)
-    for j in range(other.shape[0]):
+    hdvs = other.shape[0] - int(c.leader)
+    for j in range(hdvs):
         cost = cost + _conflict(own, other[j, k], c, math.log)
+    if c.leader:
+        cost = cost + _leader(own, other[hdvs, k], c)
     return cost
 
 
@@ -108,8 +117,12 @@ def _cost_derivatives(u, v, own, other, k, c):
     """:func:`~agents.mpc_problem.stage_cost_derivatives` at step ``k`` (``other`` (P, H))."""
     d_u, d_v = _control_derivatives(u, v, c)
     d_own, dd_own = 0.0, 0.0
-    for j in range(other.shape[0]):
+    hdvs = other.shape[0] - int(c.leader)
+    for j in range(hdvs):
         d, dd = _conflict_derivatives(own, other[j, k], c)
+        d_own, dd_own = d_own + d, dd_own + dd
+    if c.leader:
+        d, dd = _leader_derivatives(own, other[hdvs, k], c)
         d_own, dd_own = d_own + d, dd_own + dd
     return d_u, d_v, d_own, dd_own
 

@@ -8,7 +8,12 @@ of the HDV at steps ``1..H``::
     subject to the double integrator, u_k in [u_min, u_max], v_{k+1} in [v_min, v_max].
 
 Against several HDVs (``MPCConfig.partners``, for traffic) the conflict term is summed over
-them, each with its own prediction; with one it is the paper's problem, to the last bit.
+them, each with its own prediction; with one it is the paper's problem, to the last bit. In
+traffic the CAV also has a leader on its road (``MPCConfig.leader``): a term
+``w4 max(0, z_{k+1} + rho v_{k+1} - (zL_hat_{k+1} - gap))^2`` keeps the CAV's position ``rho`` s
+ahead at its speed (the conflict term's look-ahead) a ``gap`` behind the leader's predicted
+position. The leader enters every solver as one more row of the prediction, after the HDVs'
+(:func:`leader_row`), whose conflict offset is then the bound of that term.
 
 The objective is written once, over an array namespace whose ``log`` is numpy's or CasADi's, so
 that the same expression is evaluated by numpy and differentiated by CasADi.
@@ -51,6 +56,11 @@ class MPCConfig:
         partners: how many HDVs the conflict term weighs, each with its own prediction (the
             paper's MPC: 1; the CasADi solvers are built for this many, the batched solver
             takes any).
+        leader: whether the last row of every prediction is a leader on the CAV's road
+            (:func:`leader_row`) instead of an HDV; the paper's MPC has none.
+        omega4: weight of the leader term, 1/m^2.
+        leader_gap: least distance from the CAV's position ``rho`` s ahead at its speed to the
+            leader's predicted position, m: a vehicle length and a jam distance.
     """
 
     dt: float
@@ -66,6 +76,9 @@ class MPCConfig:
     omega3: float = 1e3
     rho: float = 1.0
     partners: int = 1
+    leader: bool = False
+    omega4: float = 1e3
+    leader_gap: float = 7.0
 
     def __post_init__(self) -> None:
         h = self.horizon
@@ -74,7 +87,9 @@ class MPCConfig:
         p = self.partners
         if isinstance(p, bool) or not (isinstance(p, int) and 1 <= p <= MAX_PARTNERS):
             raise ValueError(f"MPCConfig.partners must be an integer in [1, {MAX_PARTNERS}], got {p!r}")
-        for name in ("dt", "omega3", "eps"):
+        if not isinstance(self.leader, bool):
+            raise ValueError(f"MPCConfig.leader must be True or False, got {self.leader!r}")
+        for name in ("dt", "omega3", "eps", "omega4", "leader_gap"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"MPCConfig.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("omega1", "omega2"):
@@ -87,6 +102,10 @@ class MPCConfig:
                 f"MPCConfig bounds are inconsistent: u in [{self.u_min}, {self.u_max}], "
                 f"v in [{self.v_min}, {self.v_max}]"
             )
+
+    def rows(self) -> int:
+        """Rows of a prediction: the HDVs', then the leader's if there is one."""
+        return self.partners + int(self.leader)
 
     @classmethod
     def from_env(cls, env_config: MergeRampConfig | None = None, **overrides) -> MPCConfig:
@@ -136,7 +155,8 @@ class BatchSolution(NamedTuple):
 
 class MPCInstance(NamedTuple):
     """The data of one MPC solve: CAV state (m, m/s) and HDV prediction (H,) at steps 1..H (or
-    the predictions (P, H) of the ``P`` HDVs the MPC weighs)."""
+    the predictions (P, H) of the ``P`` HDVs the MPC weighs, then the leader's row with
+    ``MPCConfig.leader``)."""
 
     z0: float
     v0: float
@@ -176,13 +196,38 @@ def conflict_cost(own, other, cfg: MPCConfig, log=np.log):
     return -cfg.omega3 * log(own * own + other * other + cfg.eps)
 
 
+def leader_row(z_lead, cfg: MPCConfig):
+    """The prediction row ``(z, v)`` of a leader predicted at positions ``z_lead`` (m): the point
+    ``leader_gap`` behind it, standing, whose conflict offset is the most the CAV's may be."""
+    z_lead = np.asarray(z_lead, float)
+    return z_lead - cfg.leader_gap, np.zeros_like(z_lead)
+
+
+def leader_cost(own, bound, cfg: MPCConfig):
+    """``omega4 max(0, own - bound)^2``: the part of ``l_k`` for a leader whose row's conflict
+    offset is ``bound`` (written with a comparison, not ``max``, so that CasADi takes it too)."""
+    excess = own - bound
+    excess = excess * (excess > 0.0)
+    return cfg.omega4 * excess * excess
+
+
+def leader_derivatives(own, bound, cfg: MPCConfig):
+    """First and second derivatives of :func:`leader_cost` in ``own``."""
+    excess = own - bound
+    on = excess > 0.0
+    return 2.0 * cfg.omega4 * excess * on, 2.0 * cfg.omega4 * on
+
+
 def stage_cost(u, v, own, others, cfg: MPCConfig, log=np.log):
     """``l_k`` from the CAV's action ``u_k``, its speed ``v_{k+1}`` and conflict offset ``own`` at
-    ``k+1``, and the HDVs' offsets ``others`` along the first axis (one entry per HDV weighed;
-    the paper's MPC has one)."""
+    ``k+1``, and the prediction rows' offsets ``others`` along the first axis (one entry per HDV
+    weighed, the paper's MPC has one; the last is the leader's with ``cfg.leader``)."""
     cost = control_cost(u, v, cfg)
-    for other in others:
+    hdvs = len(others) - int(cfg.leader)
+    for other in others[:hdvs]:
         cost = cost + conflict_cost(own, other, cfg, log)
+    if cfg.leader:
+        cost = cost + leader_cost(own, others[hdvs], cfg)
     return cost
 
 
@@ -207,8 +252,12 @@ def stage_cost_derivatives(u, v, own, others, cfg: MPCConfig):
     """
     d_u, d_v = control_derivatives(u, v, cfg)
     d_own, dd_own = 0.0, 0.0
-    for other in others:
+    hdvs = len(others) - int(cfg.leader)
+    for other in others[:hdvs]:
         d, dd = conflict_derivatives(own, other, cfg)
+        d_own, dd_own = d_own + d, dd_own + dd
+    if cfg.leader:
+        d, dd = leader_derivatives(own, others[hdvs], cfg)
         d_own, dd_own = d_own + d, dd_own + dd
     return d_u, d_v, d_own, dd_own
 

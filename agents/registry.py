@@ -240,6 +240,7 @@ def _mpc_traffic(predictor: str, default_j_max: int, default_model: str | None, 
         ais = load_ais(model) if predictor == "ais" else None
         if ais is not None:  # the MPC plans over the steps the model predicts
             mpc.setdefault("horizon", ais.config.horizon)
+        mpc.setdefault("leader", True)  # the lane's leader in the MPC (``leader=False``: the cap alone)
         mpc_cfg = MPCConfig.from_env(traffic.scenario, rho=rho, partners=partners, **mpc)
         hdv = make_predictor(predictor, None, traffic.scenario, mpc_cfg, ais)
         guard = RightOfWayGuard(traffic.scenario) if guarded else None
@@ -317,7 +318,7 @@ for _name, _predictor, _j_max, _model, _what in (
         register_agent(
             _name + _suffix,
             _mpc_traffic(_predictor, _j_max, _model, _guarded),
-            f"MergeRampTraffic-v0's ego: {_what} (partners=), capped by IDM"
+            f"MergeRampTraffic-v0's ego: {_what} (partners=), and its leader (leader=)"
             + (", under the right-of-way guard against each" if _guarded else ""),
             takes_rho=True,
             takes_model=_model is not None,

@@ -54,7 +54,7 @@ class CasadiSolver:
 
     def __init__(self, cfg: MPCConfig, plugin: str, options: dict):
         self.cfg = cfg
-        h, m = cfg.horizon, cfg.partners
+        h, m = cfg.horizon, cfg.rows()  # the HDVs' rows, then the leader's
         u = ca.SX.sym("u", h)
         p = ca.SX.sym("p", 2 + 2 * m * h)  # MPCInstance.as_parameters
         z0, v0 = p[0], p[1]
@@ -117,9 +117,10 @@ class CasadiSolver:
 
     def _start(self, instance: MPCInstance, guess: np.ndarray) -> tuple[np.ndarray, float] | None:
         c = self.cfg
-        if np.size(instance.z2_hat) != c.partners * c.horizon:
+        if np.size(instance.z2_hat) != c.rows() * c.horizon:
+            leader = " and a leader" if c.leader else ""
             raise ValueError(
-                f"this solver weighs {c.partners} HDV(s) over {c.horizon} steps; the prediction has "
+                f"this solver weighs {c.partners} HDV(s){leader} over {c.horizon} steps; the prediction has "
                 f"shape {np.shape(instance.z2_hat)}"
             )
         try:

@@ -7,8 +7,10 @@ ramp vehicles off the traffic observation (soonest at the conflict point first, 
 partners), predicts each with a pair predictor of :mod:`agents.predictors` (constant velocity,
 the AIS model or the posterior, the last two with a memory for each partner, which follows it as
 its rank changes: :class:`~agents.traffic_view.PartnerTracker`), and runs Algorithm 1's iterations on the MPC whose
-conflict term is summed over them (:mod:`agents.mpc_problem`, ``MPCConfig.partners``); the lane's
-leader caps the action by IDM car-following, as for the pair agents. With a right-of-way guard
+conflict term is summed over them (:mod:`agents.mpc_problem`, ``MPCConfig.partners``). The lane's
+leader, predicted at constant velocity, is in the MPC too (``MPCConfig.leader``: a term that keeps
+the ego a gap behind it), and caps the action by IDM car-following as for the pair agents, a
+backstop where the leader brakes harder than its prediction. With a right-of-way guard
 (:mod:`agents.right_of_way`) the action then passes it against each of those partners in turn:
 the CAV commits only while every one of them can still stop.
 """
@@ -21,17 +23,20 @@ from agents.base import Agent
 from agents.baselines import IDMAgent
 from agents.batched_solver import BatchedSolver
 from agents.impc import last_plans
-from agents.mpc_problem import MPCConfig
+from agents.mpc_problem import MPCConfig, leader_row
 from agents.predictors import Predictor
 from agents.right_of_way import RightOfWayGuard
 from agents.solvers import default_guesses
 from agents.traffic_view import Neighbours, PartnerTracker, U, V, Z
 from merge_env.traffic import TrafficConfig
+from merge_env.traffic.following import no_overlap_cap
 from merge_env.traffic.sim import FEATURES
 
 ABSENT_Z = -1e6
 """m: where a partner the ego has fewer of than ``partners`` is put, standing: so far back that its
 conflict term is flat in the ego's plan (its gradient is under 1e-6 of a present one's)."""
+ABSENT_LEAD = 1e6
+"""m: where an ego without a leader has it, standing: so far ahead that its term is zero."""
 
 
 class TrafficMPCAgent(Agent):
@@ -76,12 +81,23 @@ class TrafficMPCAgent(Agent):
         rows = observations.reshape(n, -1, len(FEATURES))
         seen = Neighbours(rows, self.traffic)
         first, z2, v2, present = self.observe(rows, seen, episode_start)
-        plans = self.plan(rows, z2, v2, present)
         gap, v_lead = seen.leader(first, present[:, 0])
         led = np.isfinite(gap)
-        u_follow = np.where(led, self.follow.accel(rows[:, 0, V], gap, np.where(led, v_lead, 0.0)), np.inf)
-        u = np.minimum(plans[:, 0], u_follow)
+        plans = self.plan(rows, z2, v2, present, self.leader_prediction(rows, gap, v_lead) if self.mpc.leader else None)
+        u = np.minimum(plans[:, 0], np.where(led, self.behind_leader(rows, gap, np.where(led, v_lead, 0.0)), np.inf))
         return u if self.guard is None else self.guarded(rows, z2, v2, u)
+
+    def behind_leader(self, rows: np.ndarray, gap: np.ndarray, v_lead: np.ndarray) -> np.ndarray:
+        """The most the ego may accelerate (m/s^2) behind its leader ``gap`` m ahead at ``v_lead``
+        m/s: with the leader in the MPC, what still ends the step a length behind where the
+        leader ends braking as hard as a vehicle can (the traffic env's own bound,
+        :func:`~merge_env.traffic.following.no_overlap_cap`); without it, IDM car-following."""
+        z, v = rows[:, 0, Z], rows[:, 0, V]
+        if not self.mpc.leader:
+            return self.follow.accel(v, gap, v_lead)
+        c, length = self.traffic.scenario, self.traffic.follow.vehicle_length
+        brake = min(c.hdv_accel[0], c.cav_accel[0])
+        return no_overlap_cap(z, v, z + gap + length, v_lead, brake, length, c.dt)
 
     def observe(self, rows: np.ndarray, seen: Neighbours, episode_start: np.ndarray):
         """Track the partners and give the predictor this step's pairs, each partner keeping its
@@ -99,8 +115,19 @@ class TrafficMPCAgent(Agent):
         self.predictor.update(self._pairs)
         return picked[:, 0], z2, v2, present
 
-    def plan(self, rows: np.ndarray, z2: np.ndarray, v2: np.ndarray, present: np.ndarray) -> np.ndarray:
-        """Algorithm 1's plans (N, H) against the partners :meth:`observe` gave the predictor."""
+    def leader_prediction(self, rows: np.ndarray, gap: np.ndarray, v_lead: np.ndarray):
+        """The leader's prediction rows ``(z, v)`` (N, 1, H) for the MPC (:func:`~agents.mpc_problem.leader_row`),
+        at constant velocity from its gap ``gap`` (m, ``inf``: none) and speed ``v_lead`` (m/s)."""
+        led = np.isfinite(gap)
+        z = np.where(led, rows[:, 0, Z] + gap + self.traffic.follow.vehicle_length, ABSENT_LEAD)
+        steps = self.mpc.dt * np.arange(1, self.mpc.horizon + 1)
+        z_lead = z[:, None] + np.where(led, v_lead, 0.0)[:, None] * steps
+        return tuple(a[:, None] for a in leader_row(z_lead, self.mpc))
+
+    def plan(self, rows: np.ndarray, z2: np.ndarray, v2: np.ndarray, present: np.ndarray, lead=None) -> np.ndarray:
+        """Algorithm 1's plans (N, H) against the partners :meth:`observe` gave the predictor,
+        and the leader's prediction rows ``lead`` (:meth:`leader_prediction`; ``None`` without
+        ``MPCConfig.leader``)."""
         n, h, p = len(rows), self.mpc.horizon, self.mpc.partners
         shifted = np.concatenate([self._previous[:, 1:], self._previous[:, -1:]], axis=1)
         fixed = [shifted, *(np.broadcast_to(g, (n, h)) for g in default_guesses(self.mpc))]
@@ -109,6 +136,8 @@ class TrafficMPCAgent(Agent):
             z_hat, v_hat = (a.reshape(n, p, h) for a in self.predictor.predict(self._pairs, np.repeat(plans, p, 0)))
             z_hat = np.where(present[..., None], z_hat, ABSENT_Z)  # a missing partner stands far back
             v_hat = np.where(present[..., None], v_hat, 0.0)
+            if lead is not None:
+                z_hat, v_hat = np.concatenate([z_hat, lead[0]], axis=1), np.concatenate([v_hat, lead[1]], axis=1)
             todo = np.ones(n, bool) if last is None else ~((z_hat == last[0]) & (v_hat == last[1])).all(axis=(1, 2))
             last = (z_hat, v_hat)
             if not todo.any():

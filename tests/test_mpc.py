@@ -17,6 +17,9 @@ from agents.mpc_problem import (
     bound_violation,
     braking_plan,
     conflict_offset,
+    leader_cost,
+    leader_derivatives,
+    leader_row,
     objective,
     random_instances,
     stage_cost,
@@ -72,6 +75,68 @@ def test_solvers_weigh_several_hdvs_as_ipopt_does():
         assert bound_violation(compiled.u[i], inst.v0, cfg) <= 1e-8
     with pytest.raises(ValueError, match="weighs 1 HDV"):
         make_solver("ipopt", CFG).solve(instances[0], list(guesses[0]))
+
+
+def _with_leader(instances, cfg, seed: int, far: bool = False) -> list[MPCInstance]:
+    """``instances`` with a leader row: 5-40 m ahead of the CAV at 0-14 m/s (``far``: 1e6 m)."""
+    rng = np.random.default_rng(seed)
+    steps = cfg.dt * np.arange(1, cfg.horizon + 1)
+    out = []
+    for a in instances:
+        z_lead = 1e6 + steps if far else a.z0 + rng.uniform(5.0, 40.0) + rng.uniform(0.0, 14.0) * steps
+        z, v = leader_row(z_lead, cfg)
+        out.append(MPCInstance(a.z0, a.v0, np.stack([a.z2_hat, z]), np.stack([a.v2_hat, v])))
+    return out
+
+
+def test_solvers_plan_behind_a_leader_as_ipopt_does():
+    cfg = dataclasses.replace(CFG, leader=True)
+    plain = random_instances(60, CFG, seed=3)
+    instances = _with_leader(plain, cfg, seed=4)
+    guesses = np.array([default_guesses(cfg)] * len(instances))
+    compiled = make_solver("batched", cfg).solve_batch(*_arrays(instances), guesses)
+    reference = BatchedSolver(cfg, compiled=False).solve_batch(*_arrays(instances), guesses)
+    np.testing.assert_allclose(compiled.u, reference.u, atol=1e-8)
+    ipopt, binding = make_solver("ipopt", cfg), 0
+    for i, inst in enumerate(instances):
+        ref = ipopt.solve(inst, list(guesses[i]))
+        assert ref.success and ref.objective == pytest.approx(objective(ref.u, inst, cfg), rel=1e-12)
+        assert compiled.objective[i] <= ref.objective + 1e-6 * abs(ref.objective), i
+        assert compiled.objective[i] == pytest.approx(objective(compiled.u[i], inst, cfg), rel=1e-12)
+        binding += objective(compiled.u[i], plain[i], CFG) != compiled.objective[i]
+    assert binding >= 20  # the leader's term is not zero along many of the plans
+    with pytest.raises(ValueError, match="weighs 1 HDV"):
+        make_solver("ipopt", cfg).solve(plain[0], list(guesses[0]))
+
+
+def test_a_leader_far_ahead_changes_no_plan_by_a_bit():
+    cfg = dataclasses.replace(CFG, leader=True)
+    plain = random_instances(40, CFG, seed=7)
+    guesses = np.array([default_guesses(CFG)] * len(plain))
+    for compiled in (True, False):
+        alone = BatchedSolver(CFG, compiled=compiled).solve_batch(*_arrays(plain), guesses)
+        far = _arrays(_with_leader(plain, cfg, 0, far=True))
+        led = BatchedSolver(cfg, compiled=compiled).solve_batch(*far, guesses)
+        np.testing.assert_array_equal(alone.u, led.u)
+        np.testing.assert_array_equal(alone.objective, led.objective)
+
+
+def test_the_leader_term_is_a_squared_hinge_with_its_derivatives():
+    cfg = dataclasses.replace(CFG, leader=True)
+    bound, own = 3.0, np.array([-5.0, 2.9, 3.0, 3.5, 8.0])
+    np.testing.assert_array_equal(leader_cost(own, bound, cfg), cfg.omega4 * np.maximum(own - bound, 0.0) ** 2)
+    h = 1e-6
+    d, dd = leader_derivatives(own, bound, cfg)
+    for x, g, c in zip(own, d, dd):
+        if abs(x - bound) > 1e-3:  # off the hinge, where it is twice differentiable
+            slope = (leader_cost(x + h, bound, cfg) - leader_cost(x - h, bound, cfg)) / (2 * h)
+            assert g == pytest.approx(slope, rel=1e-6)
+            assert c == (2.0 * cfg.omega4 if x > bound else 0.0)
+    u, v, other = 0.5, 10.0, -4.0
+    with_leader = stage_cost(u, v, 8.0, [other, bound], cfg)
+    assert with_leader == stage_cost(u, v, 8.0, [other], CFG) + leader_cost(8.0, bound, cfg)
+    with pytest.raises(ValueError, match="leader must be True or False"):
+        dataclasses.replace(CFG, leader=1)
 
 
 def test_one_hdv_in_a_list_is_the_papers_problem_to_the_last_bit():

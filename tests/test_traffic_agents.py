@@ -57,8 +57,27 @@ def test_the_traffic_mpc_with_one_partner_is_the_pair_mpc_in_traffic():
     env = MergeRampTrafficEnv(q_main=1200.0, q_ramp=900.0)
     for seed in (4, 5):
         pair, _ = traffic_episode(env, load_traffic_agent("mpc-cv", env=env), seed=seed)
-        one, _ = traffic_episode(env, load_traffic_agent("mpc-cv-traffic", env=env, partners=1), seed=seed)
+        agent = load_traffic_agent("mpc-cv-traffic", env=env, partners=1, leader=False)  # the pair's IDM cap
+        one, _ = traffic_episode(env, agent, seed=seed)
         assert len(pair) == len(one) and np.allclose(pair, one, atol=5e-3)
+
+
+def test_the_traffic_mpc_plans_behind_its_leader():
+    # an ego at 11 m/s, 25 m behind a leader at 4 m/s and no ramp vehicle: with the leader in the
+    # MPC the whole plan brakes for it; without it the MPC plans to speed up (the IDM cap alone
+    # holds the ego back), and it never ends a step closer than a length behind the leader
+    env = MergeRampTrafficEnv()
+    rows = np.zeros((1, 7, 6))
+    rows[0, 0, :4] = 1.0, 0.0, 10.0, 11.0
+    rows[0, 1, :4] = 1.0, 0.0, 25.0, 4.0 - 11.0  # relative position and speed
+    plans = {}
+    for leader in (True, False):
+        agent = load_traffic_agent("mpc-cv-traffic", env=env, leader=leader)
+        u = agent.act(rows.reshape(1, -1), np.array([True]))
+        plans[leader] = agent.last_info["plans"][0]
+        z = bounded_step(10.0, 11.0, u[0], *env.config.scenario.cav_accel, *env.config.scenario.cav_speed, 0.2)[0]
+        assert z <= 10.0 + 25.0 + 4.0 * 0.2 - env.config.follow.vehicle_length
+    assert plans[True][:3].max() < 0.0 < plans[False][0]
 
 
 def test_the_traffic_mpc_weighs_the_next_partners_as_predicted():
