@@ -333,9 +333,12 @@ class BatchedSolver:
         """:meth:`_starts` compiled (:func:`agents.ipm_kernel.solve_problems`)."""
         # C-contiguous arguments only: a strided one would compile (and cache) another signature.
         z0, v0, guesses = (np.ascontiguousarray(a) for a in (z0, v0, guesses))
-        other = np.ascontiguousarray(conflict_offset(z2_hat, v2_hat, self.cfg))
+        offsets = conflict_offset(z2_hat, v2_hat, self.cfg)
+        # the leader's row apart: without one the kernel is compiled with no trace of its term
+        other = np.ascontiguousarray(offsets[:, :-1] if self.cfg.leader else offsets)
+        lead = np.ascontiguousarray(offsets[:, -1]) if self.cfg.leader else None
         u, value, counts = np.empty_like(guesses), np.empty(guesses.shape[:2]), np.zeros(2, np.int64)
-        args = (z0, v0, other, guesses, self._kernel_problem, self._kernel_options, self._maps, u, value, counts)
+        args = (z0, v0, other, lead, guesses, self._kernel_problem, self._kernel_options, self._maps, u, value, counts)
         blocks = min(numba.get_num_threads(), len(z0) // PROBLEMS_A_THREAD)
         if blocks > 1:
             with PARALLEL_CALLS:

@@ -47,8 +47,7 @@ compiled.drop_stale_cache(__file__, compiled.sources_of(agents.mpc_problem, merg
 _TINY = float(np.finfo(float).tiny)
 
 Problem = namedtuple(
-    "Problem",
-    ["dt", "z_c", "rho", "u_min", "u_max", "v_min", "v_max", "omega1", "omega2", "omega3", "eps", "leader", "omega4"],
+    "Problem", ["dt", "z_c", "rho", "u_min", "u_max", "v_min", "v_max", "omega1", "omega2", "omega3", "eps", "omega4"]
 )
 """The MPC's scalars as the kernel reads them (a namedtuple compiles to a struct): the fields of
 :class:`~agents.mpc_problem.MPCConfig` that the cost, the dynamics and the bounds use."""
@@ -101,14 +100,11 @@ _WORK = (
 
 @njit(**_INLINE)
 def _cost(u, v, own, other, k, c):
-    """:func:`~agents.mpc_problem.stage_cost` at step ``k`` against the rows' offsets ``other``
-    (P, H): the HDVs', then the leader's if ``c.leader``."""
+    """:func:`~agents.mpc_problem.stage_cost` at step ``k`` against the HDVs' offsets ``other``
+    (P, H), without the leader's term (:func:`_stage`)."""
     cost = _control(u, v, c)
-    hdvs = other.shape[0] - int(c.leader)
-    for j in range(hdvs):
+    for j in range(other.shape[0]):
         cost = cost + _conflict(own, other[j, k], c, math.log)
-    if c.leader:
-        cost = cost + _leader(own, other[hdvs, k], c)
     return cost
 
 
@@ -117,18 +113,25 @@ def _cost_derivatives(u, v, own, other, k, c):
     """:func:`~agents.mpc_problem.stage_cost_derivatives` at step ``k`` (``other`` (P, H))."""
     d_u, d_v = _control_derivatives(u, v, c)
     d_own, dd_own = 0.0, 0.0
-    hdvs = other.shape[0] - int(c.leader)
-    for j in range(hdvs):
+    for j in range(other.shape[0]):
         d, dd = _conflict_derivatives(own, other[j, k], c)
-        d_own, dd_own = d_own + d, dd_own + dd
-    if c.leader:
-        d, dd = _leader_derivatives(own, other[hdvs, k], c)
         d_own, dd_own = d_own + d, dd_own + dd
     return d_u, d_v, d_own, dd_own
 
 
 @njit(**_INLINE)
-def _evaluate(V, x, own, up, lo, w, other, c):
+def _stage(u, v, own, other, lead, k, c):
+    """:func:`_cost` with the leader's term against its bound ``lead[k]`` (``lead`` (H,)), or
+    without one (``None``: the kernel is specialised on that type, and its code has no trace of
+    the term)."""
+    cost = _cost(u, v, own, other, k, c)
+    if lead is not None:
+        cost = cost + _leader(own, lead[k], c)
+    return cost
+
+
+@njit(**_INLINE)
+def _evaluate(V, x, own, up, lo, w, other, lead, c):
     """Fill the slacks (rows ``up``, ``lo``) of the point (rows ``x``, ``own``); return its
     objective and ``-sum log(slack)`` (inf outside the bounds)."""
     h = other.shape[1]
@@ -140,7 +143,7 @@ def _evaluate(V, x, own, up, lo, w, other, c):
             inside = False
     cost, log_barrier = 0.0, 0.0
     for k in range(h):
-        cost += _cost(V[x, k], V[x, h + k], V[own, k], other, k, c)
+        cost += _stage(V[x, k], V[x, h + k], V[own, k], other, lead, k, c)
         # The product of a step's four slacks stays within float64 range and takes a quarter of the logarithms.
         log_barrier -= math.log(max((V[up, k] * V[lo, k]) * (V[up, h + k] * V[lo, h + k]), _TINY))
     return cost, (log_barrier if inside else math.inf)
@@ -205,14 +208,17 @@ def _cholesky_solve(a, V, b, out):
 
 
 @njit(**_INLINE)
-def _newton_system(V, r, w, other, mu, c, maps, convex, a):
+def _newton_system(V, r, w, other, lead, mu, c, maps, convex, a):
     """The Hessian ``a`` (lower triangle) and minus the gradient (row ``RHS``) of start ``r``'s
     barrier problem in the plan, the part of the multipliers' step that does not depend on the
     step (rows ``DLUP``, ``DLLO``) and the slacks' inverses (``IUP``, ``ILO``); ``convex``: the
-    conflict term's concave curvature dropped."""
+    conflict term's concave curvature dropped; ``lead``: the leader's bounds (H,), or ``None``."""
     h = other.shape[1]
     for k in range(h):
         d_u, d_v, d_own, dd_own = _cost_derivatives(V[r + _X, k], V[r + _X, h + k], V[r + _OWN, k], other, k, c)
+        if lead is not None:  # compiled away without a leader
+            d, dd = _leader_derivatives(V[r + _OWN, k], lead[k], c)
+            d_own, dd_own = d_own + d, dd_own + dd
         V[w + GX, k], V[w + GX, h + k], V[w + GOWN, k] = d_u, d_v, d_own
         V[w + DD, k] = max(dd_own, 0.0) if convex else dd_own
     for i in range(2 * h):
@@ -285,7 +291,7 @@ def _projected(V, r, w, v0, projection, dt, maps):
 
 
 @njit(**_INLINE)
-def _trial(V, r, w, dx, d_own, scale, other, c):
+def _trial(V, r, w, dx, d_own, scale, other, lead, c):
     """Evaluate start ``r``'s point plus ``scale`` times the step (rows ``dx``, ``d_own``) into
     rows ``TX``, ``TOWN``, ``TUP``, ``TLO``; returns its objective and ``-sum log(slack)``."""
     h = other.shape[1]
@@ -293,11 +299,11 @@ def _trial(V, r, w, dx, d_own, scale, other, c):
         V[w + TX, i] = V[r + _X, i] + scale * V[dx, i]
     for k in range(h):
         V[w + TOWN, k] = V[r + _OWN, k] + scale * V[d_own, k]
-    return _evaluate(V, w + TX, w + TOWN, w + TUP, w + TLO, w, other, c)
+    return _evaluate(V, w + TX, w + TOWN, w + TUP, w + TLO, w, other, lead, c)
 
 
 @njit(**_INLINE)
-def _line_search(V, r, w, other, v0, f0, mu, decrement, c, o, maps):
+def _line_search(V, r, w, other, lead, v0, f0, mu, decrement, c, o, maps):
     """Where the bounds cut the Newton step short, a projected step first; otherwise, or where it
     fails the test, the damped step, then Armijo backtracking: 30 trials at most (see
     :meth:`agents.batched_solver.BatchedSolver._line_search`).  Returns ``(moved, cost,
@@ -307,15 +313,15 @@ def _line_search(V, r, w, other, v0, f0, mu, decrement, c, o, maps):
     cut = alpha < 1.0 and o.projection >= 0
     if cut:
         _projected(V, r, w, v0, o.projection, c.dt, maps)
-        cost, lb = _trial(V, r, w, w + PX, w + POWN, 1.0, other, c)
+        cost, lb = _trial(V, r, w, w + PX, w + POWN, 1.0, other, lead, c)
     else:
-        cost, lb = _trial(V, r, w, w + DX, w + DOWN, alpha, other, c)
+        cost, lb = _trial(V, r, w, w + DX, w + DOWN, alpha, other, lead, c)
     if cost + mu * lb <= f0 - 1e-4 * alpha * decrement:
         return True, cost, lb
     if not cut:  # a cut step's damped step is still to try
         alpha *= 0.5
     for _ in range(29):
-        cost, lb = _trial(V, r, w, w + DX, w + DOWN, alpha, other, c)
+        cost, lb = _trial(V, r, w, w + DX, w + DOWN, alpha, other, lead, c)
         if cost + mu * lb <= f0 - 1e-4 * alpha * decrement:
             return True, cost, lb
         alpha *= 0.5
@@ -346,14 +352,14 @@ def _update_multipliers(V, r, w, n, mu, spread):
 
 
 @njit(**_INLINE)
-def _iterate(V, r, w, state, other, v0, c, o, maps, a):
+def _iterate(V, r, w, state, other, lead, v0, c, o, maps, a):
     """One Newton step of the start whose rows begin at ``r`` (updated in place; ``state`` = its
     cost, ``-sum log(slack)`` and barrier weight); returns ``(done, failed)``."""
     h = other.shape[1]
     mu = state[2]
-    _newton_system(V, r, w, other, mu, c, maps, False, a)
+    _newton_system(V, r, w, other, lead, mu, c, maps, False, a)
     if not _cholesky_solve(a, V, w + RHS, w + DU):
-        _newton_system(V, r, w, other, mu, c, maps, True, a)
+        _newton_system(V, r, w, other, lead, mu, c, maps, True, a)
         if not _cholesky_solve(a, V, w + RHS, w + DU):
             V[w + DU, :h] = math.nan
     decrement = 0.0
@@ -364,7 +370,7 @@ def _iterate(V, r, w, state, other, v0, c, o, maps, a):
         V[w + DLUP, i] += V[r + _LUP, i] * V[w + IUP, i] * V[w + DX, i]
         V[w + DLLO, i] -= V[r + _LLO, i] * V[w + ILO, i] * V[w + DX, i]
     f0 = state[0] + mu * state[1]
-    moved, cost, lb = _line_search(V, r, w, other, v0, f0, mu, decrement, c, o, maps)
+    moved, cost, lb = _line_search(V, r, w, other, lead, v0, f0, mu, decrement, c, o, maps)
     if moved:
         for i in range(2 * h):
             V[r + _X, i], V[r + _UP, i], V[r + _LO, i] = V[w + TX, i], V[w + TUP, i], V[w + TLO, i]
@@ -382,12 +388,14 @@ def _iterate(V, r, w, state, other, v0, c, o, maps, a):
 
 
 @njit(**_JIT)
-def solve_problems(z0, v0, other, guesses, c, o, maps, out_u, out_value, counts):
+def solve_problems(z0, v0, other, lead, guesses, c, o, maps, out_u, out_value, counts):
     """Run the method from every start of every problem, a problem's starts in lockstep (for ``patience``).
 
     Args:
         z0, v0: (n,) CAV positions (m) and speeds (m/s).
         other: (n, P, H) the conflict offsets of the P HDVs a problem weighs, predicted at steps 1..H, m.
+        lead: (n, H) the bounds of the leader's term (its row's conflict offsets,
+            :func:`~agents.mpc_problem.leader_row`), m, or ``None`` without a leader.
         guesses: (n, G, H) initial plans, m/s^2.
         c: a :data:`Problem`; o: the :data:`Options`.
         maps: (3, H, H) the solver's speed map, offset map and the Hessian's constant part.
@@ -403,6 +411,7 @@ def solve_problems(z0, v0, other, guesses, c, o, maps, out_u, out_value, counts)
     active, converged = np.empty(g, np.bool_), np.empty(g, np.bool_)
     a = np.empty((h, h))
     for p in range(n):
+        lead_p = None if lead is None else lead[p]
         z, v = z0[p], v0[p]
         for k in range(h):  # the rollout of the plan u = 0
             z, v = _integrate(z, v, 0.0, c.dt)
@@ -411,7 +420,7 @@ def solve_problems(z0, v0, other, guesses, c, o, maps, out_u, out_value, counts)
             r = s * _ROWS
             _feasible_start(V, w + DU, guesses[p, s], v0[p], o.interior, c)
             _plan_state(V, w + DU, r + _X, r + _OWN, w, maps)
-            state[s, 0], state[s, 1] = _evaluate(V, r + _X, r + _OWN, r + _UP, r + _LO, w, other[p], c)
+            state[s, 0], state[s, 1] = _evaluate(V, r + _X, r + _OWN, r + _UP, r + _LO, w, other[p], lead_p, c)
             state[s, 2] = o.mu_initial
             for i in range(2 * h):
                 V[r + _LUP, i], V[r + _LLO, i] = o.mu_initial / V[r + _UP, i], o.mu_initial / V[r + _LO, i]
@@ -423,7 +432,7 @@ def solve_problems(z0, v0, other, guesses, c, o, maps, out_u, out_value, counts)
                 if not active[s]:
                     continue
                 counts[0] += 1
-                done, failed = _iterate(V, s * _ROWS, w, state[s], other[p], v0[p], c, o, maps, a)
+                done, failed = _iterate(V, s * _ROWS, w, state[s], other[p], lead_p, v0[p], c, o, maps, a)
                 if done:
                     out_u[p, s] = V[s * _ROWS + _X, :h]
                     converged[s] = True
@@ -440,23 +449,23 @@ def solve_problems(z0, v0, other, guesses, c, o, maps, out_u, out_value, counts)
             if not active.any():
                 break
         for s in range(g):
-            out_value[p, s] = _plan_cost(V, out_u[p, s], w, other[p], maps, c) if converged[s] else math.inf
+            out_value[p, s] = _plan_cost(V, out_u[p, s], w, other[p], lead_p, maps, c) if converged[s] else math.inf
 
 
 @njit(**_INLINE)
-def _plan_cost(V, u, w, other, maps, c):
+def _plan_cost(V, u, w, other, lead, maps, c):
     """The MPC objective of plan ``u``, from the plan itself (not the iterates)."""
     h = u.shape[0]
     V[w + PX, :h] = u
     _plan_state(V, w + PX, w + TX, w + TOWN, w, maps)
     value = 0.0
     for k in range(h):
-        value += _cost(V[w + TX, k], V[w + TX, h + k], V[w + TOWN, k], other, k, c)
+        value += _stage(V[w + TX, k], V[w + TX, h + k], V[w + TOWN, k], other, lead, k, c)
     return value
 
 
 @njit(cache=True, parallel=True)
-def solve_problems_parallel(z0, v0, other, guesses, c, o, maps, out_u, out_value, counts, blocks):
+def solve_problems_parallel(z0, v0, other, lead, guesses, c, o, maps, out_u, out_value, counts, blocks):
     """:func:`solve_problems` on ``blocks`` contiguous blocks of the problems, one thread each
     (numba's threads).  Problems do not interact, so every plan is the one the serial kernel
     gives, whatever the number of blocks or threads."""
@@ -464,9 +473,14 @@ def solve_problems_parallel(z0, v0, other, guesses, c, o, maps, out_u, out_value
     per_block = np.zeros((blocks, 2), np.int64)
     for b in prange(blocks):
         lo, hi = b * n // blocks, (b + 1) * n // blocks
-        solve_problems(
-            z0[lo:hi], v0[lo:hi], other[lo:hi], guesses[lo:hi], c, o, maps, out_u[lo:hi], out_value[lo:hi], per_block[b]
-        )
+        # the leader's bounds sliced only where there are any: an optional array defeats the
+        # parallel pass's shape analysis, and None keeps the serial kernel's leader-free form
+        if lead is None:
+            solve_problems(z0[lo:hi], v0[lo:hi], other[lo:hi], None, guesses[lo:hi], c, o, maps,
+                           out_u[lo:hi], out_value[lo:hi], per_block[b])  # fmt: skip
+        else:
+            solve_problems(z0[lo:hi], v0[lo:hi], other[lo:hi], lead[lo:hi], guesses[lo:hi], c, o, maps,
+                           out_u[lo:hi], out_value[lo:hi], per_block[b])  # fmt: skip
     for b in range(blocks):
         counts[0] += per_block[b, 0]
         counts[1] += per_block[b, 1]

@@ -465,7 +465,7 @@ def test_compiled_solver_gives_the_same_plans_on_any_number_of_threads():
     outputs = []
     for blocks in (None, 1, 3, 7):  # None: the serial kernel
         out = np.empty_like(guesses), np.empty(guesses.shape[:2]), np.zeros(2, np.int64)
-        args = (z0, v0, other, guesses, solver._kernel_problem, solver._kernel_options, solver._maps, *out)
+        args = (z0, v0, other, None, guesses, solver._kernel_problem, solver._kernel_options, solver._maps, *out)
         ipm_kernel.solve_problems(*args) if blocks is None else ipm_kernel.solve_problems_parallel(*args, blocks)
         outputs.append(out)
     for out in outputs[1:]:
