@@ -9,8 +9,9 @@ the AIS model or the posterior, the last two with a memory for each partner, whi
 its rank changes: :class:`~agents.traffic_view.PartnerTracker`), and runs Algorithm 1's iterations on the MPC whose
 conflict term is summed over them (:mod:`agents.mpc_problem`, ``MPCConfig.partners``). The lane's
 leader, predicted at constant velocity, is in the MPC too (``MPCConfig.leader``: a term that keeps
-the ego a gap behind it), and caps the action by IDM car-following as for the pair agents, a
-backstop where the leader brakes harder than its prediction. With a right-of-way guard
+the ego a gap behind it), and the action is bounded by the traffic env's no-overlap bound, a
+backstop where the leader brakes harder than its prediction (without ``MPCConfig.leader``, IDM
+car-following behind the leader caps it instead, as for the pair agents). With a right-of-way guard
 (:mod:`agents.right_of_way`) the action then passes it against each of those partners in turn:
 the CAV commits only while every one of them can still stop.
 """
@@ -41,7 +42,7 @@ ABSENT_LEAD = 1e6
 
 class TrafficMPCAgent(Agent):
     """Algorithm 1 against the ego's next ``mpc.partners`` conflict partners, each predicted by
-    ``predictor``, capped by IDM behind the ego's leader (see the module's docstring).
+    ``predictor``, and behind the ego's leader (see the module's docstring).
 
     Args:
         traffic: the traffic env's settings.
