@@ -99,35 +99,31 @@ _WORK = (
 
 
 @njit(**_INLINE)
-def _cost(u, v, own, other, k, c):
+def _cost(u, v, own, other, lead, k, c):
     """:func:`~agents.mpc_problem.stage_cost` at step ``k`` against the HDVs' offsets ``other``
-    (P, H), without the leader's term (:func:`_stage`)."""
+    (P, H) and the leader's bound ``lead[k]`` (``lead`` (H,)), or without a leader (``None``:
+    the kernel is specialised on that type, and its code then has no trace of the term)."""
     cost = _control(u, v, c)
     for j in range(other.shape[0]):
         cost = cost + _conflict(own, other[j, k], c, math.log)
+    if lead is not None:
+        cost = cost + _leader(own, lead[k], c)
     return cost
 
 
 @njit(**_INLINE)
-def _cost_derivatives(u, v, own, other, k, c):
-    """:func:`~agents.mpc_problem.stage_cost_derivatives` at step ``k`` (``other`` (P, H))."""
+def _cost_derivatives(u, v, own, other, lead, k, c):
+    """:func:`~agents.mpc_problem.stage_cost_derivatives` at step ``k`` (``other``, ``lead`` as
+    :func:`_cost`'s)."""
     d_u, d_v = _control_derivatives(u, v, c)
     d_own, dd_own = 0.0, 0.0
     for j in range(other.shape[0]):
         d, dd = _conflict_derivatives(own, other[j, k], c)
         d_own, dd_own = d_own + d, dd_own + dd
-    return d_u, d_v, d_own, dd_own
-
-
-@njit(**_INLINE)
-def _stage(u, v, own, other, lead, k, c):
-    """:func:`_cost` with the leader's term against its bound ``lead[k]`` (``lead`` (H,)), or
-    without one (``None``: the kernel is specialised on that type, and its code has no trace of
-    the term)."""
-    cost = _cost(u, v, own, other, k, c)
     if lead is not None:
-        cost = cost + _leader(own, lead[k], c)
-    return cost
+        d, dd = _leader_derivatives(own, lead[k], c)
+        d_own, dd_own = d_own + d, dd_own + dd
+    return d_u, d_v, d_own, dd_own
 
 
 @njit(**_INLINE)
@@ -143,7 +139,7 @@ def _evaluate(V, x, own, up, lo, w, other, lead, c):
             inside = False
     cost, log_barrier = 0.0, 0.0
     for k in range(h):
-        cost += _stage(V[x, k], V[x, h + k], V[own, k], other, lead, k, c)
+        cost += _cost(V[x, k], V[x, h + k], V[own, k], other, lead, k, c)
         # The product of a step's four slacks stays within float64 range and takes a quarter of the logarithms.
         log_barrier -= math.log(max((V[up, k] * V[lo, k]) * (V[up, h + k] * V[lo, h + k]), _TINY))
     return cost, (log_barrier if inside else math.inf)
@@ -215,10 +211,7 @@ def _newton_system(V, r, w, other, lead, mu, c, maps, convex, a):
     conflict term's concave curvature dropped; ``lead``: the leader's bounds (H,), or ``None``."""
     h = other.shape[1]
     for k in range(h):
-        d_u, d_v, d_own, dd_own = _cost_derivatives(V[r + _X, k], V[r + _X, h + k], V[r + _OWN, k], other, k, c)
-        if lead is not None:  # compiled away without a leader
-            d, dd = _leader_derivatives(V[r + _OWN, k], lead[k], c)
-            d_own, dd_own = d_own + d, dd_own + dd
+        d_u, d_v, d_own, dd_own = _cost_derivatives(V[r + _X, k], V[r + _X, h + k], V[r + _OWN, k], other, lead, k, c)
         V[w + GX, k], V[w + GX, h + k], V[w + GOWN, k] = d_u, d_v, d_own
         V[w + DD, k] = max(dd_own, 0.0) if convex else dd_own
     for i in range(2 * h):
@@ -460,7 +453,7 @@ def _plan_cost(V, u, w, other, lead, maps, c):
     _plan_state(V, w + PX, w + TX, w + TOWN, w, maps)
     value = 0.0
     for k in range(h):
-        value += _stage(V[w + TX, k], V[w + TX, h + k], V[w + TOWN, k], other, lead, k, c)
+        value += _cost(V[w + TX, k], V[w + TX, h + k], V[w + TOWN, k], other, lead, k, c)
     return value
 
 
