@@ -58,10 +58,13 @@ class AISInference:
     def positions(self, state: np.ndarray, y: np.ndarray, action: np.ndarray) -> np.ndarray:
         """Predicted HDV positions (n, H) in metres at steps t+1..t+H, float32, for ``action``
         (n, action_dim), m/s^2."""
-        y = _f32(y)
-        inputs = np.concatenate([_f32(state), _f32(action) / self._action_scale], axis=1)
-        decoded = _decode(inputs, *self._decoder)[:, : self.config.horizon]
-        return y[:, 3:4] + self._k_dt * y[:, 4:5] + decoded * self._target_std
+        scaling = (self._action_scale, *self._decoder, self._k_dt, self._target_std)
+        return _positions(_f32(state), _f32(y), _f32(action), *scaling)
+
+    def trajectory(self, state: np.ndarray, y: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`positions` at float64 and the HDV's speeds (n, H), m/s, read off them: central
+        differences (the last one-sided, the first from ``y``'s position), at least 0."""
+        return _with_speeds(self.positions(state, y, action), np.ascontiguousarray(y, np.float64), self.config.dt)
 
 
 def _f32(a) -> np.ndarray:
@@ -123,5 +126,30 @@ def _encode(x, state, ws, bs, w_ih, b_ih, w_hh, b_hh):
 
 
 @njit(**_JIT)
-def _decode(inputs, ws, bs):
-    return _mlp(inputs, ws, bs, False)
+def _positions(state, y, action, action_scale, ws, bs, k_dt, target_std):
+    """The decoder on ``(state, action / action_scale)``, its outputs scaled by ``target_std``
+    (H,) as offsets from constant velocity over ``k_dt`` (H,), s, from ``y``'s HDV."""
+    d, h = state.shape[1], k_dt.shape[0]
+    inputs = np.empty((state.shape[0], d + action.shape[1]), np.float32)
+    inputs[:, :d] = state
+    inputs[:, d:] = action / action_scale
+    decoded = _mlp(inputs, ws, bs, False)
+    out = np.empty((state.shape[0], h), np.float32)
+    for r in range(out.shape[0]):
+        for k in range(h):
+            out[r, k] = y[r, 3] + k_dt[k] * y[r, 4] + decoded[r, k] * target_std[k]
+    return out
+
+
+@njit(**_JIT)
+def _with_speeds(z32, y, dt):
+    """``(z, v)`` of :meth:`AISInference.trajectory` (np.gradient's central differences, without
+    its per-call cost)."""
+    n, h = z32.shape
+    z, v = z32.astype(np.float64), np.empty((n, h))
+    for r in range(n):
+        for k in range(h):
+            before = y[r, 3] if k == 0 else z[r, k - 1]
+            diff = (z[r, k + 1] - before) / (2.0 * dt) if k < h - 1 else (z[r, k] - before) / dt
+            v[r, k] = 0.0 if diff < 0.0 else diff  # NaN kept, as np.maximum keeps it
+    return z, v

@@ -75,6 +75,8 @@ def observation_batch(observation: Any, size: int = 6) -> tuple[np.ndarray, bool
     if batch.ndim != 2 or batch.shape[1] != size or len(batch) == 0:
         raise ValueError(f"observation must have shape ({size},) or (N, {size}) with N >= 1, got {obs.shape}")
     batch = batch.astype(np.float64)
+    if np.abs(batch).max() <= OBSERVATION_LIMIT:  # false for a NaN too: one test on the common path
+        return batch, single
     bad = ~np.isfinite(batch).all(axis=1)
     if bad.any():
         raise ValueError(f"observation must be finite; rows {np.flatnonzero(bad).tolist()[:10]} are not")

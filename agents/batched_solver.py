@@ -262,12 +262,13 @@ class BatchedSolver:
         # (H, 3H): minus the chain rule from the derivatives in (x, own) to those in u.
         self._descent_map = -np.concatenate([np.eye(h), vs, self.offset_map]).T
         self._maps = np.ascontiguousarray(np.stack([vs, self.offset_map, constant.reshape(h, h)]))
-        self._kernel_problem = ipm_kernel.Problem(*(float(getattr(cfg, f)) for f in ipm_kernel.Problem._fields))
-        self._kernel_options = ipm_kernel.Options(
+        problem = ipm_kernel.Problem(*(float(getattr(cfg, f)) for f in ipm_kernel.Problem._fields))
+        options = ipm_kernel.Options(
             float(mu_initial), float(mu_final), float(rel_tol), float(mu_stall), float(shrink), int(max_iter),
             float(interior), float(centring), float(complementarity), float(dual_spread),
             -1.0 if projection is None else float(projection), -1 if patience is None else int(patience),
         )  # fmt: skip
+        self._kernel_args = ipm_kernel.packed(problem, options)
         self.failed_starts = self.abandoned_starts = self.newton_steps = 0
 
     # -- the interface shared with the CasADi solvers -------------------------------------------------
@@ -297,24 +298,24 @@ class BatchedSolver:
         z0, v0 = np.asarray(z0, float), np.asarray(v0, float)
         z2_hat, v2_hat = (_with_partners(np.asarray(a, float)) for a in (z2_hat, v2_hat))
         guesses = np.asarray(guesses, float)
-        n = len(z0)
         abandoned = self.abandoned_starts
-        plans, value = self._starts(z0, v0, z2_hat, v2_hat, guesses)
-        self.failed_starts += int(np.count_nonzero(np.isinf(value))) - (self.abandoned_starts - abandoned)
-        best = np.argmin(value, axis=1)
-        plans, objective = plans[np.arange(n), best], value[np.arange(n), best]
+        plans, objective, unconverged = self._best_starts(z0, v0, z2_hat, v2_hat, guesses)
+        self.failed_starts += unconverged - (self.abandoned_starts - abandoned)
         failed = ~np.isfinite(objective)
         if failed.any():
             plans[failed] = braking_plan(v0[failed], self.cfg).T
             objective[failed] = self.objective(plans[failed], z0[failed], v0[failed], z2_hat[failed], v2_hat[failed])
         return BatchSolution(plans, objective, ~failed, failed)
 
-    def _starts(self, z0, v0, z2_hat, v2_hat, guesses) -> tuple[np.ndarray, np.ndarray]:
-        """Every start's plan (n, G, H) and objective (n, G), inf where it did not converge."""
+    def _best_starts(self, z0, v0, z2_hat, v2_hat, guesses) -> tuple[np.ndarray, np.ndarray, int]:
+        """Each problem's best start: its plan (n, H) and objective (n,), inf where none
+        converged; and the number of starts that did not."""
         if self.compiled:
-            return self._compiled_starts(z0, v0, z2_hat, v2_hat, guesses)
+            return ipm_kernel.best_starts(*self._compiled_starts(z0, v0, z2_hat, v2_hat, guesses))
         with _one_blas_thread():
-            return self._numpy_starts(z0, v0, z2_hat, v2_hat, guesses)
+            plans, value = self._numpy_starts(z0, v0, z2_hat, v2_hat, guesses)
+        best, rows = value.argmin(axis=1), np.arange(len(z0))
+        return plans[rows, best], value[rows, best], int(np.count_nonzero(np.isinf(value)))
 
     def _numpy_starts(self, z0, v0, z2_hat, v2_hat, guesses):
         """:meth:`_starts` in numpy (:meth:`_solve_starts`)."""
@@ -338,9 +339,9 @@ class BatchedSolver:
         other = np.ascontiguousarray(offsets[:, :-1] if self.cfg.leader else offsets)
         lead = np.ascontiguousarray(offsets[:, -1]) if self.cfg.leader else None
         u, value, counts = np.empty_like(guesses), np.empty(guesses.shape[:2]), np.zeros(2, np.int64)
-        args = (z0, v0, other, lead, guesses, self._kernel_problem, self._kernel_options, self._maps, u, value, counts)
-        blocks = min(numba.get_num_threads(), len(z0) // PROBLEMS_A_THREAD)
-        if blocks > 1:
+        args = (z0, v0, other, lead, guesses, self._kernel_args, self._maps, u, value, counts)
+        blocks = len(z0) // PROBLEMS_A_THREAD
+        if blocks > 1 and (blocks := min(numba.get_num_threads(), blocks)) > 1:  # asking numba takes 2 µs
             with PARALLEL_CALLS:
                 ipm_kernel.solve_problems_parallel(*args, blocks)
         else:

@@ -21,6 +21,14 @@ def last_plans(previous: np.ndarray, episode_start: np.ndarray) -> tuple[np.ndar
     return previous, episode_start
 
 
+def _changed(z2_hat, v2_hat, z2_last, v2_last) -> slice | np.ndarray | None:
+    """The episodes whose prediction changed: all (a slice: views instead of copies), their
+    rows, or None."""
+    changed = ~((z2_hat == z2_last) & (v2_hat == v2_last)).all(axis=1)
+    count = np.count_nonzero(changed)
+    return slice(None) if count == len(changed) else np.flatnonzero(changed) if count else None
+
+
 class IterativeMPCAgent(Agent):
     """At each step: with ``u^(0) = 0``, repeat ``j_max`` times: predict the HDV against
     ``u^(j-1)``, solve the MPC for ``u^(j)``; apply the first action of ``u^(j_max)``.
@@ -72,24 +80,25 @@ class IterativeMPCAgent(Agent):
         self.predictor.update(observations)
         solver = self.solver if n == 1 else self.batch_solver
         z0, v0 = observations[:, 0], observations[:, 1]
-        shifted = np.concatenate([self._previous[:, 1:], self._previous[:, -1:]], axis=1)
-        fixed = [shifted, np.full((n, h), self.mpc.u_min), np.full((n, h), self.mpc.u_max)]
+        guesses = np.empty((n, 4, h))  # the shifted plan, hard braking, full throttle, u^(j-1)
+        guesses[:, 0, :-1], guesses[:, 0, -1] = self._previous[:, 1:], self._previous[:, -1]
+        guesses[:, 1], guesses[:, 2] = self.mpc.u_min, self.mpc.u_max
         plans, failed, objective = np.zeros((n, h)), np.zeros(n, bool), np.full(n, np.nan)
         last = None
         for _ in range(self.j_max):
             z2_hat, v2_hat = self.predictor.predict(observations, plans)
             # Where the prediction did not change (a predictor that ignores the plan, or a plan
             # at its fixed point), the problem is the one just solved: its answer stands.
-            todo = np.ones(n, bool) if last is None else ~((z2_hat == last[0]) & (v2_hat == last[1])).all(axis=1)
+            todo = slice(None) if last is None else _changed(z2_hat, v2_hat, *last)
             last = (z2_hat, v2_hat)
-            if not todo.any():
+            if todo is None:
                 break
-            guesses = np.stack(fixed + [plans], axis=1)[todo]
-            solution = solver.solve_batch(z0[todo], v0[todo], z2_hat[todo], v2_hat[todo], guesses)
+            guesses[:, 3] = plans
+            solution = solver.solve_batch(z0[todo], v0[todo], z2_hat[todo], v2_hat[todo], guesses[todo])
             plans = plans.copy()
             plans[todo], objective[todo] = solution.u, solution.objective
             failed[todo] |= solution.fallback
-            self.solves += int(todo.sum())
+            self.solves += len(solution.u)
         self._previous = plans
         self.fallbacks += int(failed.sum())
         self.last_info = {

@@ -71,6 +71,22 @@ Options = namedtuple(
 )
 """The solver's options (see :class:`~agents.batched_solver.BatchedSolver`)."""
 
+
+def packed(c: Problem, o: Options) -> np.ndarray:
+    """A :data:`Problem` and its :data:`Options` as one float64 array, the form the kernels take:
+    numba reads an array's type at a call in a microsecond, two namedtuples' in five, which was a
+    tenth of solving one problem."""
+    return np.array([*c, *o], float)
+
+
+@njit(cache=True)
+def unpack(q):
+    """The :data:`Problem` and :data:`Options` of :func:`packed`'s array (in kernels)."""
+    c = Problem(q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8], q[9], q[10], q[11])
+    o = Options(q[12], q[13], q[14], q[15], q[16], int(q[17]), q[18], q[19], q[20], q[21], q[22], int(q[23]))
+    return c, o
+
+
 # error_model="numpy": a division by zero gives inf or NaN as in the numpy reference, unchecked.
 _JIT = dict(cache=True, error_model="numpy")
 # Helpers are inlined into the kernel when it is compiled: a fifth faster, at 17 s of compiling instead of 11.
@@ -381,7 +397,7 @@ def _iterate(V, r, w, state, other, lead, v0, c, o, maps, a):
 
 
 @njit(**_JIT)
-def solve_problems(z0, v0, other, lead, guesses, c, o, maps, out_u, out_value, counts):
+def solve_problems(z0, v0, other, lead, guesses, q, maps, out_u, out_value, counts):
     """Run the method from every start of every problem, a problem's starts in lockstep (for ``patience``).
 
     Args:
@@ -390,12 +406,13 @@ def solve_problems(z0, v0, other, lead, guesses, c, o, maps, out_u, out_value, c
         lead: (n, H) the bounds of the leader's term (its row's conflict offsets,
             :func:`~agents.mpc_problem.leader_row`), m, or ``None`` without a leader.
         guesses: (n, G, H) initial plans, m/s^2.
-        c: a :data:`Problem`; o: the :data:`Options`.
+        q: a :data:`Problem` and its :data:`Options`, :func:`packed`.
         maps: (3, H, H) the solver's speed map, offset map and the Hessian's constant part.
         out_u: (n, G, H) receives each start's plan; out_value: (n, G) its objective, inf where
             the start did not converge.
         counts: (2,) int64, incremented by the Newton steps and the abandoned starts.
     """
+    c, o = unpack(q)
     n, g, h = guesses.shape
     w = g * _ROWS
     V = np.zeros((w + len(_WORK), 2 * h))
@@ -445,6 +462,24 @@ def solve_problems(z0, v0, other, lead, guesses, c, o, maps, out_u, out_value, c
             out_value[p, s] = _plan_cost(V, out_u[p, s], w, other[p], lead_p, maps, c) if converged[s] else math.inf
 
 
+@njit(**_JIT)
+def best_starts(u, value):
+    """Each problem's best start of :func:`solve_problems`' ``u`` (n, G, H) and ``value`` (n, G):
+    its plan (n, H) and objective (n,), the first least one as numpy's ``argmin`` takes it (a
+    NaN first), and the number of starts that did not converge (objective inf)."""
+    n, g, h = u.shape
+    plans, objective, unconverged = np.empty((n, h)), np.empty(n), 0
+    for p in range(n):
+        best = 0
+        for s in range(g):
+            unconverged += math.isinf(value[p, s])
+            if s > 0 and not math.isnan(value[p, best]) and (math.isnan(value[p, s]) or value[p, s] < value[p, best]):
+                best = s
+        plans[p] = u[p, best]
+        objective[p] = value[p, best]
+    return plans, objective, unconverged
+
+
 @njit(**_INLINE)
 def _plan_cost(V, u, w, other, lead, maps, c):
     """The MPC objective of plan ``u``, from the plan itself (not the iterates)."""
@@ -458,7 +493,7 @@ def _plan_cost(V, u, w, other, lead, maps, c):
 
 
 @njit(cache=True, parallel=True)
-def solve_problems_parallel(z0, v0, other, lead, guesses, c, o, maps, out_u, out_value, counts, blocks):
+def solve_problems_parallel(z0, v0, other, lead, guesses, q, maps, out_u, out_value, counts, blocks):
     """:func:`solve_problems` on ``blocks`` contiguous blocks of the problems, one thread each
     (numba's threads).  Problems do not interact, so every plan is the one the serial kernel
     gives, whatever the number of blocks or threads."""
@@ -469,10 +504,10 @@ def solve_problems_parallel(z0, v0, other, lead, guesses, c, o, maps, out_u, out
         # the leader's bounds sliced only where there are any: an optional array defeats the
         # parallel pass's shape analysis, and None keeps the serial kernel's leader-free form
         if lead is None:
-            solve_problems(z0[lo:hi], v0[lo:hi], other[lo:hi], None, guesses[lo:hi], c, o, maps,
+            solve_problems(z0[lo:hi], v0[lo:hi], other[lo:hi], None, guesses[lo:hi], q, maps,
                            out_u[lo:hi], out_value[lo:hi], per_block[b])  # fmt: skip
         else:
-            solve_problems(z0[lo:hi], v0[lo:hi], other[lo:hi], lead[lo:hi], guesses[lo:hi], c, o, maps,
+            solve_problems(z0[lo:hi], v0[lo:hi], other[lo:hi], lead[lo:hi], guesses[lo:hi], q, maps,
                            out_u[lo:hi], out_value[lo:hi], per_block[b])  # fmt: skip
     for b in range(blocks):
         counts[0] += per_block[b, 0]

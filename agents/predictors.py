@@ -208,13 +208,7 @@ class AISPredictor:
     def predict(self, observations: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.model.config
         action = plans if cfg.condition_on_plan else plans[:, :1]
-        z = self.inference.positions(self.state, observations, action).astype(np.float64)
-        path = np.concatenate([np.asarray(observations, float)[:, 3:4], z], axis=1)
-        # np.gradient's central differences and last one-sided one, without its per-call overhead
-        v = np.empty_like(z)
-        v[:, :-1] = (path[:, 2:] - path[:, :-2]) / (2.0 * cfg.dt)
-        v[:, -1] = (path[:, -1] - path[:, -2]) / cfg.dt
-        return z, np.maximum(v, 0.0)
+        return self.inference.trajectory(self.state, observations, action)
 
 
 PREDICTORS = ("cv", "oracle", "irl", "ais", "bayes")

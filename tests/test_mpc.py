@@ -269,7 +269,7 @@ def test_config_validation():
 
 
 def _no_start_converges(self, z0, v0, z2_hat, v2_hat, guesses):
-    return guesses.copy(), np.full(guesses.shape[:2], np.inf)
+    return guesses[:, 0].copy(), np.full(len(guesses), np.inf), guesses.shape[1] * len(guesses)
 
 
 @pytest.mark.parametrize("solver", ["ipopt", "batched"])
@@ -277,7 +277,7 @@ def test_forced_solver_failure_gives_fallback_and_count(monkeypatch, solver):
     env = gym.make("MergeRamp-v0")
     agent = load_agent("mpc-cv", env=env, solver=solver)
     monkeypatch.setattr(CasadiSolver, "_start", lambda self, instance, guess: None)
-    monkeypatch.setattr(BatchedSolver, "_starts", _no_start_converges)
+    monkeypatch.setattr(BatchedSolver, "_best_starts", _no_start_converges)
     obs, _ = env.reset(seed=0)
     action, _ = agent.predict(obs, episode_start=np.array([True]))
     assert action[0] == pytest.approx(max(-3.0, -obs[1] / 0.2))
@@ -454,6 +454,19 @@ def test_compiled_solver_loads_from_the_disk_cache_in_a_fresh_process():
     assert out.stdout.split() == ["1", "0"]
 
 
+def test_compiled_choice_of_the_best_start_is_numpys_argmin():
+    from agents import ipm_kernel
+
+    rng = np.random.default_rng(0)
+    value = rng.choice([0.5, 1.0, 2.0, np.inf, np.nan], size=(400, 4))  # ties, unconverged, NaN
+    u = rng.normal(size=(400, 4, CFG.horizon))
+    plans, objective, unconverged = ipm_kernel.best_starts(u, value)
+    rows, best = np.arange(len(value)), value.argmin(axis=1)
+    np.testing.assert_array_equal(plans, u[rows, best])
+    np.testing.assert_array_equal(objective, value[rows, best])
+    assert unconverged == np.count_nonzero(np.isinf(value))
+
+
 def test_compiled_solver_gives_the_same_plans_on_any_number_of_threads():
     from agents import ipm_kernel
 
@@ -465,7 +478,7 @@ def test_compiled_solver_gives_the_same_plans_on_any_number_of_threads():
     outputs = []
     for blocks in (None, 1, 3, 7):  # None: the serial kernel
         out = np.empty_like(guesses), np.empty(guesses.shape[:2]), np.zeros(2, np.int64)
-        args = (z0, v0, other, None, guesses, solver._kernel_problem, solver._kernel_options, solver._maps, *out)
+        args = (z0, v0, other, None, guesses, solver._kernel_args, solver._maps, *out)
         ipm_kernel.solve_problems(*args) if blocks is None else ipm_kernel.solve_problems_parallel(*args, blocks)
         outputs.append(out)
     for out in outputs[1:]:
