@@ -65,4 +65,4 @@ def _env_and_ais() -> None:
     env.step(np.zeros(1))
     inference = AISInference(load_ais("safe"))
     state = inference.encode(inference.initial_state(1), obs)
-    inference.positions(state, obs, np.zeros((1, inference.config.action_dim), np.float32))
+    inference.trajectory(state, obs, np.zeros((1, inference.config.action_dim), np.float32))
