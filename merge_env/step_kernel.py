@@ -52,8 +52,7 @@ def step(state, stats, u, u2, drivers, q, out_state, out_stats, distance, reques
     has columns, the IRL drivers ``(w1, w2, w3, v_ref)`` choose it; ``requested`` gets the HDVs'
     accelerations before their bounds and ``distance`` the conflict distances (m).  ``q`` is
     :func:`packed`."""
-    for i in range(u.shape[0]):
-        _step_episode(i, state, stats, u, u2, drivers, q, out_state, out_stats, distance, requested)
+    _step_episodes(0, u.shape[0], state, stats, u, u2, drivers, q, out_state, out_stats, distance, requested)
 
 
 def threads() -> int:
@@ -63,34 +62,39 @@ def threads() -> int:
 
 
 @njit(parallel=True, **_JIT)
-def step_parallel(state, stats, u, u2, drivers, q, out_state, out_stats, distance, requested):
-    """:func:`step` with the episodes spread over numba's threads (each episode's numbers are
-    the same as alone: it reads and writes only its own columns)."""
-    for i in prange(u.shape[0]):
-        _step_episode(i, state, stats, u, u2, drivers, q, out_state, out_stats, distance, requested)
+def step_parallel(state, stats, u, u2, drivers, q, out_state, out_stats, distance, requested, blocks):
+    """:func:`step` with the episodes cut into ``blocks`` contiguous blocks, one a numba thread
+    (each episode's numbers are the same as alone: it reads and writes only its own columns)."""
+    n = u.shape[0]
+    for b in prange(blocks):
+        lo, hi = b * n // blocks, (b + 1) * n // blocks
+        _step_episodes(lo, hi, state, stats, u, u2, drivers, q, out_state, out_stats, distance, requested)
 
 
 @njit(**_JIT)
-def _step_episode(i, state, stats, u, u2, drivers, q, out_state, out_stats, distance, requested):
-    """:func:`step` of episode ``i``."""
+def _step_episodes(lo, hi, state, stats, u, u2, drivers, q, out_state, out_stats, distance, requested):
+    """:func:`step` of the episodes ``lo`` to ``hi - 1``."""
+    # The episode's body is written in the loop rather than called: a call per episode (its
+    # arrays' reference counts, the back-end built again) took half the time of a step.
     xp = numba_backend()
     p, m = unpack(q)
-    s = (state[0, i], state[1, i], state[2, i], state[3, i], state[4, i], state[5, i])
-    st = EpisodeStats(
-        stats[0, i], stats[1, i], stats[2, i], stats[3, i], stats[4, i], stats[5, i], stats[6, i], stats[7, i],
-        stats[8, i],
-    )  # fmt: skip
-    if drivers.shape[1] > 0:
-        w = drivers[:, i]
-        requested[i] = driver.action(m, s[3], s[4], s[0], s[1], w[0], w[1], w[2], w[3], xp)
-    else:
-        requested[i] = u2[i]
-    hdv_next = scenario.move_hdv(s[3], s[4], requested[i], p, xp)
-    nxt, st, distance[i] = scenario.advance_pair(s, st, u[i], hdv_next, p, xp)
-    for row in range(6):
-        out_state[row, i] = nxt[row]
-    for row in range(9):
-        out_stats[row, i] = st[row]
+    for i in range(lo, hi):
+        s = (state[0, i], state[1, i], state[2, i], state[3, i], state[4, i], state[5, i])
+        st = EpisodeStats(
+            stats[0, i], stats[1, i], stats[2, i], stats[3, i], stats[4, i], stats[5, i], stats[6, i], stats[7, i],
+            stats[8, i],
+        )  # fmt: skip
+        if drivers.shape[1] > 0:
+            w = drivers[:, i]
+            requested[i] = driver.action(m, s[3], s[4], s[0], s[1], w[0], w[1], w[2], w[3], xp)
+        else:
+            requested[i] = u2[i]
+        hdv_next = scenario.move_hdv(s[3], s[4], requested[i], p, xp)
+        nxt, st, distance[i] = scenario.advance_pair(s, st, u[i], hdv_next, p, xp)
+        for row in range(6):
+            out_state[row, i] = nxt[row]
+        for row in range(9):
+            out_stats[row, i] = st[row]
 
 
 @njit(**_JIT)

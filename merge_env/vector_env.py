@@ -270,8 +270,9 @@ class MergeRampVectorEnv(VectorEnv):
         n = self.num_envs
         state, stats, distance, requested = np.empty((6, n)), np.empty((9, n)), np.empty(n), np.empty(n)
         drivers = kernel.NO_DRIVERS if drivers is None else drivers
-        step = kernel.step_parallel if n >= PARALLEL_FROM and kernel.threads() > 1 else kernel.step
-        step(self._state, np.stack(self._stats), u, u2, drivers, packed, state, stats, distance, requested)
+        args = (self._state, np.stack(self._stats), u, u2, drivers, packed, state, stats, distance, requested)
+        threads = kernel.threads() if n >= PARALLEL_FROM else 1
+        kernel.step_parallel(*args, threads) if threads > 1 else kernel.step(*args)
         return self.scenario.outcome(tuple(state), EpisodeStats(*stats), distance, u, requested)
 
     def _compiled_kernel(self):
