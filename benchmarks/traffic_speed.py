@@ -13,6 +13,10 @@ a step (its policy frequency).
 Timings interleave the two over ``--repeats`` rounds and keep each one's best, so that load on a
 shared machine hits all alike. Targets: the single env at least 500 times highway-env's
 simulated seconds a second, the vector env at least 20 times the single env.
+
+Beside them, what the single env's target asks of a step: ``Pendulum-v1`` (through
+``gym.make``, as the traffic env is timed) simulating ``dt`` a step, the steps a second of about
+the simplest env gymnasium has, set against highway-env's rate.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import time
 
 import gymnasium as gym
 import numpy as np
+from env_speed import single_env_rate  # benchmarks/ is this script's own directory
 
 import merge_env  # noqa: F401  (registers the envs)
 from train.jobs.files import write_json
@@ -63,6 +68,11 @@ def vector_rate(num_envs: int, seconds: float, q_main: float, q_ramp: float) -> 
     return steps * num_envs * dt / (time.perf_counter() - start), float(np.mean(counts))
 
 
+def make_config_dt() -> float:
+    """MergeRampTraffic-v0's step, s."""
+    return gym.make("MergeRampTraffic-v0").unwrapped.config.scenario.dt
+
+
 def highway_rate(seconds: float) -> float:
     """highway-env merge-v0's simulated seconds per wall second (a step is 1 s of traffic)."""
     import highway_env
@@ -100,8 +110,12 @@ def main() -> None:
     vector = f"MergeRampTraffic-v0 vector N={args.num_envs}"
     best = {"MergeRampTraffic-v0": 0.0, "MergeRampTraffic-v0 numpy": 0.0, vector: 0.0}
     best |= {"highway-env merge-v0": 0.0} if has_highway else {}
+    best["Pendulum-v1 at the traffic step"] = 0.0
+    dt = make_config_dt()
     vehicles = 0.0
     for _ in range(args.repeats):
+        pendulum = single_env_rate("Pendulum-v1", int(args.seconds / dt)) * dt
+        best["Pendulum-v1 at the traffic step"] = max(best["Pendulum-v1 at the traffic step"], pendulum)
         rate, vehicles = traffic_rate(args.seconds, args.q_main, args.q_ramp)
         best["MergeRampTraffic-v0"] = max(best["MergeRampTraffic-v0"], rate)
         rate, _ = traffic_rate(args.seconds, args.q_main, args.q_ramp, compiled=False)
@@ -130,6 +144,11 @@ def main() -> None:
         out["ratio"] = ratio
         out["vector_ratio"] = best[vector] / best["highway-env merge-v0"]
         print(f"the vector env / highway-env merge-v0: {out['vector_ratio']:.0f}x")
+        out["pendulum_ratio"] = best["Pendulum-v1 at the traffic step"] / best["highway-env merge-v0"]
+        print(
+            f"Pendulum-v1 simulating {dt} s a step: {best['Pendulum-v1 at the traffic step']:,.0f} simulated s a"
+            f" second, {out['pendulum_ratio']:.0f}x highway-env merge-v0"
+        )
     else:
         print("highway-env is not installed (pip install highway-env): no ratio")
     if args.json:
