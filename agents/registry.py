@@ -190,13 +190,15 @@ def _robust(
     rho: float = 1.0,
     model: str = ROBUST_MODEL,
     mismatch_steps: int = ROBUST_MISMATCH_STEPS,
+    pace: bool = False,
     **mpc,
 ) -> Agent:
-    """The recommended agent (:mod:`agents.robust`)."""
+    """The recommended agent (:mod:`agents.robust`); ``pace``: its fallback's pace where the
+    shield verifies it, before the mismatch test fires."""
     posterior = dataclasses.replace(ShieldConfig().posterior, mismatch_steps=mismatch_steps)
     shield = ShieldConfig(posterior=posterior)
     agent = _mpc("ais", 3, model, shield)(env=env, config=config, rho=rho, **mpc)
-    return RobustAgent(agent, YieldingIDMAgent(agent.config), RightOfWayGuard(agent.config))
+    return RobustAgent(agent, YieldingIDMAgent(agent.config), RightOfWayGuard(agent.config), pace=pace)
 
 
 def _sb3(name: str):
@@ -354,6 +356,15 @@ register_agent(
     _robust,
     "the recommended agent: impc-ais-safe-shielded while the driver fits the IRL posterior, "
     "idm-yielding once its mismatch test says it does not",
+    takes_rho=True,
+    takes_model=True,
+    default_model=ROBUST_MODEL,
+    in_benchmark=False,
+)
+register_agent(
+    "impc-ais-robust-paced",
+    lambda **kw: load_agent("impc-ais-robust", pace=True, **kw),
+    "impc-ais-robust taking its fallback's faster action, where the shield verifies it, before the mismatch test fires",
     takes_rho=True,
     takes_model=True,
     default_model=ROBUST_MODEL,

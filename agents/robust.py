@@ -6,7 +6,10 @@ model's predictions, every action verified against particles of the IRL posterio
 :class:`~agents.bayes.PosteriorConfig`): once the driver's actions have stayed outside what every
 particle explains for ``mismatch_steps`` informative steps in a row, the driver is taken to be no
 IRL driver, the shield's hypotheses no longer describe it, and the episode switches for good to
-IDM car-following that goes first or yields unmistakably (:mod:`agents.yielding`). Every action,
+IDM car-following that goes first or yields unmistakably (:mod:`agents.yielding`). With ``pace``,
+before the test fires the fallback's action is taken wherever it is faster than the shielded
+MPC's and the shield verifies it followed by hard braking: the MPC, predicting an IRL driver,
+brakes early for drivers that would yield to the main road. Every action,
 the MPC's too, passes the right-of-way guard (:mod:`agents.right_of_way`), which assumes nothing
 of the driver but the responsibility rule: the CAV commits only while the ramp vehicle can still
 stop.
@@ -31,21 +34,27 @@ class RobustAgent(Agent):
         fallback: the agent whose actions are applied once an episode's driver is outside the
             posterior.
         guard: the right-of-way guard on every action applied.
+        pace: before the mismatch test fires, take the fallback's action where it is faster than
+            the MPC's and the shield verifies it (:meth:`~agents.shield.SafetyShield.prefer`).
     """
 
-    def __init__(self, mpc: IterativeMPCAgent, fallback: Agent, guard: RightOfWayGuard):
+    def __init__(self, mpc: IterativeMPCAgent, fallback: Agent, guard: RightOfWayGuard, pace: bool = False):
         super().__init__(mpc.config)
         if mpc.shield is None or not isinstance(mpc.shield.hypotheses, PosteriorDrivers):
             raise ValueError("RobustAgent needs an MPC agent shielded by the posterior")
         if not mpc.shield.hypotheses.config.mismatch_steps:
             raise ValueError("RobustAgent needs the posterior's mismatch test on (mismatch_steps >= 1)")
-        self.mpc, self.fallback, self.guard = mpc, fallback, guard
+        self.mpc, self.fallback, self.guard, self.pace = mpc, fallback, guard, bool(pace)
         self.last_info: dict = {}
 
     def act(self, observations: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
         planned = self.mpc.act(observations, episode_start)
         outside = self.mpc.shield.hypotheses.mismatch.copy()
         proposed = self.fallback.act(observations, episode_start)  # every env: it may keep state
+        faster = np.flatnonzero(~outside & (proposed > planned)) if self.pace else np.zeros(0, int)
+        if len(faster):
+            taken = faster[self.mpc.shield.prefer(observations, proposed[faster], faster)]
+            planned[taken] = proposed[taken]
         # the guard on every action: before the test fires the shield verifies against IRL
         # particles only, and a driver outside the class can look like one for seconds
         actions = self.guard.filter(observations, np.where(outside, proposed, planned))

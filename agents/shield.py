@@ -206,8 +206,30 @@ class SafetyShield:
             "shield_fallback": fallback,
             "shield_override": override,
             "shield_worst_distance": worst[np.arange(n), choice],
+            "shield_preferred": np.zeros(n, bool),
         }
         return self._plan[:, 0].copy()
+
+    def prefer(self, observations: np.ndarray, actions: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Take ``actions`` (m,), m/s^2, in the episodes ``rows`` (m,) instead of those
+        :meth:`filter` chose at this step, where the plan of that action then hard braking is
+        verified as :meth:`filter` verifies a candidate; returns which were taken (m,). The plan
+        kept for the next step is then that one, so the guarantee holds as for the shield's own
+        candidates. Call after :meth:`filter`, at the same step."""
+        c, plans = self.scenario.config, np.full((len(rows), 1, self.config.window), self._brake)
+        plans[:, 0, 0] = actions
+        states = self.hypotheses.states(observations)[rows]
+        todo = np.max(states[:, [0, 3]], axis=1) < c.conflict_point + c.r_safe  # else nothing to check
+        taken, worst = np.ones(len(rows), bool), np.full(len(rows), np.inf)
+        if todo.any():
+            w, live, _ = self.check(states[todo], self.hypotheses.drivers()[:, rows[todo]], plans[todo])
+            worst[todo], taken[todo] = w[:, 0], live[:, 0] & (w[:, 0] >= c.r_safe + self.config.margin)
+        mine = rows[taken]
+        self._plan[mine] = plans[taken, 0]
+        info = self.last_info  # updated in place: the MPC agent's last_info holds the same arrays
+        info["shield_verified"][mine], info["shield_fallback"][mine] = True, False
+        info["shield_worst_distance"][mine], info["shield_preferred"][mine] = worst[taken], True
+        return taken
 
     def candidates(self, plans: np.ndarray) -> np.ndarray:
         """The candidate plans (n, 5, W), in order of preference (see the module's docstring)."""
