@@ -318,7 +318,8 @@ class BatchedSolver:
         return plans[rows, best], value[rows, best], int(np.count_nonzero(np.isinf(value)))
 
     def _numpy_starts(self, z0, v0, z2_hat, v2_hat, guesses):
-        """:meth:`_starts` in numpy (:meth:`_solve_starts`)."""
+        """Every start's plan (n, G, H) and objective (n, G), inf where it did not converge, in
+        numpy (:meth:`_solve_starts`)."""
         n, g, h = guesses.shape
 
         def rep(x):  # one column per start
@@ -331,7 +332,7 @@ class BatchedSolver:
         return u.T.reshape(n, g, h), np.where(converged, value, np.inf).reshape(n, g)
 
     def _compiled_starts(self, z0, v0, z2_hat, v2_hat, guesses):
-        """:meth:`_starts` compiled (:func:`agents.ipm_kernel.solve_problems`)."""
+        """:meth:`_numpy_starts` compiled (:func:`agents.ipm_kernel.solve_problems`)."""
         # C-contiguous arguments only: a strided one would compile (and cache) another signature.
         z0, v0, guesses = (np.ascontiguousarray(a) for a in (z0, v0, guesses))
         offsets = conflict_offset(z2_hat, v2_hat, self.cfg)

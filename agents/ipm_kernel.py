@@ -72,25 +72,26 @@ Options = namedtuple(
 """The solver's options (see :class:`~agents.batched_solver.BatchedSolver`)."""
 
 
+# error_model="numpy": a division by zero gives inf or NaN as in the numpy reference, unchecked.
+_JIT = dict(cache=True, error_model="numpy")
+# Helpers are inlined into the kernel when it is compiled: a fifth faster, at 17 s of compiling instead of 11.
+_INLINE = dict(_JIT, inline="always")
+
+
 def packed(c: Problem, o: Options) -> np.ndarray:
-    """A :data:`Problem` and its :data:`Options` as one float64 array, the form the kernels take:
-    numba reads an array's type at a call in a microsecond, two namedtuples' in five, which was a
-    tenth of solving one problem."""
+    """A :data:`Problem` and its :data:`Options` as one float64 array, the form the kernels take
+    (numba reads an array's type at a call far faster than a namedtuple's, and one problem is
+    solved in tens of microseconds)."""
     return np.array([*c, *o], float)
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def unpack(q):
     """The :data:`Problem` and :data:`Options` of :func:`packed`'s array (in kernels)."""
     c = Problem(q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8], q[9], q[10], q[11])
     o = Options(q[12], q[13], q[14], q[15], q[16], int(q[17]), q[18], q[19], q[20], q[21], q[22], int(q[23]))
     return c, o
 
-
-# error_model="numpy": a division by zero gives inf or NaN as in the numpy reference, unchecked.
-_JIT = dict(cache=True, error_model="numpy")
-# Helpers are inlined into the kernel when it is compiled: a fifth faster, at 17 s of compiling instead of 11.
-_INLINE = dict(_JIT, inline="always")
 
 _control = njit(**_INLINE)(control_cost)
 _conflict = njit(**_INLINE)(conflict_cost)

@@ -145,6 +145,8 @@ TABLES: dict[str, Callable[[], str]] = {
     "robust-families": lambda: family_rows_table(RESULTS / "robust" / "families_200" / "summary.json"),
     "robust-paper-irl": lambda: family_rows_table(RESULTS / "robust" / "paper_irl" / "summary.json"),
     "robust-paper": lambda: family_rows_table(RESULTS / "robust" / "paper_families" / "summary.json"),
+    "robust-paced": lambda: family_rows_table(RESULTS / "robust" / "paced_1000" / "summary.json"),
+    "robust-paced-paper": lambda: family_rows_table(RESULTS / "robust" / "paced_paper" / "summary.json"),
     "traffic-sweep": lambda: _traffic_sweep(RESULTS / "traffic" / "flow_200" / "summary.json"),
 }
 

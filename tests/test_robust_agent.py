@@ -13,15 +13,19 @@ from evaluate.mismatch import measure
 from train.rollouts import run_vectorised
 
 
-def outcomes(driver, episodes: int = 60) -> list[dict]:
+def outcomes(driver, episodes: int = 60, agent: str = "impc-ais-robust") -> list[dict]:
     config = driver_setting(driver)[1]
-    return run_vectorised(lambda env: load_agent("impc-ais-robust", env=env), range(episodes), config, progress=False)
+    return run_vectorised(lambda env: load_agent(agent, env=env), range(episodes), config, progress=False)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("driver", ["irl", "idm", "replay", "replay-reactive"])
-def test_seeded_episodes_are_safe_against_each_family(driver):
-    records = outcomes(driver)
+@pytest.mark.parametrize(
+    "driver, agent",
+    [(d, "impc-ais-robust") for d in ("irl", "idm", "replay", "replay-reactive")]
+    + [(d, "impc-ais-robust-paced") for d in ("irl", "idm")],
+)
+def test_seeded_episodes_are_safe_against_each_family(driver, agent):
+    records = outcomes(driver, agent=agent)
     assert not any(r["collision"] or r["cav_responsible"] for r in records)
     assert np.mean([r["unsafe"] for r in records]) <= 0.01
     assert all(np.isfinite(r["travel_time"]) for r in records)  # nobody waits for ever
@@ -38,7 +42,7 @@ def test_mismatch_fires_on_idm_drivers_and_stays_quiet_on_irl_ones():
 
 def test_the_fallback_is_guarded_and_the_shield_is_required():
     agent = load_agent("impc-ais-robust")
-    assert isinstance(agent, RobustAgent)
+    assert isinstance(agent, RobustAgent) and not agent.pace and load_agent("impc-ais-robust-paced").pace
     with pytest.raises(ValueError, match="shielded by the posterior"):
         RobustAgent(load_agent("impc-ais-safe"), agent.fallback, agent.guard)
     with pytest.raises(ValueError, match="mismatch_steps"):
@@ -59,7 +63,8 @@ def test_a_commitment_the_posterior_allows_is_refused_while_the_ramp_vehicle_can
     seeds = (107, 1398, 2579)
     shielded = load_agent("impc-ais-safe-shielded", env=env, rho=0.6, model="families")
     assert any(run_episode(env, shielded, seed=s).metrics["cav_responsible"] for s in seeds)  # the yardstick
-    robust = load_agent("impc-ais-robust", env=env, rho=0.6)
-    for seed in seeds:
-        m = run_episode(env, robust, seed=seed).metrics
-        assert not (m["cav_responsible"] or m["unsafe"]), seed
+    for name in ("impc-ais-robust", "impc-ais-robust-paced"):
+        robust = load_agent(name, env=env, rho=0.6)
+        for seed in seeds:
+            m = run_episode(env, robust, seed=seed).metrics
+            assert not (m["cav_responsible"] or m["unsafe"]), (name, seed)

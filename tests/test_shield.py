@@ -145,3 +145,22 @@ def test_config_and_option_errors():
         )
     with pytest.raises(ValueError, match="shield must be"):
         load_agent("mpc-cv", config=MergeRampConfig(), shield="yes")
+
+
+def test_prefer_takes_an_action_it_can_brake_from_and_refuses_one_it_cannot():
+    scenario = Scenario(MergeRampConfig())
+    # far from the zone, an HDV driving on: the CAV may speed up, since it can still brake after
+    far = _Fixed([10.0, 10.0, 0.0, 30.0, 12.0, 0.0], [1.0, 1.0, 1e3, 14.0])
+    shield = SafetyShield(scenario, far)
+    shield.observe(far.state, np.array([True]))
+    assert shield.filter(far.state, np.full((1, 10), -3.0))[0] == -3.0
+    assert shield.prefer(far.state, np.array([2.0]), np.array([0])).tolist() == [True]
+    assert shield._plan[0, 0] == 2.0 and np.all(shield._plan[0, 1:] == -3.0)  # the next step's fallback: braking
+    assert shield.last_info["shield_preferred"][0] and shield.last_info["shield_verified"][0]
+    # close to the zone beside an HDV that presses on: speeding up leaves no stop short of it
+    close = _Fixed([50.0, 12.0, 0.0, 52.0, 12.0, 0.0], [0.01, 100.0, 1e3, 16.0])
+    shield = SafetyShield(scenario, close)
+    shield.observe(close.state, np.array([True]))
+    braking = shield.filter(close.state, np.full((1, 10), -3.0))
+    assert shield.prefer(close.state, np.array([2.0]), np.array([0])).tolist() == [False]
+    assert not shield.last_info["shield_preferred"][0] and shield._plan[0, 0] == braking[0]
