@@ -16,7 +16,9 @@ hard braking, the plan chosen at the previous step shifted by one with hard brak
 full acceleration, hard braking.  The first verified one is applied.  If none is, the shifted
 plan is applied when it is *safe*: the distance at least ``r_safe`` over the window, and the
 window ending in the terminal set without the liveness condition.  If even that fails, the
-candidate whose worst conflict distance is largest (``last_info`` says which happened).
+candidate whose worst conflict distance is largest (``last_info`` says which happened). After
+:meth:`SafetyShield.filter` a caller may offer an action of its own, checked as the plan of that
+action then hard braking and taken where verified (:meth:`SafetyShield.prefer`).
 
 What it guarantees, by induction: if the HDV drives as one of the hypotheses and the hypotheses do
 not change, then once a plan is verified or safe, the shifted plan is safe at the next step (its
@@ -227,7 +229,7 @@ class SafetyShield:
         mine = rows[taken]
         self._plan[mine] = plans[taken, 0]
         info = self.last_info  # updated in place: the MPC agent's last_info holds the same arrays
-        info["shield_verified"][mine], info["shield_fallback"][mine] = True, False
+        info["shield_verified"][mine], info["shield_fallback"][mine], info["shield_override"][mine] = True, False, True
         info["shield_worst_distance"][mine], info["shield_preferred"][mine] = worst[taken], True
         return taken
 
