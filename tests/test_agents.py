@@ -12,7 +12,7 @@ def test_registry_names_and_errors():
     mpc = {"mpc-cv", "mpc-oracle", "mpc-irl", "mpc-bayes", "impc-ais-safe", "impc-ais-exploratory"}
     mpc |= {"impc-ais-mixed", "impc-ais-sumo"}
     others = {"constant-speed", "idm", "irl-driver", "ppo", "sac", "idm-guarded", "impc-ais-guarded", "impc-ais-robust"}
-    others |= {"idm-yielding"}
+    others |= {"idm-yielding", "impc-ais-robust-paced"}
     assert set(available_agents()) == mpc | others | {f"{name}-shielded" for name in mpc}
     assert set(available_agents(include_traffic=True)) - set(available_agents()) == {
         "ppo-traffic",
