@@ -51,8 +51,8 @@ class RobustAgent(Agent):
         planned = self.mpc.act(observations, episode_start)
         outside = self.mpc.shield.hypotheses.mismatch.copy()
         proposed = self.fallback.act(observations, episode_start)  # every env: it may keep state
-        faster = np.flatnonzero(~outside & (proposed > planned)) if self.pace else np.zeros(0, int)
-        if len(faster):
+        if self.pace:
+            faster = np.flatnonzero(~outside & (proposed > planned))
             taken = faster[self.mpc.shield.prefer(observations, proposed[faster], faster)]
             planned[taken] = proposed[taken]
         # the guard on every action: before the test fires the shield verifies against IRL

@@ -180,8 +180,7 @@ class SafetyShield:
         n = len(plans)
         candidates = self.candidates(plans)
         states = self.hypotheses.states(observations)
-        # Once either vehicle is r_safe past the conflict point it stays so: nothing to check.
-        todo = np.flatnonzero(np.max(states[:, [0, 3]], axis=1) < c.conflict_point + c.r_safe)
+        todo = np.flatnonzero(self._undecided(states))
         worst = np.full((n, candidates.shape[1]), np.inf)
         verified = np.ones((n, candidates.shape[1]), bool)
         worst[todo], verified[todo] = -np.inf, False
@@ -192,7 +191,7 @@ class SafetyShield:
             if not len(todo):
                 break
             w, live, safe = self.check(states[todo], drivers[:, todo], candidates[todo, j : j + 1])
-            worst[todo, j], verified[todo, j] = w[:, 0], live[:, 0] & (w[:, 0] >= c.r_safe + self.config.margin)
+            worst[todo, j], verified[todo, j] = w[:, 0], self._verified(w[:, 0], live[:, 0])
             if j == SHIFTED:
                 fallback[todo] = safe[:, 0] & (w[:, 0] >= c.r_safe)
             todo = todo[~verified[todo, j]]
@@ -218,20 +217,30 @@ class SafetyShield:
         verified as :meth:`filter` verifies a candidate; returns which were taken (m,). The plan
         kept for the next step is then that one, so the guarantee holds as for the shield's own
         candidates. Call after :meth:`filter`, at the same step."""
-        c, plans = self.scenario.config, np.full((len(rows), 1, self.config.window), self._brake)
+        plans = np.full((len(rows), 1, self.config.window), self._brake)
         plans[:, 0, 0] = actions
         states = self.hypotheses.states(observations)[rows]
-        todo = np.max(states[:, [0, 3]], axis=1) < c.conflict_point + c.r_safe  # else nothing to check
+        todo = self._undecided(states)
         taken, worst = np.ones(len(rows), bool), np.full(len(rows), np.inf)
         if todo.any():
             w, live, _ = self.check(states[todo], self.hypotheses.drivers()[:, rows[todo]], plans[todo])
-            worst[todo], taken[todo] = w[:, 0], live[:, 0] & (w[:, 0] >= c.r_safe + self.config.margin)
+            worst[todo], taken[todo] = w[:, 0], self._verified(w[:, 0], live[:, 0])
         mine = rows[taken]
         self._plan[mine] = plans[taken, 0]
         info = self.last_info  # updated in place: the MPC agent's last_info holds the same arrays
         info["shield_verified"][mine], info["shield_fallback"][mine], info["shield_override"][mine] = True, False, True
         info["shield_worst_distance"][mine], info["shield_preferred"][mine] = worst[taken], True
         return taken
+
+    def _verified(self, worst: np.ndarray, live: np.ndarray) -> np.ndarray:
+        """Whether a checked plan is verified: live, and ``margin`` over ``r_safe`` at worst."""
+        return live & (worst >= self.scenario.config.r_safe + self.config.margin)
+
+    def _undecided(self, states: np.ndarray) -> np.ndarray:
+        """Which episodes (n,) of ``states`` (n, 6) are still to check: once either vehicle is
+        ``r_safe`` past the conflict point it stays so, and no plan can be unsafe."""
+        c = self.scenario.config
+        return np.max(states[:, [0, 3]], axis=1) < c.conflict_point + c.r_safe
 
     def candidates(self, plans: np.ndarray) -> np.ndarray:
         """The candidate plans (n, 5, W), in order of preference (see the module's docstring)."""

@@ -30,6 +30,7 @@ import numpy as np
 from env_speed import single_env_rate  # benchmarks/ is this script's own directory
 
 import merge_env  # noqa: F401  (registers the envs)
+from merge_env.traffic.config import make_traffic_config
 from train.jobs.files import write_json
 
 TARGET, VECTOR_TARGET = 500.0, 20.0
@@ -66,11 +67,6 @@ def vector_rate(num_envs: int, seconds: float, q_main: float, q_ramp: float) -> 
     for k in range(steps):
         counts.append(venv.step(actions[k % 16])[4]["vehicles"].mean())
     return steps * num_envs * dt / (time.perf_counter() - start), float(np.mean(counts))
-
-
-def make_config_dt() -> float:
-    """MergeRampTraffic-v0's step, s."""
-    return gym.make("MergeRampTraffic-v0").unwrapped.config.scenario.dt
 
 
 def highway_rate(seconds: float) -> float:
@@ -111,7 +107,7 @@ def main() -> None:
     best = {"MergeRampTraffic-v0": 0.0, "MergeRampTraffic-v0 numpy": 0.0, vector: 0.0}
     best |= {"highway-env merge-v0": 0.0} if has_highway else {}
     best["Pendulum-v1 at the traffic step"] = 0.0
-    dt = make_config_dt()
+    dt = make_traffic_config().scenario.dt  # MergeRampTraffic-v0's step, s
     vehicles = 0.0
     for _ in range(args.repeats):
         pendulum = single_env_rate("Pendulum-v1", int(args.seconds / dt)) * dt
