@@ -58,30 +58,39 @@ def _model(p):
 
 
 @register_jitable
-def _terms(m, xp, x, h, count, beta, w3, sigma, log_u, current, jacobian):
-    """One particle's log-likelihood of the ``count`` observations, the newest weighted by
-    ``beta``, with the sum of all but the newest term and that term unweighted: ``(total,
-    prefix, last)``, ``total`` being ``prefix + beta * last`` as summed in order.  Or, as soon as
-    the Metropolis test ``log_u < total - current + jacobian`` has failed for good, ``-inf``
-    (``log_u = -inf``: no test, the whole sums, NaN included, as the numpy reference has them).
+def _term(m, xp, w1, w2, w3, v_ref, h, t, sigma):
+    """Observation ``t``'s unweighted log-likelihood term, at most 0 (or NaN)."""
+    r = (h[4, t] - driver.action(m, h[0, t], h[1, t], h[2, t], h[3, t], w1, w2, w3, v_ref, xp)) / sigma
+    return -0.5 * r * r
 
-    Every term is at most 0 and rounding is monotonic, so the running sum only falls: once the
-    test fails on a partial sum it fails on the whole one, and the proposal is rejected without
-    the rest of its history.  The decisions, and so the particles, are those of the full sums.
+
+@register_jitable
+def _terms(m, xp, x0, x1, x2, h, count, beta, w3, sigma, log_u, current, jacobian):
+    """One particle's log-likelihood (its style ``x0, x1, x2``) of the ``count`` observations,
+    the newest weighted by ``beta``, with the sum of all but the newest term and that term
+    unweighted: ``(total, prefix, last)``, ``total`` being ``prefix + beta * last``, ``prefix``
+    summed in order.  Or, as soon as the Metropolis test ``log_u < total - current + jacobian``
+    has failed for good, ``-inf`` (``log_u = -inf``: no test, the whole sums, NaN included, as the
+    numpy reference has them).
+
+    Every term is at most 0 and rounding is monotonic, so ``prefix``'s running sum only falls,
+    and so does that sum plus the newest weighted term: once the test fails on it, it fails on
+    the whole sum, and the proposal is rejected without the rest of its history.  The newest
+    term is taken first, so that the test sees it from the start.  The decisions, and so the
+    particles, are those of the full sums.
     """
-    w1, w2, v_ref = 10.0 ** x[0], 10.0 ** x[1], x[2]
-    total, prefix, term = 0.0, 0.0, 0.0
-    for t in range(count):
-        r = (h[4, t] - driver.action(m, h[0, t], h[1, t], h[2, t], h[3, t], w1, w2, w3, v_ref, xp)) / sigma
-        term = -0.5 * r * r
-        if t == count - 1:
-            prefix = total
-            total += beta * term
-        else:
-            total += term
-        if log_u > -np.inf and not log_u < (total - current) + jacobian:
+    w1, w2, v_ref = 10.0**x0, 10.0**x1, x2
+    testing = log_u > -np.inf
+    term = _term(m, xp, w1, w2, w3, v_ref, h, count - 1, sigma)
+    weighted = beta * term
+    if testing and not log_u < (weighted - current) + jacobian:
+        return -np.inf, -np.inf, -np.inf
+    prefix = 0.0
+    for t in range(count - 1):
+        prefix += _term(m, xp, w1, w2, w3, v_ref, h, t, sigma)
+        if testing and not log_u < ((prefix + weighted) - current) + jacobian:
             return -np.inf, -np.inf, -np.inf
-    return total, prefix, term
+    return prefix + weighted, prefix, term
 
 
 @register_jitable
@@ -89,7 +98,8 @@ def _loglik(m, xp, x, h, count, beta, w3, sigma, out, prefix, last):
     """Each particle's log-likelihood (K,) of the ``count`` observations into ``out``, and the
     parts of :func:`_terms` into ``prefix`` and ``last``."""
     for k in range(x.shape[0]):
-        out[k], prefix[k], last[k] = _terms(m, xp, x[k], h, count, beta, w3, sigma, -np.inf, 0.0, 0.0)
+        x0, x1, x2 = x[k, 0], x[k, 1], x[k, 2]
+        out[k], prefix[k], last[k] = _terms(m, xp, x0, x1, x2, h, count, beta, w3, sigma, -np.inf, 0.0, 0.0)
 
 
 @njit(**_JIT)
@@ -157,37 +167,36 @@ def _cholesky3(a):
     return lo
 
 
-@njit(**_JIT)
-def _to_lam(x):
-    w2 = 10.0 ** x[1]
-    return np.array([10.0 ** x[0], w2, w2 * x[2]])
-
-
-@njit(**_JIT)
-def _from_lam(y):
-    w1 = y[0] if y[0] > 0 else np.nan
-    w2 = y[1] if y[1] > 0 else np.nan
-    return np.array([math.log10(w1), math.log10(w2), y[2] / w2])
+@register_jitable
+def _to_lam(x0, x1, x2):
+    """A style ``x`` as ``lam = (w1, w2, w2 v_ref)``, in which the driver's cubic is linear."""
+    w2 = 10.0**x1
+    return 10.0**x0, w2, w2 * x2
 
 
 @register_jitable
-def _walk(m, xp, x, current, prefix, last, h, count, beta, lows, highs, w3, sigma, in_lam, scale, rng):
-    """One random-walk Metropolis step of every particle, in ``x`` or in ``lam`` (with their
-    :func:`_terms`, updated); returns the adapted ``scale``."""
-    k = x.shape[0]
-    y = np.empty((k, 3))
-    for j in range(k):
-        y[j] = _to_lam(x[j]) if in_lam else x[j]
+def _from_lam(y0, y1, y2):
+    """``lam`` back as a style ``x``: NaN where a weight is not positive."""
+    w1 = y0 if y0 > 0 else np.nan
+    w2 = y1 if y1 > 0 else np.nan
+    return math.log10(w1), math.log10(w2), y2 / w2
+
+
+@register_jitable
+def _proposal_spread(y, lows, highs, in_lam):
+    """The lower Cholesky factor of the particles' covariance ``y`` (K, 3), its diagonal floored
+    (a millionth of the prior's width in ``x``, of the particles' mean size in ``lam``)."""
+    k = y.shape[0]
     mean = np.zeros(3)
     for j in range(k):
-        mean += y[j]
+        for a in range(3):
+            mean[a] += y[j, a]
     mean /= k
     cov = np.zeros((3, 3))
     for j in range(k):
-        d = y[j] - mean
         for a in range(3):
             for b in range(3):
-                cov[a, b] += d[a] * d[b]
+                cov[a, b] += (y[j, a] - mean[a]) * (y[j, b] - mean[b])
     cov /= k
     for a in range(3):
         if in_lam:
@@ -198,29 +207,43 @@ def _walk(m, xp, x, current, prefix, last, h, count, beta, lows, highs, w3, sigm
         else:
             floor = (1e-6 * (highs[a] - lows[a])) ** 2 + 1e-300
         cov[a, a] += floor
-    chol = _cholesky3(cov)
+    return _cholesky3(cov)
+
+
+@register_jitable
+def _walk(m, xp, x, current, prefix, last, h, count, beta, lows, highs, w3, sigma, in_lam, scale, rng):
+    """One random-walk Metropolis step of every particle, in ``x`` or in ``lam`` (with their
+    :func:`_terms`, updated); returns the adapted ``scale``.  Scalars, not small arrays, within
+    the particles' loop: an array there is an allocation a proposal."""
+    k = x.shape[0]
+    y = np.empty((k, 3))
+    for j in range(k):
+        if in_lam:
+            y[j, 0], y[j, 1], y[j, 2] = _to_lam(x[j, 0], x[j, 1], x[j, 2])
+        else:
+            y[j, 0], y[j, 1], y[j, 2] = x[j, 0], x[j, 1], x[j, 2]
+    chol = _proposal_spread(y, lows, highs, in_lam)
     noise = rng.standard_normal((k, 3))
     u = rng.random(k)
     accepted = 0
     for j in range(k):
-        y_new = np.empty(3)
-        for a in range(3):  # by hand: numba's matrix products need scipy, not a dependency
-            s = 0.0
-            for b in range(3):
-                s += chol[a, b] * noise[j, b]
-            y_new[a] = y[j, a] + scale * s
-        x_new = _from_lam(y_new) if in_lam else y_new
-        inside = True
-        for a in range(3):
-            inside &= lows[a] <= x_new[a] <= highs[a]  # NaN (a weight <= 0) is outside
-        if not inside:
+        # by hand: numba's matrix products need scipy, not a dependency
+        n0, n1, n2 = noise[j, 0], noise[j, 1], noise[j, 2]
+        p0 = y[j, 0] + scale * (((0.0 + chol[0, 0] * n0) + chol[0, 1] * n1) + chol[0, 2] * n2)
+        p1 = y[j, 1] + scale * (((0.0 + chol[1, 0] * n0) + chol[1, 1] * n1) + chol[1, 2] * n2)
+        p2 = y[j, 2] + scale * (((0.0 + chol[2, 0] * n0) + chol[2, 1] * n1) + chol[2, 2] * n2)
+        if in_lam:
+            p0, p1, p2 = _from_lam(p0, p1, p2)
+        # NaN (a weight <= 0) is outside
+        if not (lows[0] <= p0 <= highs[0] and lows[1] <= p1 <= highs[1] and lows[2] <= p2 <= highs[2]):
             continue
         # the Hastings ratio in lam carries the Jacobian of the map back to x
-        jacobian = _LOG10 * (x[j, 0] + 2.0 * x[j, 1]) - _LOG10 * (x_new[0] + 2.0 * x_new[1]) if in_lam else 0.0
+        jacobian = _LOG10 * (x[j, 0] + 2.0 * x[j, 1]) - _LOG10 * (p0 + 2.0 * p1) if in_lam else 0.0
         log_u = math.log(u[j])
-        proposed, head, tail = _terms(m, xp, x_new, h, count, beta, w3, sigma, log_u, current[j], jacobian)
+        proposed, head, tail = _terms(m, xp, p0, p1, p2, h, count, beta, w3, sigma, log_u, current[j], jacobian)
         if log_u < (proposed - current[j]) + jacobian:
-            x[j], current[j], prefix[j], last[j] = x_new, proposed, head, tail
+            x[j, 0], x[j, 1], x[j, 2] = p0, p1, p2
+            current[j], prefix[j], last[j] = proposed, head, tail
             accepted += 1
     rate = accepted / k
     return scale * (1.3 if rate > 0.35 else 0.6 if rate < 0.15 else 1.0)
