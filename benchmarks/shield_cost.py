@@ -49,7 +49,10 @@ def compare(agent: str, episodes: int, rho: float, repeats: int) -> dict:
             best[key] = min(best[key], runs[key]["seconds"])
     a, b = runs["shielded"], runs["shielded_numpy"]
     same = all(a[k] == b[k] for k in ("mean_travel_time", "mean_energy", "unsafe_episodes"))
-    assert same, "the compiled and the numpy shield gave different episodes"
+    assert same, (
+        "the compiled and the numpy shield gave different episodes (on a CPU with AVX-512, numpy's"
+        " own loops round differently: docs/performance.md, 'Bits across CPUs')"
+    )
     return {
         key: {
             "seconds": best[key],
