@@ -30,7 +30,8 @@ RESET_OPTIONS = ("state", "driver")
 class StepOutcome(NamedTuple):
     """What one step of the scenario produced (floats, or arrays over a batch)."""
 
-    state: tuple
+    state: tuple | np.ndarray
+    """``y_t`` after the step: its six entries, or over a batch six rows (a tuple, or a (6, N) array)."""
     stats: EpisodeStats
     reward_terms: dict
     collision: Any

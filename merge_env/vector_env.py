@@ -94,7 +94,7 @@ class MergeRampVectorEnv(VectorEnv):
         self._act_rng = seeding.np_random(None)[0]
         self._state = np.zeros((6, n))
         self._driver = np.ones((4, n))
-        self._stats = EpisodeStats(*np.zeros((len(EpisodeStats._fields), n)))  # rows are views
+        self._set_stats(np.zeros((len(EpisodeStats._fields), n)))
         self._needs_reset = np.ones(n, dtype=bool)
         self._started = False
         self._driver_view = self._driver_snapshot()
@@ -181,9 +181,9 @@ class MergeRampVectorEnv(VectorEnv):
         """Begin the episodes of the sub-envs ``idx`` at ``state`` (4, m) with ``driver`` (4, m)."""
         if self.compiled:
             kernel, packed = self._compiled_kernel()
-            stats = np.stack(self._stats)
+            stats = self._stats_array()
             kernel.begin(idx, np.ascontiguousarray(state, float), packed, self._state, stats)
-            self._stats = EpisodeStats(*stats)
+            self._set_stats(stats)
         else:
             z1, v1, z2, v2 = state
             zeros = np.zeros(len(idx))
@@ -218,8 +218,8 @@ class MergeRampVectorEnv(VectorEnv):
         live = ~resetting
         # Sub-envs due for a NEXT_STEP reset were stepped along with the rest (cheaper than
         # masking every array); _reset_envs overwrites them below.
-        self._state = np.stack(out.state)
-        self._stats = EpisodeStats(*out.stats)
+        self._state = out.state if isinstance(out.state, np.ndarray) else np.stack(out.state)
+        self._stats = out.stats if isinstance(out.stats, EpisodeStats) else EpisodeStats(*out.stats)
         terminated = (out.collision | out.reached_end) & live
         truncated = ~terminated & live & (self._stats.steps >= self.config.max_episode_steps)
         done = terminated | truncated
@@ -268,12 +268,25 @@ class MergeRampVectorEnv(VectorEnv):
         (``drivers`` None: the HDVs ask for ``u2``) by the compiled kernel."""
         kernel, packed = self._compiled_kernel()
         n = self.num_envs
-        state, stats, distance, requested = np.empty((6, n)), np.empty((9, n)), np.empty(n), np.empty(n)
+        # In place: the kernel reads an episode's columns before it writes them.
+        state, stats, distance, requested = self._state, self._stats_array(), np.empty(n), np.empty(n)
         drivers = kernel.NO_DRIVERS if drivers is None else drivers
-        args = (self._state, np.stack(self._stats), u, u2, drivers, packed, state, stats, distance, requested)
+        args = (state, stats, u, u2, drivers, packed, state, stats, distance, requested)
         threads = kernel.threads() if n >= PARALLEL_FROM else 1
         kernel.step_parallel(*args, threads) if threads > 1 else kernel.step(*args)
-        return self.scenario.outcome(tuple(state), EpisodeStats(*stats), distance, u, requested)
+        self._set_stats(stats)
+        return self.scenario.outcome(state, self._stats, distance, u, requested)
+
+    def _set_stats(self, rows: np.ndarray) -> None:
+        """The episodes' statistics: the rows of ``rows`` (9, N), which the kernels update in place."""
+        self._stats = EpisodeStats(*rows)
+        self._stats_rows = rows, self._stats
+
+    def _stats_array(self) -> np.ndarray:
+        """The statistics as one (9, N) array: the one whose rows they are, if they are still
+        those :meth:`_set_stats` set (the numpy step makes new ones), else a stacked copy."""
+        rows, stats = self._stats_rows
+        return rows if self._stats is stats else np.stack(self._stats)
 
     def _compiled_kernel(self):
         """:mod:`merge_env.step_kernel` and its packed parameters (imported on first use: numba)."""
