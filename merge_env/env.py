@@ -216,14 +216,19 @@ class MergeRampEnv(gym.Env):
             from merge_env import step_kernel  # imports numba: only for a compiled env
 
             packed = step_kernel.packed(self.scenario.params, self.scenario.hdv)
-            buffers = np.empty((6, 1)), np.empty((9, 1)), np.empty(1), np.empty(1)
+            # Reused every step, written in place (the kernel reads the pair before it writes
+            # it): filling an array costs less than making one.
+            state, stats = np.empty(6), np.empty(9)
+            buffers = state, stats, state.reshape(6, 1), stats.reshape(9, 1), *(np.empty(1) for _ in range(4))
             self._kernel = step_kernel, packed, buffers
-        step_kernel, packed, (state, stats, distance, requested) = self._kernel
-        action = np.array([u])
-        hdv, drivers = (action, self._driver_column) if u2 is None else (np.array([u2]), step_kernel.NO_DRIVERS)
-        before, stats_before = np.array(self._state).reshape(6, 1), np.array(self._stats).reshape(9, 1)
-        step_kernel.step(before, stats_before, action, hdv, drivers, packed, state, stats, distance, requested)
-        nxt, after = tuple(state[:, 0].tolist()), EpisodeStats(*stats[:, 0].tolist())
+        step_kernel, packed, (state, stats, state_2d, stats_2d, action, hdv, distance, requested) = self._kernel
+        state[:], stats[:], action[0] = self._state, self._stats, u
+        if u2 is None:
+            hdv, drivers = action, self._driver_column
+        else:
+            hdv[0], drivers = u2, step_kernel.NO_DRIVERS
+        step_kernel.step(state_2d, stats_2d, action, hdv, drivers, packed, state_2d, stats_2d, distance, requested)
+        nxt, after = tuple(state.tolist()), EpisodeStats(*stats.tolist())
         return self.scenario.outcome(nxt, after, float(distance[0]), u, float(requested[0]))
 
     def episode_metrics(self) -> dict[str, Any]:
