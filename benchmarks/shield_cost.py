@@ -1,7 +1,7 @@
 """What the safety shield costs: an MPC agent's closed loop with and without it, side by side, and
 the shield compiled (its posterior and its check) against its numpy reference.
 
-    python benchmarks/shield_cost.py [--agents mpc-oracle impc-ais-safe] [--episodes 500] [--rho 0.6]
+    python benchmarks/shield_cost.py [--agents mpc-oracle impc-ais-safe] [--episodes 250] [--rho 0.6]
                                      [--repeats 2] [--json FILE]
 
 Each agent runs the same seeded episodes (a vector env of 250) plain and as ``NAME-shielded``,
@@ -91,7 +91,7 @@ def kernel_first_call() -> dict[str, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", nargs="+", default=["mpc-oracle", "impc-ais-safe"])
-    parser.add_argument("--episodes", type=int, default=500)
+    parser.add_argument("--episodes", type=int, default=250)
     parser.add_argument("--rho", type=float, default=0.6)
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--json", help="also write the figures to this JSON file")
