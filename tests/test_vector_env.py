@@ -115,3 +115,19 @@ def test_compiled_vector_env_equals_its_numpy_reference(driver):
                 np.testing.assert_array_equal(info[key], info_ref[key], err_msg=key)
     stats = [np.stack(env._stats) for env in envs]
     np.testing.assert_array_equal(stats[0], stats[1])
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_returned_arrays_are_not_changed_by_later_steps(compiled):
+    # The compiled step writes the env's state and statistics in place: nothing it hands out
+    # may alias them.
+    venv = MergeRampVectorEnv(8, compiled=compiled, autoreset_mode=AutoresetMode.SAME_STEP)
+    obs, info = venv.reset(seed=3)
+    kept = [(obs, obs.copy()), (info["state"], info["state"].copy())]
+    for actions in random_actions(80, 8, seed=4):
+        obs, _, _, _, info = venv.step(actions)
+        kept += [(obs, obs.copy()), (info["state"], info["state"].copy()), (venv.state, venv.state.copy())]
+        if "final_obs" in info:
+            kept.append((info["final_obs"], info["final_obs"].copy()))
+    for returned, snapshot in kept:
+        assert_same(returned, snapshot)
