@@ -216,12 +216,10 @@ def _walk(m, xp, x, current, prefix, last, h, count, beta, lows, highs, w3, sigm
     :func:`_terms`, updated); returns the adapted ``scale``.  Scalars, not small arrays, within
     the particles' loop: an array there is an allocation a proposal."""
     k = x.shape[0]
-    y = np.empty((k, 3))
-    for j in range(k):
-        if in_lam:
+    y = x.copy()
+    if in_lam:
+        for j in range(k):
             y[j, 0], y[j, 1], y[j, 2] = _to_lam(x[j, 0], x[j, 1], x[j, 2])
-        else:
-            y[j, 0], y[j, 1], y[j, 2] = x[j, 0], x[j, 1], x[j, 2]
     chol = _proposal_spread(y, lows, highs, in_lam)
     noise = rng.standard_normal((k, 3))
     u = rng.random(k)
